@@ -26,7 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from app.errors import ConfigError, InvalidParameterError
-from app.optics.lens import Rig
+from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
+from app.optics.lens import OutputFormat, Rig
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +93,7 @@ def _section(*settings: Setting) -> dict[str, Setting]:
 
 
 _RIG = Rig()
+_OUTPUT = OutputFormat()
 
 SCHEMA: dict[str, dict[str, Setting]] = {
     "rig": _section(
@@ -120,13 +122,13 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("backlash_steps", int, 12, "Backlash of the focus drive (nominal, before calibration)", 0, 100_000),
     ),
     "shot": _section(
-        Setting("background_1", str, "dark-blue", "First matting background", choices=("dark-blue", "dark-green", "black", "white")),
-        Setting("background_2", str, "dark-green", "Second matting background", choices=("dark-blue", "dark-green", "black", "white")),
-        Setting("clean_plates", bool, True, "Photograph clean background plates at each focus (twice the photos; measured better mattes)"),
-        Setting("sigma_px", float, 5.0, "COC step between layers (output px)", 0.5, 50),
-        Setting("ldot", float, 0.25, "Dissolve width between layers (layers)", 0.0, 1.0),
-        Setting("width_px", int, 1203, "Output width (px)", 16, 8192),
-        Setting("height_px", int, 800, "Output height (px)", 16, 8192),
+        Setting("background_1", str, DEFAULT_BACKGROUNDS[0], "First matting background", choices=tuple(BACKGROUNDS)),
+        Setting("background_2", str, DEFAULT_BACKGROUNDS[1], "Second matting background", choices=tuple(BACKGROUNDS)),
+        Setting("clean_plates", bool, CLEAN_PLATES_BY_DEFAULT, "Photograph clean background plates at each focus (twice the photos; measured better mattes)"),
+        Setting("sigma_px", float, _OUTPUT.sigma_px, "COC step between layers (output px)", 0.5, 50),
+        Setting("ldot", float, _OUTPUT.ldot, "Dissolve width between layers (layers)", 0.0, 1.0),
+        Setting("width_px", int, _OUTPUT.width_px, "Output width (px)", 16, 8192),
+        Setting("height_px", int, _OUTPUT.height_px, "Output height (px)", 16, 8192),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),
@@ -251,6 +253,17 @@ def load(paths: list[Path] | None = None, *, set_aside_broken_overrides: bool = 
         values = candidate
         sources.append(str(path))
     return Config(values, sources, problems)
+
+
+def load_config(config_file: str | Path | None = None, *, set_aside_broken_overrides: bool = False) -> Config:
+    """The configuration a command runs with: ``config_file`` alone where one is named (it must
+    exist), else the system and operator files (:func:`load`)."""
+    if not config_file:
+        return load(None, set_aside_broken_overrides=set_aside_broken_overrides)
+    path = Path(config_file)
+    if not path.is_file():
+        raise InvalidParameterError(f"--config {config_file}: no such file")
+    return load([path], set_aside_broken_overrides=set_aside_broken_overrides)
 
 
 def _set_aside(path: Path, error: ConfigError) -> str:

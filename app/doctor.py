@@ -29,10 +29,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from app.assembly import gallery_budget_bytes
 from app.config import data_directory, gallery_directory
 from app.errors import DisplayError
-
-HELP = "report the cameras, focus controller, screens, OpenGL, storage and calibration this station has"
 
 OK, WARNING, MISSING = "ok", "warning", "missing"
 STATUSES = (OK, WARNING, MISSING)
@@ -373,7 +372,7 @@ def check_gallery(config, data_dir: Path, *, min_free_bytes: int = MIN_FREE_BYTE
                      remedy="give the kiosk user write access (system/tmpfiles.d) or set gallery.directory",
                      essential=True)
     usage = shutil.disk_usage(existing)
-    budget = int(config.get("gallery", "budget_mb") * 1024 * 1024)
+    budget = gallery_budget_bytes(config)
     free = f"{usage.free / 2**30:.1f} GiB free of {usage.total / 2**30:.1f} GiB"
     where = str(folder) + ("" if folder.exists() else " (will be created)")
     details = {"path": str(folder), "free_bytes": usage.free, "budget_bytes": budget}
@@ -415,28 +414,3 @@ def run_doctor(config, *, data_dir: Path | None = None, i2c_glob: str = "/dev/i2
     checks.append(check_gallery(config, data_dir))
     checks.append(check_calibration(config, data_dir))
     return DoctorReport(checks)
-
-
-def add_arguments(parser) -> None:
-    import argparse
-
-    parser.add_argument("--config", help="configuration file (instead of the system and operator files)")
-    parser.add_argument("--json", action="store_true", help="print the report as JSON")
-    # The bundle's own screen probe (see screen_probe_command): not for people.
-    parser.add_argument("--list-screens-json", action="store_true", help=argparse.SUPPRESS)
-
-
-def run(args) -> int:
-    if getattr(args, "list_screens_json", False):
-        from app.hardware.display.qt_display import main as qt_display_main
-
-        return qt_display_main(["--list-screens"])
-    from app.cli import load_config
-
-    report = run_doctor(load_config(args))
-    if args.json:
-        print(json.dumps(report.to_json(), indent=2))
-    else:
-        print(report.format())
-    return 0 if report.ok else 1
-

@@ -23,11 +23,6 @@ QT_ALLOWED = ("app.ui", "app.hardware.display.qt_display")
 
 # Known violations of the contract, each ``(importer, imported)``, to be emptied by issue 14.
 ALLOWED_VIOLATIONS: frozenset[tuple[str, str]] = frozenset({
-    # load_config and size_px live in the command line, which imports these modules' commands
-    ("app.doctor", "app.cli"),
-    ("app.shoot.calibrate", "app.cli"),
-    ("app.ui.main", "app.cli"),
-    ("app.cli_commands", "app.cli"),
     # rig_fingerprint lives with the calibration routines, which need the station
     ("app.shoot.station", "app.shoot.calibrate"),
     # sRGB/linear and atomic writes sit above the layers that need them

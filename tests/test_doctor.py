@@ -25,6 +25,7 @@ import pytest
 
 from app import config as configuration
 from app import doctor
+from app.cli.commands import doctor as doctor_command
 from app.hardware.clock import VirtualClock
 from app.hardware.virtual.tic_emulator import TicEmulator
 
@@ -79,8 +80,8 @@ def test_run_prints_json_and_exits_0_for_a_configuration_file_that_passes(tmp_pa
     config_file.write_text(f'schema_version = 1\n[gallery]\ndirectory = "{tmp_path / "pictures"}"\n')
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "share"))
     parser = argparse.ArgumentParser()
-    doctor.add_arguments(parser)
-    assert doctor.run(parser.parse_args(["--config", str(config_file), "--json"])) == 0
+    doctor_command.add_arguments(parser)
+    assert doctor_command.run(parser.parse_args(["--config", str(config_file), "--json"])) == 0
     data = json.loads(capsys.readouterr().out)
     configuration_check = next(c for c in data["checks"] if c["name"] == "configuration")
     assert configuration_check["details"]["sources"] == ["defaults", str(config_file)]
@@ -93,8 +94,8 @@ def test_run_exits_1_when_the_configured_focus_controller_is_missing(tmp_path, m
     config_file.write_text('schema_version = 1\n[devices]\nfocus = "tic"\ni2c_bus = 250\n')
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "share"))
     parser = argparse.ArgumentParser()
-    doctor.add_arguments(parser)
-    assert doctor.run(parser.parse_args(["--config", str(config_file)])) == 1
+    doctor_command.add_arguments(parser)
+    assert doctor_command.run(parser.parse_args(["--config", str(config_file)])) == 1
     out = capsys.readouterr().out
     assert "MISSING" in out and "I²C bus 250" in out
 
@@ -292,10 +293,11 @@ def test_calibration_state(defaults, tmp_path):
 
 # ------------------------------------------------------------------------- command line
 def test_the_module_fits_the_command_line_contract(tmp_path, monkeypatch, capsys):
-    """``python -m app doctor`` as app/cli.py runs a module of app.cli_commands.COMMANDS."""
-    from app import cli, cli_commands
+    """``python -m app doctor`` as app/cli runs the module app.cli.commands.COMMANDS names."""
+    from app import cli
+    from app.cli.commands import COMMANDS
 
-    monkeypatch.setitem(cli_commands.COMMANDS, "doctor", doctor)
+    assert COMMANDS["doctor"] is doctor_command
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "share"))
     config_file = tmp_path / "config.toml"
     config_file.write_text("schema_version = 1\n")
@@ -307,8 +309,8 @@ def test_the_bundles_screen_probe_prints_the_screen_listing():
     """``bokeh-booth doctor --list-screens-json``: what the frozen bundle runs as its Qt child."""
     environ = {k: v for k, v in os.environ.items() if not k.startswith("QT_")}
     environ["QT_QPA_PLATFORM"] = "offscreen"
-    code = ("import argparse, sys; from app import doctor; p = argparse.ArgumentParser(); doctor.add_arguments(p); "
-            "sys.exit(doctor.run(p.parse_args(['--list-screens-json'])))")
+    code = ("import argparse, sys; from app.cli.commands import doctor; p = argparse.ArgumentParser(); "
+            "doctor.add_arguments(p); sys.exit(doctor.run(p.parse_args(['--list-screens-json'])))")
     done = subprocess.run([sys.executable, "-c", code], env=environ, capture_output=True, text=True, timeout=60,
                           cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     assert done.returncode == 0, done.stderr

@@ -26,6 +26,18 @@ def scale_about(factor: float, centre: tuple[float, float]) -> np.ndarray:
     return np.array([[factor, 0.0, cx * (1 - factor)], [0.0, factor, cy * (1 - factor)], [0.0, 0.0, 1.0]])
 
 
+def apply_homography(h: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Where the homography ``h`` maps ``points`` (N×2, pixel centres at integers)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    return cv2.perspectiveTransform(pts[None], np.asarray(h, np.float64))[0]
+
+
+def homography_difference_px(a: np.ndarray, b: np.ndarray, points: np.ndarray) -> float:
+    """RMS distance in target px between where two homographies put the same source ``points``."""
+    d = apply_homography(a, points) - apply_homography(b, points)
+    return float(np.sqrt((d ** 2).sum(axis=1).mean()))
+
+
 def local_scale(homography: np.ndarray, point: tuple[float, float]) -> float:
     """sqrt(|det J|) of the homography at ``point``: target pixels per source pixel there."""
     h = np.asarray(homography, np.float64)

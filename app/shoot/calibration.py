@@ -250,3 +250,17 @@ def nominal_calibration(rig, focus_map: ThinLensFocusMap) -> RigCalibration:
     identity homography). The session refuses to shoot with it (``source`` says "nominal")."""
     return RigCalibration(camera_from_display=np.eye(3), response=CameraResponse.srgb(), gain=0.85,
                           black_level=1.0 / 350.0, focus_map=focus_map, source="nominal (not calibrated)")
+
+
+def rig_fingerprint(station) -> str:
+    """A hash of what a calibration is valid for, as the station describes itself: the rig
+    description (lens, d_IS, screen, sensor), the camera model and its image size, the display's
+    size and the focus drive. (``screen_px_per_output_px`` is a rendering choice, not part of the
+    rig.) What the description cannot say — a moved camera, another copy of a lens — the photos of
+    :func:`quick_check` find."""
+    rig = dict(station.rig.to_dict())
+    rig.pop("screen_px_per_output_px", None)
+    description = {"rig": rig, "camera": getattr(station.camera, "name", type(station.camera).__name__),
+                   "camera_size": list(station.camera_size()), "display_size": list(station.display.size),
+                   "focus": getattr(station.focus, "name", type(station.focus).__name__)}
+    return hashlib.sha256(json.dumps(description, sort_keys=True).encode()).hexdigest()[:16]

@@ -28,6 +28,7 @@ import numpy as np
 
 import app
 from app.compose.colour import linear_to_srgb8
+from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
 from app.compose.shot_compositor import ShotCompositor
 from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError
 from app.optics.lens import OutputFormat, VirtualLens
@@ -36,14 +37,6 @@ from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgre
 
 log = logging.getLogger(__name__)
 
-# Matting backgrounds as the display shows them, in linear light. The paper's dark blue and dark
-# green (sRGB 0/0/128 and 0/128/0), and black and white.
-BACKGROUNDS = {
-    "dark-blue": (0.0, 0.0, 0.2158605),
-    "dark-green": (0.0, 0.2158605, 0.0),
-    "black": (0.0, 0.0, 0.0),
-    "white": (1.0, 1.0, 1.0),
-}
 
 
 @dataclass(frozen=True)
@@ -53,8 +46,8 @@ class ShotRequest:
     scene: object
     lens: VirtualLens | None = None          # None: a look's lens at the scene's recommended focus
     output: OutputFormat = field(default_factory=OutputFormat)
-    backgrounds: tuple[str, str] = ("dark-blue", "dark-green")
-    clean_plates: bool = True                 # measured: the mattes need them (see the issue-4 note)
+    backgrounds: tuple[str, str] = DEFAULT_BACKGROUNDS
+    clean_plates: bool = CLEAN_PLATES_BY_DEFAULT   # measured: the mattes need them (see the issue-4 note)
     near_m: float | None = None              # None: from the scene
     far_m: float | None = None
     layers_dir: Path | None = None           # write every photo, alpha map and partial result

@@ -38,6 +38,7 @@ from typing import Callable
 
 from PySide6.QtCore import QObject, QTimer, Signal, Slot
 
+from app import assembly
 from app.errors import BokehBoothError, InvalidParameterError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.presets import Look
@@ -374,9 +375,7 @@ class KioskController(QObject):
 
     @property
     def output_format(self) -> OutputFormat:
-        c = self.config
-        return OutputFormat(width_px=c.get("shot", "width_px"), height_px=c.get("shot", "height_px"),
-                            sigma_px=c.get("shot", "sigma_px"), ldot=c.get("shot", "ldot"))
+        return assembly.output_format(self.config)
 
     @property
     def preview_format(self) -> OutputFormat:
@@ -451,8 +450,6 @@ class KioskController(QObject):
         if not self.can_take_picture:
             log.warning("take the picture pressed in %s before the focus is set: ignored", self.state.value)
             return False
-        from app.shoot.session import ShotRequest
-
         lens = self.current_lens()
         layers_dir = None
         if self.keep_diagnostics and self.diagnostics_dir is not None:
@@ -460,10 +457,7 @@ class KioskController(QObject):
             shutil.rmtree(layers_dir, ignore_errors=True)
             layers_dir.mkdir(parents=True, exist_ok=True)
         self.last_diagnostics_dir = layers_dir
-        c = self.config
-        request = ShotRequest(scene=self.scene.scene, lens=lens, output=self.output_format,
-                              backgrounds=(c.get("shot", "background_1"), c.get("shot", "background_2")),
-                              clean_plates=c.get("shot", "clean_plates"), layers_dir=layers_dir)
+        request = assembly.shot_request(self.config, scene=self.scene.scene, lens=lens, layers_dir=layers_dir)
         extra = {"look": {"id": self.look.id, "name": self.look.name}, "scene_name": self.scene.name,
                  "kiosk": {"focus_m": lens.focus_m}}
         worker = ShotWorker(self.station, request, self.store, extra_record=extra, parent=self)

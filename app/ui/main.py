@@ -14,38 +14,16 @@ writable), else ``$XDG_DATA_HOME/bokeh-booth`` (``~/.local/share/bokeh-booth``);
 
 from __future__ import annotations
 
-import argparse
 import logging
 import signal
 import socket
 import sys
 from pathlib import Path
 
-from app.config import data_directory, gallery_directory
+from app import assembly
+from app.config import data_directory
 
 log = logging.getLogger(__name__)
-
-HELP = "start the touchscreen kiosk (the default without a command)"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", help="configuration file (instead of the system and operator files)")
-    parser.add_argument("--development", action="store_true",
-                        help="an ordinary window instead of full screen (both windows on one screen)")
-    parser.add_argument("--usb-folder", help="a folder that stands for an inserted USB stick (development)")
-    parser.add_argument("--virtual-rig", default="ideal", choices=("ideal", "realistic", "aberrated"),
-                        help="which virtual rig to simulate when the devices are virtual (default ideal)")
-    parser.add_argument("--instant", action="store_true",
-                        help="virtual rig: do not wait the modelled device times (shots finish as fast as "
-                             "the simulation computes)")
-
-
-def open_gallery(config, data: Path):
-    from app.gallery.store import GalleryStore
-
-    budget_mb = config.get("gallery", "budget_mb")
-    return GalleryStore(gallery_directory(config, data), budget_bytes=int(budget_mb * 1_000_000))
-
 
 def sticks_provider(usb_folder: str | None):
     """Where USB sticks come from: a development folder, or udisks2."""
@@ -93,21 +71,22 @@ class _SignalWaker:
         self._write.close()
 
 
-def run_kiosk(args) -> int:
+def run_kiosk(config, *, development: bool = False, usb_folder: str | None = None, virtual_rig: str = "ideal",
+              realtime: bool = True) -> int:
+    """Run the kiosk until the operator or a signal ends it. ``config`` is the loaded configuration
+    (a broken operator file already set aside); ``development`` forces ordinary windows;
+    ``usb_folder`` stands for an inserted stick; ``virtual_rig`` is the simulated rig where the
+    devices are virtual, in real time unless ``realtime`` is false."""
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QApplication
 
     from app import sdnotify
-    from app.cli import load_config
-    from app.shoot.station import open_station
     from app.ui import logbuffer
     from app.ui.controller import KioskController
     from app.ui.style import Metrics
     from app.ui.window import KioskWindow
 
-    # A broken operator settings file must not keep the kiosk down: it is set aside and logged.
-    config = load_config(args, set_aside_broken_overrides=True)
-    if getattr(args, "development", False):
+    if development:
         config = config.with_overrides("kiosk", development=True)
     development = bool(config.get("kiosk", "development"))
     # The kiosk is a service: its INFO records (state changes, pictures saved, exports) belong in
@@ -122,13 +101,12 @@ def run_kiosk(args) -> int:
     app.setQuitOnLastWindowClosed(False)   # only the operator or a signal ends the kiosk
 
     data = data_directory()
-    store = open_gallery(config, data)
-    station = open_station(config, virtual_preset=getattr(args, "virtual_rig", "ideal"),
-                           realtime=not getattr(args, "instant", False))
+    store = assembly.open_gallery(config, data)
+    station = assembly.open_station(config, virtual_preset=virtual_rig, realtime=realtime)
     window = controller = waker = None
     try:
         controller = KioskController(config, station, store,
-                                     sticks_provider=sticks_provider(getattr(args, "usb_folder", None)),
+                                     sticks_provider=sticks_provider(usb_folder),
                                      diagnostics_dir=data / "diagnostics")
         window = KioskWindow(controller, development=development,
                              metrics=Metrics.for_screen(app.primaryScreen()))
@@ -167,5 +145,3 @@ def run_kiosk(args) -> int:
         station.close()
         log.info("kiosk stopped")
 
-
-run = run_kiosk  # the ``run(args) -> int`` of a CLI command module (``python -m app kiosk``)

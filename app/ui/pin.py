@@ -13,20 +13,17 @@ attempt is refused unchecked for a lockout that starts at :data:`FIRST_LOCKOUT_S
 each wrong PIN after it, up to :data:`MAX_LOCKOUT_S`. A correct PIN resets the count. Times are
 seconds on a monotonic clock (injected, so tests need not wait).
 
-``python -m app set-pin`` (:func:`add_arguments`, :func:`run`) sets the PIN from a terminal.
+``python -m app set-pin`` (:mod:`app.cli.commands.set_pin`) sets the PIN from a terminal.
 """
 
 from __future__ import annotations
 
-import argparse
 import base64
 import enum
-import getpass
 import hashlib
 import hmac
 import logging
 import secrets
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -208,28 +205,3 @@ def store_pin_hash(stored_hash: str, path: Path | None = None) -> Path:
 
     StoredPin.parse(stored_hash)
     return write_overrides({"kiosk": {"operator_pin_hash": stored_hash}}, path, allow_locked=True)
-
-
-# ----------------------------------------------------------------------- python -m app set-pin
-
-HELP = "set the operator PIN of the kiosk (stored as a salted hash)"
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--file", help="override file to write (default: the operator's configuration file)")
-    parser.add_argument("--stdin", action="store_true", help="read the PIN from standard input (one line) "
-                        "instead of asking twice on the terminal")
-
-
-def run(args) -> int:
-    if args.stdin:
-        pin = sys.stdin.readline().strip()
-    else:
-        pin = getpass.getpass("New operator PIN (4-12 digits): ")
-        if getpass.getpass("Again: ") != pin:
-            print("The two PINs differ; nothing changed.", file=sys.stderr)
-            return 1
-    check_pin_format(pin)
-    path = store_pin_hash(hash_pin(pin), Path(args.file) if args.file else None)
-    print(f"Operator PIN set (hash stored in {path}).")
-    return 0

@@ -21,7 +21,7 @@ from app.optics import OutputFormat, Rig, VirtualLens
 from app.optics.physical import focus_for_distance_from_sensor_mm, physical_focus_for_screen_blur
 from app.render.reference import render_reference
 from app.render.scene import load_scene
-from app.shoot import calibrate as calibrate_module
+from app.cli.commands import calibrate as calibrate_command
 from app.shoot.calibrate import (calibrate, display_grid, focus_map_from_distance_pairs, homography_difference_px,
                                  quick_check, rig_fingerprint, virtual_autofocus_pairs)
 from app.shoot.calibration import MeasuredFocusMap, ThinLensFocusMap, calibration_from_virtual_truth
@@ -239,8 +239,8 @@ def test_virtual_autofocus_pairs_give_a_focus_map_within_half_a_pixel():
 # ------------------------------------------------------------------------------- end to end
 def _cli(argv: list[str]) -> int:
     parser = argparse.ArgumentParser()
-    calibrate_module.add_arguments(parser)
-    return calibrate_module.run(parser.parse_args(argv))
+    calibrate_command.add_arguments(parser)
+    return calibrate_command.run(parser.parse_args(argv))
 
 
 def test_cli_calibration_stored_loaded_and_shot_is_as_good_as_the_truth(tmp_path, gl_context, capsys):

@@ -11,7 +11,7 @@ import pytest
 
 from app import config as configuration
 from app.errors import ConfigError, InvalidParameterError
-from app.ui import pin as pin_module
+from app.cli.commands import set_pin as set_pin_command
 from app.ui.pin import (
     FIRST_LOCKOUT_S,
     MAX_LOCKOUT_S,
@@ -111,10 +111,10 @@ def test_set_pin_command_stores_only_the_hash(tmp_path, monkeypatch):
     target = tmp_path / "override.toml"
     target.write_text('schema_version = 1\n\n[kiosk]\nidle_return_s = 45.0\n', encoding="utf-8")
     parser = argparse.ArgumentParser()
-    pin_module.add_arguments(parser)
+    set_pin_command.add_arguments(parser)
     args = parser.parse_args(["--file", str(target), "--stdin"])
     monkeypatch.setattr("sys.stdin", io.StringIO("97531\n"))
-    assert pin_module.run(args) == 0
+    assert set_pin_command.run(args) == 0
     text = target.read_text(encoding="utf-8")
     assert "97531" not in text
     loaded = configuration.load([target])
