@@ -23,8 +23,6 @@ QT_ALLOWED = ("app.ui", "app.hardware.display.qt_display")
 
 # Known violations of the contract, each ``(importer, imported)``, to be emptied by issue 14.
 ALLOWED_VIOLATIONS: frozenset[tuple[str, str]] = frozenset({
-    # rig_fingerprint lives with the calibration routines, which need the station
-    ("app.shoot.station", "app.shoot.calibrate"),
     # sRGB/linear and atomic writes sit above the layers that need them
     ("app.hardware.virtual.display", "app.compose.colour"),
     ("app.hardware.virtual.sensor", "app.compose.colour"),

@@ -257,7 +257,7 @@ def rig_fingerprint(station) -> str:
     description (lens, d_IS, screen, sensor), the camera model and its image size, the display's
     size and the focus drive. (``screen_px_per_output_px`` is a rendering choice, not part of the
     rig.) What the description cannot say — a moved camera, another copy of a lens — the photos of
-    :func:`quick_check` find."""
+    :func:`app.shoot.calibrate.quick_check` find."""
     rig = dict(station.rig.to_dict())
     rig.pop("screen_px_per_output_px", None)
     description = {"rig": rig, "camera": getattr(station.camera, "name", type(station.camera).__name__),

@@ -3,7 +3,7 @@
 Layout of the calibration folder (the data directory's ``calibration/`` by default):
 
 - ``calibration.json``: ``format``, ``version`` (:data:`VERSION`), ``created`` (UTC, ISO 8601),
-  ``fingerprint`` (:func:`app.shoot.calibrate.rig_fingerprint`: what the calibration is valid
+  ``fingerprint`` (:func:`app.shoot.calibration.rig_fingerprint`: what the calibration is valid
   for), the homography, the camera response (3×256), black level, the focus map (a measured
   table or the thin-lens model), ``source``, ``extra`` and the calibration's ``report``.
 - ``gain-<sha256 prefix>.npz``: the gain map (H×W float32) when it is a map, named by its

@@ -143,7 +143,7 @@ def _load_stored_calibration(station: Station, required: bool) -> None:
     from app.config import calibration_directory
     from app.errors import CalibrationError
     from app.shoot import calibration_store
-    from app.shoot.calibrate import rig_fingerprint
+    from app.shoot.calibration import rig_fingerprint
 
     try:
         stored = calibration_store.load_calibration(calibration_directory(), fingerprint=rig_fingerprint(station))

@@ -13,18 +13,18 @@ from skimage.metrics import peak_signal_noise_ratio
 
 from app.compose.colour import linear_to_srgb8, srgb_to_linear
 from app.compose.photometry import CameraResponse
+from app.compose.registration import homography_difference_px, scale_about
 from app.errors import CalibrationError
 from app.hardware.clock import VirtualClock
-from app.hardware.virtual.imaging import scale_about
 from app.hardware.virtual.rig import VirtualStation
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.optics.physical import focus_for_distance_from_sensor_mm, physical_focus_for_screen_blur
 from app.render.reference import render_reference
 from app.render.scene import load_scene
 from app.cli.commands import calibrate as calibrate_command
-from app.shoot.calibrate import (calibrate, display_grid, focus_map_from_distance_pairs, homography_difference_px,
-                                 quick_check, rig_fingerprint, virtual_autofocus_pairs)
-from app.shoot.calibration import MeasuredFocusMap, ThinLensFocusMap, calibration_from_virtual_truth
+from app.shoot.calibrate import (calibrate, display_grid, focus_map_from_distance_pairs, quick_check,
+                                 virtual_autofocus_pairs)
+from app.shoot.calibration import MeasuredFocusMap, ThinLensFocusMap, calibration_from_virtual_truth, rig_fingerprint
 from app.shoot.calibration_store import load_calibration
 from app.shoot.session import ShotRequest, ShotSession
 from app.shoot.station import Station, open_virtual_station

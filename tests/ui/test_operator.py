@@ -155,7 +155,7 @@ def test_last_shot_page_shows_the_kept_photos_and_alpha_maps(qtbot, kiosk):
 def test_the_operator_calibrates_the_rig_and_the_result_is_stored_and_used(qtbot, kiosk, station, tmp_path, monkeypatch):
     """The calibration wizard runs the real calibration in a worker on the virtual rig."""
     from app.shoot import calibration_store
-    from app.shoot.calibrate import rig_fingerprint
+    from app.shoot.calibration import rig_fingerprint
 
     monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "data"))
     window = kiosk

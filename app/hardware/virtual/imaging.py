@@ -14,6 +14,7 @@ import math
 import cv2
 import numpy as np
 
+from app.compose.registration import scale_about
 from app.hardware.virtual.lens import LensModel, psf_kernel
 from app.hardware.virtual.sensor import SensorModel
 
@@ -39,11 +40,6 @@ def camera_from_screen(*, screen_size: tuple[int, int], oversample: int, pitch_m
     if misalignment is not None:
         standard = np.asarray(misalignment, np.float64) @ standard
     return scale_about(magnification / m_s, (cx, cy)) @ standard
-
-
-def scale_about(factor: float, centre: tuple[float, float]) -> np.ndarray:
-    cx, cy = centre
-    return np.array([[factor, 0.0, cx * (1 - factor)], [0.0, factor, cy * (1 - factor)], [0.0, 0.0, 1.0]])
 
 
 def natural_vignetting(sensor: SensorModel, image_distance_mm: float) -> np.ndarray:
