@@ -406,8 +406,8 @@ SCENES = {"room-spheres": room_spheres, "holiday": holiday, "fence": fence}
 def write_thumbnail(scene_path: Path, png_path: Path) -> None:
     from PIL import Image
 
-    from app.compose.colour import linear_to_srgb8
-    from app.gallery.atomic import write_bytes_atomic
+    from app.colour import linear_to_srgb8
+    from app.io.atomic import write_bytes_atomic
     from app.optics.lens import OutputFormat, VirtualLens
     from app.render.gl import create_headless_context
     from app.render.layers import LayerRenderer
@@ -432,7 +432,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("assets/scenes"))
     parser.add_argument("--no-thumbnails", action="store_true")
     args = parser.parse_args(argv)
-    from app.gallery.atomic import write_bytes_atomic
+    from app.io.atomic import write_bytes_atomic
 
     args.out.mkdir(parents=True, exist_ok=True)
     for name, make in SCENES.items():

@@ -353,7 +353,7 @@ def run(args) -> int:
     summary["gallery"] = str(args.gallery) if args.gallery else "(temporary, removed)"
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    from app.gallery.atomic import write_json_atomic
+    from app.io.atomic import write_json_atomic
 
     write_json_atomic(out, summary)
     _print_summary(summary)

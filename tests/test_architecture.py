@@ -21,15 +21,9 @@ TABLE = REPO / "docs" / "ARCHITECTURE.md"
 # Where PySide6 may be imported: the kiosk, and the presenter that puts layers on the second screen.
 QT_ALLOWED = ("app.ui", "app.hardware.display.qt_display")
 
-# Known violations of the contract, each ``(importer, imported)``, to be emptied by issue 14.
-ALLOWED_VIOLATIONS: frozenset[tuple[str, str]] = frozenset({
-    # sRGB/linear and atomic writes sit above the layers that need them
-    ("app.hardware.virtual.display", "app.compose.colour"),
-    ("app.hardware.virtual.sensor", "app.compose.colour"),
-    ("app.render.layers", "app.compose.colour"),
-    ("app.render.reference", "app.compose.colour"),
-    ("app.render.reference", "app.gallery.atomic"),
-})
+# Known violations of the contract, each ``(importer, imported)``: none are left. (An entry here
+# also excuses its import from the cycle check; the list must stay empty.)
+ALLOWED_VIOLATIONS: frozenset[tuple[str, str]] = frozenset()
 
 
 def module_name(path: Path) -> str:

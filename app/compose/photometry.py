@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.compose.colour import srgb_to_linear
+from app.colour import srgb_to_linear
 from app.errors import InvalidParameterError
 
 

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from app.compose.blending import IncrementalCompositor
-from app.compose.colour import linear_to_srgb8
+from app.colour import linear_to_srgb8
 from app.compose.matting import matte
 from app.compose.photometry import camera_from_display_value, scene_from_camera
 from app.compose.registration import scale_about, warp_to_output

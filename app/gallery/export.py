@@ -43,7 +43,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from app.errors import InvalidParameterError, StorageError
-from app.gallery.atomic import storage_error_from_os_error, write_all
+from app.io.atomic import storage_error_from_os_error, write_all
 from app.gallery.store import GalleryEntry, GalleryStore
 from app.gallery.udisks import (
     StickDescription,

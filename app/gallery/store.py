@@ -13,7 +13,7 @@ Layout of a gallery folder (``root``)::
 
 Rules that make it safe:
 
-- Every file is written with :func:`app.gallery.atomic.write_bytes_atomic` (temporary file,
+- Every file is written with :func:`app.io.atomic.write_bytes_atomic` (temporary file,
   fsync, rename, fsync folder). The sidecar is written after every file it names, so **an entry
   exists exactly when its sidecar exists**; whatever a killed process leaves is either a
   temporary file (deleted at open) or a picture without sidecar (moved to ``orphans/`` at open and
@@ -56,7 +56,7 @@ import numpy as np
 from PIL import Image, PngImagePlugin
 
 from app.errors import InvalidParameterError, StorageError
-from app.gallery.atomic import (
+from app.io.atomic import (
     fsync_directory,
     is_temporary_name,
     json_bytes,
@@ -64,6 +64,7 @@ from app.gallery.atomic import (
     storage_error_from_os_error,
     write_bytes_atomic,
 )
+from app.io.images import npy_bytes
 
 __all__ = [
     "GalleryStore",
@@ -267,12 +268,6 @@ def _encode_thumbnail(picture: Image.Image, size: int) -> bytes:
     return buffer.getvalue()
 
 
-def _npy_bytes(array: np.ndarray) -> bytes:
-    buffer = io.BytesIO()
-    np.save(buffer, array, allow_pickle=False)
-    return buffer.getvalue()
-
-
 class GalleryStore:
     """The gallery in folder ``root`` (created if missing); see the module docstring.
 
@@ -454,7 +449,7 @@ class GalleryStore:
             entry_id = self._new_id()
             created = self._created_from_id(entry_id)
             png = _encode_png(image, entry_id=entry_id, compress_level=self.png_compress_level)
-            npy = _npy_bytes(linear32) if linear32 is not None else None
+            npy = npy_bytes(linear32) if linear32 is not None else None
             thumbnail = _encode_thumbnail(Image.fromarray(image), self.thumbnail_size)
             sidecar = {
                 "format": SIDECAR_FORMAT,

@@ -31,11 +31,3 @@ def output_px_from_virtual_mm(value_mm, lens: VirtualLens, output: OutputFormat)
 def screen_mm_from_output_px(value_px, rig: Rig):
     """A length of ``value_px`` output pixels, in millimetres on the display's glass."""
     return value_px * rig.screen_px_per_output_px * rig.screen_pitch_mm
-
-
-def output_px_from_screen_mm(value_mm, rig: Rig):
-    return value_mm / (rig.screen_px_per_output_px * rig.screen_pitch_mm)
-
-
-def screen_px_from_output_px(value_px, rig: Rig):
-    return value_px * rig.screen_px_per_output_px

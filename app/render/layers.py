@@ -44,7 +44,7 @@ import math
 import moderngl
 import numpy as np
 
-from app.compose.colour import srgb_to_linear
+from app.colour import srgb_to_linear
 from app.errors import InvalidParameterError, SceneError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.plan import Layer, LayerPlan
@@ -355,7 +355,7 @@ class LayerRenderer:
     # ------------------------------------------------------------------ resources
     def _texture(self, texture: Texture | None):
         """The GL texture of ``texture`` (uploaded once), decoded from sRGB to linear light on the
-        CPU with :func:`app.compose.colour.srgb_to_linear` (exact; llvmpipe's own ``GL_SRGB8``
+        CPU with :func:`app.colour.srgb_to_linear` (exact; llvmpipe's own ``GL_SRGB8``
         decode is off by up to 2 %), as float32 (float16 above 4 Mpx), filtered in linear light."""
         if texture is None:
             return None

@@ -49,7 +49,7 @@ How the two stay honestly distinct:
 
 Conventions:
 
-- Images are H×W×3 ``float32`` **linear** light (:mod:`app.compose.colour`); outputs likewise.
+- Images are H×W×3 ``float32`` **linear** light (:mod:`app.colour`); outputs likewise.
 - ``depth_mm``: H×W distance of the surface seen at each pixel from the lens, along the optical
   axis (the ``u`` of eq 1–3), millimetres; ``inf`` is the open background at infinity.
 - COC radii are signed output-image pixels (eq 3, converted with

@@ -88,35 +88,3 @@ def render_reference(ctx, scene: Scene, lens: VirtualLens, output: OutputFormat,
         if own:
             renderer.release()
     return (total / np.float32(samples)).astype(np.float32)
-
-
-def write_png_srgb8(path, linear: np.ndarray) -> None:
-    """Write a linear ``float32`` H×W×3 image as an 8-bit sRGB PNG, atomically (the CLI's ``--out``)."""
-    import io
-
-    from PIL import Image
-
-    from app.compose.colour import linear_to_srgb8
-    from app.gallery.atomic import write_bytes_atomic
-
-    buf = io.BytesIO()
-    Image.fromarray(linear_to_srgb8(_image(linear))).save(buf, format="PNG")
-    write_bytes_atomic(path, buf.getvalue())
-
-
-def write_npy_linear(path, linear: np.ndarray) -> None:
-    """Write a linear image as ``float32`` ``.npy``, atomically (the CLI's ``--out-linear``)."""
-    import io
-
-    from app.gallery.atomic import write_bytes_atomic
-
-    buf = io.BytesIO()
-    np.save(buf, _image(linear).astype(np.float32), allow_pickle=False)
-    write_bytes_atomic(path, buf.getvalue())
-
-
-def _image(linear) -> np.ndarray:
-    a = np.asarray(linear)
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise InvalidParameterError(f"expected an H×W×3 image, got shape {a.shape}")
-    return a

@@ -9,7 +9,7 @@ Conventions (fixed here for the whole render package):
   the field of view follows from the chosen lens (see :func:`app.render.layers.pixel_focal_length_px`).
 - Colours are **linear** light. ``baseColorFactor`` and ``emissiveFactor`` are linear by the glTF
   spec; colour textures are sRGB-encoded and kept as 8-bit RGBA (top row first); the renderer
-  decodes them exactly to linear light (:func:`app.compose.colour.srgb_to_linear`) before the GPU
+  decodes them exactly to linear light (:func:`app.colour.srgb_to_linear`) before the GPU
   filters them. Alpha is linear.
 - glTF UV ``(0, 0)`` is the image's top-left corner; images are stored top row first, so UVs are
   used as they are.

@@ -9,7 +9,7 @@ Layout of the calibration folder (the data directory's ``calibration/`` by defau
 - ``gain-<sha256 prefix>.npz``: the gain map (H×W float32) when it is a map, named by its
   content and referenced from the JSON with its full SHA-256.
 
-Both are written atomically (:mod:`app.gallery.atomic`); the ``.npz`` first, under a new name,
+Both are written atomically (:mod:`app.io.atomic`); the ``.npz`` first, under a new name,
 then the JSON that refers to it, then stale ``gain-*.npz`` files are removed. A crash at any
 point leaves either the old calibration or the new one readable, never a mix.
 
@@ -33,7 +33,7 @@ import numpy as np
 
 from app.compose.photometry import CameraResponse
 from app.errors import BokehBoothError, CalibrationError, InvalidParameterError
-from app.gallery.atomic import storage_error_from_os_error, write_bytes_atomic, write_json_atomic
+from app.io.atomic import storage_error_from_os_error, write_bytes_atomic, write_json_atomic
 from app.shoot.calibration import MeasuredFocusMap, RigCalibration, ThinLensFocusMap
 
 FORMAT = "bokeh-booth calibration"

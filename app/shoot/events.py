@@ -11,7 +11,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-PHASES = ("planning", "homing", "rendering", "showing", "focusing", "capturing", "compositing", "saving", "done")
+from app.errors import InvalidParameterError
+
+# The phases a shot goes through; ShotProgress.phase is one of these. (Saving
+# the picture is the caller's, after ShotFinished: see app.shoot.kiosk_job.)
+PHASES = ("planning", "homing", "rendering", "focusing", "showing", "capturing", "compositing")
 
 
 @dataclass(frozen=True)
@@ -26,6 +30,10 @@ class ShotProgress:
     elapsed_s: float           # on the station's clock (modelled time on the virtual rig)
     remaining_s: float         # predicted from the shot's timing model
     message: str = ""
+
+    def __post_init__(self):
+        if self.phase not in PHASES:
+            raise InvalidParameterError(f"unknown shot phase {self.phase!r}; one of {', '.join(PHASES)}")
 
     @property
     def fraction(self) -> float:

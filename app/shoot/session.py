@@ -23,16 +23,16 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 import app
-from app.compose.colour import linear_to_srgb8
+from app.colour import linear_to_srgb8
 from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
 from app.compose.shot_compositor import ShotCompositor
 from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.plan import LayerPlan, margin_output_px, plan_layers
+from app.io.images import write_image
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 
 log = logging.getLogger(__name__)
@@ -398,16 +398,16 @@ class _CompositorWorker:
                     return
                 layer, role, pixels = item
                 if layers_dir is not None:
-                    _write_png(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
+                    write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
                 done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale)
                 if done is None:
                     continue
                 self._layers_done += 1
                 image = linear_to_srgb8(self.compositor.linear_image())
                 if layers_dir is not None:
-                    _write_png(Path(layers_dir) / f"layer{layer.index:+d}-alpha.png",
+                    write_image(Path(layers_dir) / f"layer{layer.index:+d}-alpha.png",
                                np.round(done[1] * 65535).astype(np.uint16))
-                    _write_png(Path(layers_dir) / f"partial-{self._layers_done:02d}.png", image)
+                    write_image(Path(layers_dir) / f"partial-{self._layers_done:02d}.png", image)
                 self.session.on_event(PartialResult(layers_done=self._layers_done, layer_count=len(self.plan.layers),
                                                     image=image))
         except BaseException as error:   # handed to the capture thread, which fails the shot with it
@@ -426,19 +426,6 @@ def _check_camera_sees_picture(compositor: ShotCompositor, output: OutputFormat)
             raise InfeasibleError(
                 "the camera does not see the whole picture on the display",
                 remedy="move the camera back from the screen, or lower rig.screen_px_per_output_px")
-
-
-def _write_png(path: Path, pixels: np.ndarray) -> None:
-    from app.gallery.atomic import write_bytes_atomic
-
-    array = pixels
-    if array.ndim == 3:
-        array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
-    ok, data = cv2.imencode(".png", array)
-    if not ok:
-        raise InvalidParameterError(f"could not encode {path.name} as PNG")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_bytes_atomic(path, data.tobytes())
 
 
 def estimate_shot_s(plan: LayerPlan, *, clean_plates: bool = True) -> float:

@@ -113,7 +113,7 @@ def check_feasible(lens: VirtualLens, output: OutputFormat, rig: Rig, depth_rang
 def blur_preview_srgb8(pinhole_linear: np.ndarray, depth_mm: np.ndarray, lens: VirtualLens,
                        preview: OutputFormat) -> np.ndarray:
     """The approximate picture at ``lens``'s focus: a layered gather of the pin-hole preview, sRGB 8-bit."""
-    from app.compose.colour import linear_to_srgb8
+    from app.colour import linear_to_srgb8
     from app.render.peers import gather_bokeh
 
     # At the preview's size COCs stay far below the peer's limit (160 px) for every bundled look;

@@ -21,7 +21,7 @@ from typing import Any
 from app import config as configuration
 from app.config import SCHEMA, Setting
 from app.errors import ConfigError, InvalidParameterError
-from app.gallery.atomic import write_text_atomic
+from app.io.atomic import write_text_atomic
 
 #: Settings that take effect without restarting the kiosk (the rest: at the next start).
 LIVE_SETTINGS = frozenset({("kiosk", "idle_return_s")})

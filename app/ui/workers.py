@@ -202,7 +202,7 @@ class PreviewWorker(_Threaded):
             return job
 
     def _run(self) -> None:
-        from app.compose.colour import linear_to_srgb8
+        from app.colour import linear_to_srgb8
         from app.ui.focus_preview import PreviewRenderer, blur_preview_srgb8
 
         try:

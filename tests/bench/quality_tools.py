@@ -3,7 +3,7 @@ occlusion-boundary mask, a disk cache of thin-lens references, virtual-rig shots
 side-by-side picture.
 
 Conventions: images are H×W×3, top row first; ``linear`` arrays are ``float32`` linear light and
-``srgb8`` arrays ``uint8`` sRGB (:func:`app.compose.colour.linear_to_srgb8`). Every metric is
+``srgb8`` arrays ``uint8`` sRGB (:func:`app.colour.linear_to_srgb8`). Every metric is
 taken on sRGB 8-bit images (PSNR with a peak of 255; scikit-image SSIM, 7×7 window,
 ``channel_axis=2``, ``data_range=255``). COC radii are signed output pixels (eq 3,
 :func:`app.render.peers.coc_px_from_depth`).
@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 from skimage.metrics import structural_similarity
 
-from app.compose.colour import linear_to_srgb8
+from app.colour import linear_to_srgb8
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.render.peers import coc_px_from_depth
 from app.render.reference import render_reference

@@ -4,7 +4,7 @@ Independent truths: pictures are decoded with OpenCV (the store encodes with Pil
 recomputed with hashlib, sizes come from ``os.stat``, crashes are real SIGKILLed processes. A full
 disk is a real small tmpfs where this process may mount one (root in the development container);
 elsewhere, and for byte-exact failure points, it is the documented stand-in :class:`FullDisk` for
-the one low-level write of ``app.gallery.atomic``.
+the one low-level write of ``app.io.atomic``.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ import numpy as np
 import pytest
 
 from app.errors import InvalidParameterError, StorageError
-from app.gallery import atomic
-from app.gallery.atomic import is_temporary_name
+from app.io import atomic
+from app.io.atomic import is_temporary_name
 from app.gallery.store import GalleryEntryNotFound, GalleryStore, is_entry_id
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -222,7 +222,7 @@ def add_three_and_die(root: Path, die_at_write: int) -> subprocess.CompletedProc
     code = f"""
         import os, signal
         import numpy as np
-        from app.gallery import atomic
+        from app.io import atomic
         from app.gallery.store import GalleryStore
         calls = 0
         def write_then_maybe_die(fd, data):

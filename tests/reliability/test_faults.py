@@ -14,7 +14,7 @@ the fault meets exactly that action. What must hold afterwards, for every fault:
 - no gallery picture was lost or changed (every entry checked against its SHA-256, every earlier
   file byte for byte) and nothing half-written is left.
 
-Saving faults: a stand-in for a full disk at ``app.gallery.atomic._os_write`` (the one low-level
+Saving faults: a stand-in for a full disk at ``app.io.atomic._os_write`` (the one low-level
 write: it writes what fits, then fails with ``ENOSPC``, as write(2) does), a USB stick pulled
 mid-export (its folder removed, or ``EIO`` from the stick mid-write), and the process killed
 mid-write (a real child process writing to the gallery kills itself with SIGKILL half-way through
@@ -38,7 +38,7 @@ from typing import Callable
 import numpy as np
 import pytest
 
-import app.gallery.atomic as atomic
+import app.io.atomic as atomic
 from app.errors import (CameraError, DeviceTimeoutError, DisplayError, FocusError, StorageError)
 from app.gallery.export import FolderMedia, StickRemovedError, export
 from app.gallery.store import GalleryStore
@@ -324,7 +324,7 @@ def atomic_sha256(path: Path) -> str:
 _CHILD = r"""
 import os, signal, sys
 import numpy as np
-import app.gallery.atomic as atomic
+import app.io.atomic as atomic
 from app.gallery.store import GalleryStore
 
 root, action, die_at, how = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4]

@@ -32,7 +32,7 @@ from pathlib import Path
 import pytest
 
 from app.errors import StorageError
-from app.gallery.atomic import is_temporary_name
+from app.io.atomic import is_temporary_name
 from app.gallery.export import FolderMedia, export
 from tests.reliability.conftest import GalleryState, assert_gallery_intact, earlier_picture
 

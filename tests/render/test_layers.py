@@ -3,7 +3,7 @@ shading model's documented light units, margins and the display encoding.
 
 Independent truths: eq 5 (``distance_of_layer_mm``) places planes at chosen continuous layers;
 the expected colours come from eq 6 evaluated here in float64; the projection from the thin-lens
-image distance; the encoding from ``app.compose.colour``.
+image distance; the encoding from ``app.colour``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from app.compose.colour import linear_to_srgb8
+from app.colour import linear_to_srgb8
 from app.errors import InvalidParameterError
 from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
 from app.optics.thin_lens import image_distance_mm
@@ -148,7 +148,7 @@ def test_encoding_matches_the_srgb_curve_and_gamma(gl_context, plan):
 
 
 def test_texture_is_decoded_from_srgb_to_linear(gl_context):
-    from app.compose.colour import srgb_to_linear
+    from app.colour import srgb_to_linear
 
     texels = np.array([[10, 80, 160], [200, 30, 255], [0, 128, 64], [255, 255, 1]], np.uint8)
     texture = np.concatenate([texels, np.full((4, 1), 255, np.uint8)], axis=1)[None]     # 1 x 4 RGBA

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from skimage.metrics import peak_signal_noise_ratio
 
-from app.compose.colour import linear_to_srgb8, srgb_to_linear
+from app.colour import linear_to_srgb8, srgb_to_linear
 from app.compose.photometry import CameraResponse
 from app.compose.registration import homography_difference_px, scale_about
 from app.errors import CalibrationError

@@ -9,7 +9,7 @@ import pytest
 
 from app.compose.photometry import CameraResponse
 from app.errors import CalibrationError, StorageError
-from app.gallery import atomic
+from app.io import atomic
 from app.hardware.virtual.lens import LensModel
 from app.optics import Rig
 from app.optics.physical import focus_for_distance_from_sensor_mm

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from skimage.metrics import peak_signal_noise_ratio
 
-from app.compose.colour import linear_to_srgb8
+from app.colour import linear_to_srgb8
 from app.errors import CameraError, CancelledError, DeviceTimeoutError, DisplayError, FocusError, InfeasibleError
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.render.layers import LayerRenderer

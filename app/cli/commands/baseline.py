@@ -15,7 +15,7 @@ def add_arguments(parser):
 
 
 def run(args) -> int:
-    from app.compose.colour import linear_to_srgb8
+    from app.colour import linear_to_srgb8
     from app.render.gl import create_headless_context
     from app.render.layers import LayerRenderer
     from app.render.peers import gather_bokeh, scatter_bokeh

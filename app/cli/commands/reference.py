@@ -19,7 +19,7 @@ def add_arguments(parser):
 def run(args) -> int:
     from app.render import reference
     from app.render.gl import create_headless_context
-    from app.compose.colour import linear_to_srgb8
+    from app.colour import linear_to_srgb8
 
     scene, lens, output, _ = scene_and_lens_from_args(args)
     samples = args.samples if args.samples is not None else reference.DEFAULT_SAMPLES

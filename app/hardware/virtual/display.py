@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.compose.colour import srgb_to_linear
+from app.colour import srgb_to_linear
 from app.errors import DisplayError, InvalidParameterError
 from app.hardware.clock import Clock
 from app.hardware.display.base import Display

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from app.compose.colour import linear_to_srgb
+from app.colour import linear_to_srgb
 from app.errors import CameraError, InvalidParameterError
 
 

@@ -3,7 +3,7 @@
 Crashes are real: a child Python process is killed with SIGKILL, either by itself at an exact
 point inside the write (deterministic), or by this test at whatever point it happens to be in a
 loop of large writes (a race the assertion must survive wherever it lands). A full disk is a
-documented stand-in for the one low-level write (``app.gallery.atomic._os_write``): it writes the
+documented stand-in for the one low-level write (``app.io.atomic._os_write``): it writes the
 bytes that fit, then fails with ENOSPC, as a full filesystem does.
 """
 
@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 from app.errors import StorageError
-from app.gallery import atomic
-from app.gallery.atomic import (
+from app.io import atomic
+from app.io.atomic import (
     is_temporary_name,
     remove_stale_temporaries,
     write_bytes_atomic,
@@ -124,7 +124,7 @@ def test_writer_killed_mid_write_leaves_old_content(tmp_path):
     write_bytes_atomic(target, old)
     child = run_child(f"""
         import os, signal
-        from app.gallery import atomic
+        from app.io import atomic
         def half_then_die(fd, data):
             os.write(fd, memoryview(data)[: len(data) // 2])   # half the new bytes reach the file
             os.fsync(fd)
@@ -146,7 +146,7 @@ def test_writer_killed_at_random_points_never_leaves_a_mix(tmp_path):
     size = 4 * 2**20
     script = f"""
         import sys
-        from app.gallery.atomic import write_bytes_atomic
+        from app.io.atomic import write_bytes_atomic
         version = 0
         while True:
             write_bytes_atomic({str(target)!r}, bytes([version % 251]) * {size})

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from app.compose.colour import linear_to_srgb, linear_to_srgb8, srgb_to_linear
+from app.colour import linear_to_srgb, linear_to_srgb8, srgb_to_linear
 
 
 @pytest.mark.parametrize("encoded, linear", [

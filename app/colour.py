@@ -1,6 +1,6 @@
 """sRGB and linear light: the one place the transfer curves live (IEC 61966-2-1, exact piecewise).
 
-Conventions for the whole compositing package: images are H×W×3 (or H×W×4) ``float32`` in
+Conventions wherever pictures are handled (rendering, the virtual rig, compositing): images are H×W×3 (or H×W×4) ``float32`` in
 *linear* light, 0 = black, 1 = the reference white; 8-bit images are sRGB-encoded ``uint8``.
 Matting (eq 21) and blending (eq 22–23) are only right in linear light.
 """
