@@ -34,8 +34,11 @@ scenes: setup
 run: setup
 	PY=$(PY) scripts/run.sh
 
-# The whole suite, under a virtual X server so Qt's OpenGL widgets get a context.
+# Lint (ruff) and types (mypy), configured in pyproject.toml, then the whole suite under a
+# virtual X server so Qt's OpenGL widgets get a context.
 test: setup
+	$(PY) -m ruff check app tests scripts
+	$(PY) -m mypy
 	QT_QPA_PLATFORM=offscreen xvfb-run -a -s "-screen 0 1920x1080x24" $(PY) -m pytest $(PYTEST_ARGS)
 
 bench: setup
@@ -51,4 +54,4 @@ image: bundle
 	packaging/build-image.sh
 
 clean:
-	rm -rf $(VENV) build dist .pytest_cache bench-results
+	rm -rf $(VENV) build dist .pytest_cache .mypy_cache .ruff_cache bench-results

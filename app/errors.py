@@ -32,6 +32,13 @@ class InvalidParameterError(BokehBoothError, ValueError):
     visitor_message = "That setting can't be used. Please choose another."
 
 
+class StationBusyError(InvalidParameterError):
+    """The station is already shooting (or calibrating): one thing at a time. A subclass of
+    :class:`InvalidParameterError`, as which it was raised before, so its callers still catch it."""
+
+    visitor_message = "The booth is busy with another picture. Please wait a moment."
+
+
 class InfeasibleError(BokehBoothError):
     """The rig cannot physically produce what was asked (a blur beyond the lens's focus range)."""
 

@@ -22,6 +22,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,21 +30,23 @@ import app
 from app.colour import linear_to_srgb8
 from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
 from app.compose.shot_compositor import ShotCompositor
-from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError
+from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError, StationBusyError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.plan import LayerPlan, margin_output_px, plan_layers
 from app.io.images import write_image
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 
-log = logging.getLogger(__name__)
+if TYPE_CHECKING:
+    from app.render.scene import Scene
 
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class ShotRequest:
     """What to shoot. ``scene`` is a bundled name, a path, or a loaded :class:`Scene`."""
 
-    scene: object
+    scene: str | Path | Scene
     lens: VirtualLens | None = None          # None: a look's lens at the scene's recommended focus
     output: OutputFormat = field(default_factory=OutputFormat)
     backgrounds: tuple[str, str] = DEFAULT_BACKGROUNDS
@@ -131,7 +134,6 @@ class ShotSession:
         self.cancel = cancel or threading.Event()
         self._gl_context = gl_context
         self.timings: list[StepTiming] = []
-        self.state = "idle"
         self.plan: LayerPlan | None = None
         self._photo_number = 0
         self._photo_count = 0
@@ -142,7 +144,7 @@ class ShotSession:
     # -- the state machine ------------------------------------------------------------------
     def run(self) -> ShotFinished:
         if not self.station.lock.acquire(blocking=False):
-            raise InvalidParameterError("a shot is already running on this station")
+            raise StationBusyError("a shot is already running on this station")
         worker = None
         try:
             self._started_device = self.station.clock.now()
@@ -155,11 +157,9 @@ class ShotSession:
             finally:
                 if owns_ctx:
                     ctx.release()
-            self.state = "done"
             self.on_event(result)
             return result
         except BaseException as error:
-            self.state = "failed"
             if worker is not None:
                 worker.abandon()
             self.station.make_safe(error)
@@ -279,7 +279,6 @@ class ShotSession:
 
     def _enter(self, phase: str, layer_number: int, message: str = ""):
         self._check_cancel()
-        self.state = phase
         plan = self.plan
         count = len(plan.layers) if plan else 0
         elapsed = self.station.clock.now() - self._started_device

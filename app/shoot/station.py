@@ -11,11 +11,20 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from app.errors import BokehBoothError, ConfigError
+from app.hardware.camera.base import Camera
+from app.hardware.clock import Clock
+from app.hardware.display.base import Display
+from app.hardware.focus.base import FocusDrive
 from app.optics.lens import Rig
+from app.shoot.calibration import RigCalibration
+
+if TYPE_CHECKING:
+    from app.hardware.virtual.rig import VirtualStation
 
 log = logging.getLogger(__name__)
 
@@ -23,13 +32,13 @@ log = logging.getLogger(__name__)
 @dataclass
 class Station:
     rig: Rig
-    display: object
-    focus: object
-    camera: object
-    clock: object
-    calibration: object
+    display: Display
+    focus: FocusDrive
+    camera: Camera
+    clock: Clock
+    calibration: RigCalibration
     kind: str = "virtual"
-    virtual: object | None = None           # the VirtualStation, on the virtual rig
+    virtual: VirtualStation | None = None   # the simulation behind the devices, on the virtual rig
     lock: threading.Lock = field(default_factory=threading.Lock)
     _homed: bool = False
 

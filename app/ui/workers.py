@@ -28,7 +28,7 @@ from typing import Callable
 
 from PySide6.QtCore import QObject, Signal
 
-from app.errors import BokehBoothError, CancelledError
+from app.errors import BokehBoothError, CancelledError, StationBusyError
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 
 log = logging.getLogger(__name__)
@@ -299,7 +299,7 @@ class CalibrationWorker(_Threaded):
         from app.shoot.calibrate import calibrate
 
         if not self.station.lock.acquire(blocking=False):
-            self.failed.emit(BokehBoothError("the station is busy (a shot is running): calibrate afterwards"))
+            self.failed.emit(StationBusyError("the station is busy (a shot is running): calibrate afterwards"))
             return
         try:
             result = calibrate(self.station, progress=self.progress.emit, cancel=self._stop)

@@ -318,7 +318,7 @@ def _report_backgrounds(bench, ctx, cache, output, rig, sensor_px, settings) -> 
     plates_gain = means[(pair, True)] - means[(pair, False)]
     other = (("black", "white") if pair == ("dark-blue", "dark-green") else ("dark-blue", "dark-green"))
     pair_gain = max(means[(pair, p)] for p in (True, False)) - max(means[(other, p)] for p in (True, False))
-    bench.text(f"Mean SSIM: " + ", ".join(f"{'/'.join(k[0])} {'with' if k[1] else 'without'} plates {v:.4f}"
+    bench.text("Mean SSIM: " + ", ".join(f"{'/'.join(k[0])} {'with' if k[1] else 'without'} plates {v:.4f}"
                                         for k, v in ssim_means.items()) + ".")
     bench.text(f"Decision (a PSNR difference counts above {MEASURABLE_DB:g} dB): best of the four is {'/'.join(best[0])} "
                f"{'with' if best[1] else 'without'} plates ({means[best]:.2f} dB); {'/'.join(pair)} is "

@@ -104,7 +104,7 @@ def run(bench) -> None:
         tiny = [*common, "--width", "120", "--height", "80", "--sensor-px", "300x200", "--out", str(Path(tmp) / "tiny.png")]
         peak_tiny, wall_tiny = _peak_rss_kib(tiny)
         peak_big, wall_big = _peak_rss_kib(big)
-    rows = [[f"120 × 80, camera 300 × 200 (fixed cost)", peak_tiny / 1024, wall_tiny],
+    rows = [["120 × 80, camera 300 × 200 (fixed cost)", peak_tiny / 1024, wall_tiny],
             [f"{output.width_px} × {output.height_px}, camera {big_px.replace('x', ' × ')}", peak_big / 1024, wall_big]]
     bench.table(["shot (python -m app shoot, default rig)", "peak RSS MiB", "wall s"], rows)
     peak_bytes = peak_big * 1024

@@ -19,9 +19,8 @@ import pytest
 from PIL import Image
 
 from app import config as configuration
-from app.errors import (BokehBoothError, CameraError, ConfigError, InvalidParameterError,
+from app.errors import (CameraError, ConfigError, InvalidParameterError,
                         SceneError)
-from app.optics import plan_layers
 from app.optics.presets import LOOKS_FILE, load_looks
 from app.render.scene import load_scene
 from app.shoot.events import ShotFailed
