@@ -1,11 +1,11 @@
-"""The kiosk's model: the visitor flow as an explicit state machine, with no widgets.
+"""The kiosk's model with no widgets: the Qt adapter of the flow machine (:mod:`app.ui.flow`).
 
-States (pibooth-style, one at a time; :data:`TRANSITIONS` lists the allowed moves)::
-
-    ATTRACT → SCENE → LOOK → FOCUS → SHOOTING → RESULT → (SCENE | GALLERY | ATTRACT)
-    ATTRACT → GALLERY;  ATTRACT → OPERATOR_LOGIN → OPERATOR → ATTRACT
-    any state → ATTRACT after ``kiosk.idle_return_s`` without a touch
-    any state → FAILSAFE when something fails; FAILSAFE → ATTRACT (a touch, or by itself)
+The states, their moves and the failsafe are :class:`app.ui.flow.KioskFlow`'s. This class binds
+them to Qt: every public action and every worker callback (the ``_on_*`` slots) is a ``@routed``
+method, whose body is the handler of one flow event and whose call goes through
+:meth:`KioskFlow.dispatch`, so an error anywhere lands in FAILSAFE, never in Qt's slot dispatcher.
+The idle and failsafe timers are the states' enter/exit actions. Any state returns to ATTRACT
+after ``kiosk.idle_return_s`` without a touch.
 
 Rules the controller keeps, whatever the widgets do:
 
@@ -27,7 +27,6 @@ signals to the ``_on_*`` slots. Times for the idle rule are ``time.monotonic`` s
 
 from __future__ import annotations
 
-import enum
 import logging
 import shutil
 import time
@@ -44,42 +43,13 @@ from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.presets import Look
 from app.shoot.events import ShotFailed
 from app.ui import focus_preview
+from app.ui.flow import ALWAYS, BACK, TRANSITIONS, Failure, KioskFlow, State  # noqa: F401 (re-exported)
 from app.ui.pin import PinGate, PinOutcome, PinResult, hash_pin, store_pin_hash
 from app.ui.workers import ExportWorker, PreviewWorker, ShotWorker, StickWatcher
 
 log = logging.getLogger(__name__)
 
 FAILSAFE_RETURN_S = 12.0
-
-
-class State(str, enum.Enum):
-    ATTRACT = "attract"
-    SCENE = "scene"
-    LOOK = "look"
-    FOCUS = "focus"
-    SHOOTING = "shooting"
-    RESULT = "result"
-    GALLERY = "gallery"
-    OPERATOR_LOGIN = "operator_login"
-    OPERATOR = "operator"
-    FAILSAFE = "failsafe"
-
-
-S = State
-TRANSITIONS: dict[State, frozenset[State]] = {
-    S.ATTRACT: frozenset({S.SCENE, S.GALLERY, S.OPERATOR_LOGIN}),
-    S.SCENE: frozenset({S.LOOK, S.GALLERY}),
-    S.LOOK: frozenset({S.SCENE, S.FOCUS}),
-    S.FOCUS: frozenset({S.LOOK, S.SHOOTING}),
-    S.SHOOTING: frozenset({S.RESULT, S.FOCUS}),
-    S.RESULT: frozenset({S.SCENE, S.GALLERY}),
-    S.GALLERY: frozenset({S.RESULT, S.SCENE}),
-    S.OPERATOR_LOGIN: frozenset({S.OPERATOR}),
-    S.OPERATOR: frozenset(),
-    S.FAILSAFE: frozenset(),
-}
-# Always allowed: back to the start (idle, "home", logout) and into the failsafe state.
-ALWAYS = frozenset({S.ATTRACT, S.FAILSAFE})
 
 
 @dataclass(frozen=True)
@@ -121,29 +91,17 @@ class FocusChoice:
     message: str = ""          # for the visitor, when not feasible
 
 
-@dataclass(frozen=True)
-class Failure:
-    """The last thing that went wrong, for the operator screen."""
-
-    visitor_message: str
-    operator_message: str
-    when: float                # time.time()
-    during: str                # the state it happened in
-
-
-def _failsafe(method):
-    """Run an action; any error lands in FAILSAFE (pibooth's failsafe state) instead of escaping."""
-    @wraps(method)
-    def wrapper(self, *args, **kwargs):
-        try:
-            return method(self, *args, **kwargs)
-        except BokehBoothError as e:
-            self._fail(e.visitor_message, f"{type(e).__name__}: {e}")
-        except Exception as e:  # a bug must not leave a visitor stuck on a frozen screen
-            log.exception("unexpected error in %s", method.__name__)
-            self._fail(BokehBoothError.visitor_message, f"unexpected {type(e).__name__} in {method.__name__}: {e}")
-        return None
-    return wrapper
+def routed(event: str, *, failed_result=None, answers: tuple = ()):
+    """The method's body handles the flow event ``event``; calling the method dispatches it
+    (:meth:`KioskFlow.dispatch`: errors land in FAILSAFE, then ``failed_result`` is returned;
+    errors of the ``answers`` types go back to the caller, the operator screen's forms)."""
+    def decorate(method):
+        @wraps(method)
+        def dispatch(self, *args, **kwargs):
+            return self.flow.dispatch(event, *args, **kwargs)
+        dispatch.flow_event = (event, method, failed_result, tuple(answers))
+        return dispatch
+    return decorate
 
 
 class KioskController(QObject):
@@ -188,7 +146,7 @@ class KioskController(QObject):
         self.idle_return_s = float(config.get("kiosk", "idle_return_s"))
         self.pin_gate = PinGate(config.get("kiosk", "operator_pin_hash"), clock=pin_clock)
 
-        self.state = State.ATTRACT
+        self.flow = KioskFlow()
         self.scene: SceneInfo | None = None
         self.look: Look | None = None
         self.focus: FocusChoice | None = None
@@ -203,10 +161,8 @@ class KioskController(QObject):
         self.last_entry = None                   # GalleryEntry of the newest picture
         self.result_entry = None                 # the picture the RESULT screen shows
         self.last_record: dict | None = None
-        self.last_failure: Failure | None = None
         self.keep_diagnostics = False             # operator: keep the next shots' photos and alpha maps
         self.last_diagnostics_dir: Path | None = None
-        self.failsafe_message = ""
 
         self.sticks: list = []
         self._export: ExportWorker | None = None
@@ -220,6 +176,7 @@ class KioskController(QObject):
         self._failsafe_timer = QTimer(self)
         self._failsafe_timer.setSingleShot(True)
         self._failsafe_timer.timeout.connect(self._leave_failsafe)
+        self._bind_flow()
 
         self._preview_worker = PreviewWorker(parent=self)
         self._preview_worker.pinhole_ready.connect(self._on_pinhole)
@@ -235,6 +192,37 @@ class KioskController(QObject):
         self._started = False
         if start_workers:
             self.start()
+
+    # ------------------------------------------------------------------------------ flow
+    def _bind_flow(self) -> None:
+        for cls in reversed(type(self).__mro__):
+            for attribute in vars(cls).values():
+                spec = getattr(attribute, "flow_event", None)
+                if spec is not None:
+                    event, method, failed_result, answers = spec
+                    self.flow.handle(event, method.__get__(self), failed_result=failed_result, answers=answers)
+        missing = self.flow.missing_handlers()
+        if missing:
+            raise InvalidParameterError(f"the kiosk has no handler for {', '.join(sorted(missing))}")
+        self.flow.on_enter(State.FAILSAFE, lambda: self._failsafe_timer.start(int(FAILSAFE_RETURN_S * 1000)))
+        self.flow.on_exit(State.FAILSAFE, self._failsafe_timer.stop)
+        self.flow.on_change(self._state_changed)
+
+    def _state_changed(self, new: State, old: State) -> None:
+        self._note_activity()
+        self.state_changed.emit(new.value, old.value)
+
+    @property
+    def state(self) -> State:
+        return self.flow.state
+
+    @property
+    def last_failure(self) -> Failure | None:
+        return self.flow.last_failure
+
+    @property
+    def failsafe_message(self) -> str:
+        return self.flow.failsafe_message
 
     # ------------------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -265,35 +253,25 @@ class KioskController(QObject):
 
     # ---------------------------------------------------------------------------- states
     def _enter(self, new: State) -> None:
-        old = self.state
-        if new is old:
-            return
-        if new not in TRANSITIONS[old] and new not in ALWAYS:
-            raise InvalidParameterError(f"the kiosk cannot go from {old.value} to {new.value}")
-        self.state = new
-        log.info("kiosk: %s -> %s", old.value, new.value)
-        if new is State.FAILSAFE:
-            self._failsafe_timer.start(int(FAILSAFE_RETURN_S * 1000))
-        else:
-            self._failsafe_timer.stop()
-        self.note_activity()
-        self.state_changed.emit(new.value, old.value)
+        self.flow.go(new)
 
     def _fail(self, visitor_message: str, operator_message: str) -> None:
-        log.error("failure in %s: %s", self.state.value, operator_message)
-        self.last_failure = Failure(visitor_message, operator_message, time.time(), self.state.value)
-        self.failsafe_message = visitor_message
-        self._enter(State.FAILSAFE)
+        self.flow.fail(visitor_message, operator_message)
 
     @Slot()
+    @routed("failsafe_timeout")
     def _leave_failsafe(self) -> None:
         if self.state is State.FAILSAFE:
             self.go_home()
 
     # ------------------------------------------------------------------------------ idle
     @Slot()
+    @routed("touch")
     def note_activity(self) -> None:
         """A touch (the window's event filter calls this): the idle clock starts again."""
+        self._note_activity()
+
+    def _note_activity(self) -> None:
         self._idle_deadline = time.monotonic() + self.idle_return_s
         self._arm_idle()
 
@@ -308,6 +286,7 @@ class KioskController(QObject):
         self._idle_timer.start(max(0, int((self._idle_deadline - time.monotonic()) * 1000)))
 
     @Slot()
+    @routed("idle_timer")
     def _on_idle_timer(self) -> None:
         if time.monotonic() < self._idle_deadline - 0.05:
             self._arm_idle()
@@ -315,6 +294,7 @@ class KioskController(QObject):
             self.idle_timeout()
 
     @Slot()
+    @routed("idle_timeout")
     def idle_timeout(self) -> None:
         """Nobody touched the screen for ``idle_return_s``: back to the attract loop. A running
         shot goes on; its picture will be in the gallery."""
@@ -325,28 +305,26 @@ class KioskController(QObject):
         self.go_home()
 
     # ------------------------------------------------------------------------ visitor flow
-    @_failsafe
+    @routed("go_home")
     def go_home(self) -> None:
         self.scene = self.look = self.focus = None
         self.preview = self.blur = None
         self._preview_token += 1
         self._enter(State.ATTRACT)
 
-    @_failsafe
+    @routed("start_visit")
     def start_visit(self) -> None:
         self._enter(State.SCENE)
 
-    @_failsafe
+    @routed("back")
     def back(self) -> None:
         """One step back in the flow (the screens' "Back" button)."""
-        previous = {State.SCENE: State.ATTRACT, State.LOOK: State.SCENE, State.FOCUS: State.LOOK,
-                    State.RESULT: State.ATTRACT, State.OPERATOR_LOGIN: State.ATTRACT}
         if self.state is State.GALLERY:
             self._enter(State.RESULT if self.result_entry is not None and self._gallery_from_result else State.ATTRACT)
-        elif self.state in previous:
-            self._enter(previous[self.state])
+        elif self.state in BACK:
+            self._enter(BACK[self.state])
 
-    @_failsafe
+    @routed("choose_scene")
     def choose_scene(self, name: str) -> None:
         if self.state is not State.SCENE:
             raise InvalidParameterError(f"a scene is chosen on the scene screen, not in {self.state.value}")
@@ -356,7 +334,7 @@ class KioskController(QObject):
         self.scene = matches[0]
         self._enter(State.LOOK)
 
-    @_failsafe
+    @routed("choose_look")
     def choose_look(self, look_id: str) -> None:
         if self.state is not State.LOOK or self.scene is None:
             raise InvalidParameterError(f"a look is chosen on the look screen, not in {self.state.value}")
@@ -387,6 +365,7 @@ class KioskController(QObject):
         return focus_preview.lens_with_focus(self.look.lens(self.focus.focus_m), self.focus.focus_m)
 
     @Slot(object)
+    @routed("pinhole_ready")
     def _on_pinhole(self, preview) -> None:
         if preview.token != self._preview_token or self.state is not State.FOCUS:
             return
@@ -401,13 +380,14 @@ class KioskController(QObject):
                         focus_preview.focus_from_tap_m(preview.depth_mm, 0.5, 0.5))
 
     @Slot(object)
+    @routed("blur_ready")
     def _on_blur(self, blur) -> None:
         if blur.token != self._preview_token or self.state is not State.FOCUS:
             return
         self.blur = blur
         self.blur_changed.emit()
 
-    @_failsafe
+    @routed("focus_at")
     def focus_at(self, x_fraction: float, y_fraction: float) -> FocusChoice | None:
         """A tap on the preview at (x, y) as fractions of its width and height."""
         if self.state is not State.FOCUS or self.preview is None or self.preview.depth_mm is None:
@@ -441,7 +421,7 @@ class KioskController(QObject):
         return (self.state is State.FOCUS and not self.shot_running and self.focus is not None
                 and self.focus.feasible and self.preview is not None)
 
-    @_failsafe
+    @routed("take_picture", failed_result=False)
     def take_picture(self) -> bool:
         """Start the shot. False (and nothing happens) while another shot runs or nothing is ready."""
         if self.shot_running:
@@ -475,12 +455,14 @@ class KioskController(QObject):
         return True
 
     @Slot()
+    @routed("cancel_shot")
     def cancel_shot(self) -> None:
         if self._shot is not None:
             log.info("the visitor cancelled the shot")
             self._shot.stop()
 
     @Slot(object)
+    @routed("shot_progress")
     def _on_shot_progress(self, progress) -> None:
         self.last_progress = progress
         if self.state is State.SHOOTING:
@@ -489,11 +471,13 @@ class KioskController(QObject):
         self.shot_progress.emit(progress)
 
     @Slot(object)
+    @routed("shot_partial")
     def _on_shot_partial(self, partial) -> None:
         self.last_partial = partial
         self.shot_partial.emit(partial)
 
     @Slot(object)
+    @routed("shot_saved")
     def _on_shot_saved(self, entry) -> None:
         self.last_entry = entry
         self.last_record = dict(entry.record)
@@ -506,6 +490,7 @@ class KioskController(QObject):
             log.info("picture %s finished in the background; it is in the gallery", entry.id)
 
     @Slot(object)
+    @routed("shot_failed")
     def _on_shot_failed(self, failure: ShotFailed) -> None:
         self.shot_failed.emit(failure)
         if failure.cancelled:
@@ -515,12 +500,13 @@ class KioskController(QObject):
         precise = failure.operator_message
         if failure.error is not None and not precise.startswith(type(failure.error).__name__):
             precise = f"{type(failure.error).__name__}: {precise}"
-        self.last_failure = Failure(failure.visitor_message, precise, time.time(), "shooting")
         if self.state is State.SHOOTING:
-            self.failsafe_message = failure.visitor_message
-            self._enter(State.FAILSAFE)
+            self.flow.fail(failure.visitor_message, precise, during="shooting")
+        else:
+            self.flow.note_failure(failure.visitor_message, precise, during="shooting")
 
     @Slot()
+    @routed("shot_ended")
     def _on_shot_ended(self) -> None:
         worker, self._shot = self._shot, None
         if worker is not None:
@@ -528,12 +514,12 @@ class KioskController(QObject):
             worker.deleteLater()
         self.shot_running_changed.emit(False)
 
-    @_failsafe
+    @routed("new_picture")
     def new_picture(self) -> None:
         self.scene = self.look = self.focus = None
         self._enter(State.SCENE)
 
-    @_failsafe
+    @routed("open_gallery")
     def open_gallery(self) -> None:
         self._gallery_from_result = self.state is State.RESULT
         self._enter(State.GALLERY)
@@ -545,11 +531,13 @@ class KioskController(QObject):
 
     # --------------------------------------------------------------------------- export
     @Slot(list)
+    @routed("sticks_changed")
     def _on_sticks(self, sticks: list) -> None:
         self.sticks = list(sticks)
         log.info("USB sticks: %s", ", ".join(getattr(s, "label", str(s)) for s in sticks) or "none")
         self.sticks_changed.emit(self.sticks)
 
+    @routed("refresh_sticks")
     def refresh_sticks(self) -> None:
         if self._stick_watcher is not None:
             self._stick_watcher.poll_now()
@@ -558,7 +546,7 @@ class KioskController(QObject):
     def export_running(self) -> bool:
         return self._export is not None
 
-    @_failsafe
+    @routed("export_pictures", failed_result=False)
     def export_pictures(self, entry_ids: list[str] | None = None) -> bool:
         """Copy these pictures (None: all) to the first USB stick. False if none or busy."""
         if self._export is not None or not self.sticks:
@@ -577,20 +565,24 @@ class KioskController(QObject):
         return True
 
     @Slot(object)
+    @routed("export_progress")
     def _on_export_progress(self, progress) -> None:
         self.export_progress.emit(progress)
 
     @Slot(object)
+    @routed("export_done")
     def _on_export_done(self, report) -> None:
         self.gallery_changed.emit()
         self.export_finished.emit(report.message, True)
 
     @Slot(object)
+    @routed("export_failed")
     def _on_export_failed(self, error) -> None:
-        self.last_failure = Failure(error.visitor_message, f"{type(error).__name__}: {error}", time.time(), "export")
+        self.flow.note_failure(error.visitor_message, f"{type(error).__name__}: {error}", during="export")
         self.export_finished.emit(error.visitor_message, False)
 
     @Slot()
+    @routed("export_ended")
     def _on_export_ended(self) -> None:
         worker, self._export = self._export, None
         if worker is not None:
@@ -603,6 +595,7 @@ class KioskController(QObject):
     def calibration_running(self) -> bool:
         return self._calibration is not None
 
+    @routed("run_calibration", failed_result=False)
     def run_calibration(self) -> bool:
         """Calibrate the station in a worker (operator screen). False if a shot or one is running."""
         from app.ui.workers import CalibrationWorker
@@ -619,21 +612,25 @@ class KioskController(QObject):
         return True
 
     @Slot(str)
+    @routed("calibration_progress")
     def _on_calibration_progress(self, message: str) -> None:
         self.calibration_progress.emit(message)
 
     @Slot(object)
+    @routed("calibration_done")
     def _on_calibration_done(self, report) -> None:
         self.calibration_finished.emit(
             f"Calibrated: homography RMS {report.get('standard_reprojection_rms_px', float('nan')):.3f} px, "
             f"backlash {report.get('backlash_steps', float('nan')):.1f} steps. The new calibration is in use.", True)
 
     @Slot(object)
+    @routed("calibration_failed")
     def _on_calibration_failed(self, error) -> None:
-        self.last_failure = Failure(error.visitor_message, f"{type(error).__name__}: {error}", time.time(), "calibration")
+        self.flow.note_failure(error.visitor_message, f"{type(error).__name__}: {error}", during="calibration")
         self.calibration_finished.emit(f"Calibration failed: {error}", False)
 
     @Slot()
+    @routed("calibration_ended")
     def _on_calibration_ended(self) -> None:
         worker, self._calibration = self._calibration, None
         if worker is not None:
@@ -641,10 +638,11 @@ class KioskController(QObject):
             worker.deleteLater()
 
     # ------------------------------------------------------------------------- operator
-    @_failsafe
+    @routed("request_operator")
     def request_operator(self) -> None:
         self._enter(State.OPERATOR_LOGIN)
 
+    @routed("submit_pin", failed_result=PinResult(PinOutcome.WRONG))
     def submit_pin(self, pin: str) -> PinResult:
         if self.state is not State.OPERATOR_LOGIN:
             return PinResult(PinOutcome.WRONG)
@@ -657,12 +655,13 @@ class KioskController(QObject):
             self._enter(State.OPERATOR)
         return result
 
-    @_failsafe
+    @routed("operator_logout")
     def operator_logout(self) -> None:
         if self.state is State.OPERATOR:
             log.info("operator logged out")
         self.go_home()
 
+    @routed("change_pin", answers=(BokehBoothError,))
     def change_pin(self, new_pin: str) -> Path:
         """Store a new PIN's salted hash (operator only); the old PIN stops working at once."""
         if self.state is not State.OPERATOR:
@@ -673,6 +672,7 @@ class KioskController(QObject):
         log.info("operator PIN changed (hash stored in %s)", path)
         return path
 
+    @routed("save_settings", answers=(BokehBoothError,))
     def save_settings(self, changes: dict[str, dict]) -> tuple[Path, bool]:
         """Write the operator's changes; returns (file, whether a restart is needed)."""
         if self.state is not State.OPERATOR:
@@ -709,6 +709,7 @@ class KioskController(QObject):
                     "at": time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self.last_failure.when))}}
 
     @Slot()
+    @routed("request_quit")
     def request_quit(self) -> None:
         """The operator's "restart the kiosk": the application exits (systemd starts it again)."""
         if self.state is State.OPERATOR:
