@@ -60,9 +60,10 @@ def test_ideal_rig_agrees_with_the_thin_lens_reference(station, scene, gl_contex
     with LayerRenderer(gl_context, scene, OUTPUT, lens_for(scene)) as renderer:
         pinhole, _ = renderer.render_pinhole()
     product_db = psnr(result.linear, reference)
-    # Stated bound for this size and sigma (measured 33.0 dB; the pin-hole image 20.4 dB).
-    assert product_db > 31.0
-    assert product_db > psnr(pinhole, reference) + 8.0
+    # Bounds 0.5 dB under what is measured at this size and sigma: 33.04 dB, the pin-hole image
+    # 20.38 dB (so 12.66 dB better than it).
+    assert product_db > 32.5
+    assert product_db > psnr(pinhole, reference) + 12.1
     layers = len(session.plan.layers)
     partials = [e for e in events if isinstance(e, PartialResult)]
     assert [p.layers_done for p in partials] == list(range(1, layers + 1))
@@ -83,10 +84,36 @@ def test_everything_sharp_look_reproduces_the_pinhole_image(station, scene, gl_c
     with LayerRenderer(gl_context, scene, OUTPUT, lens) as renderer:
         pinhole, _ = renderer.render_pinhole()
     # The rig is not perfectly sharp in focus: the anti-moire defocus (0.61 display px) and the
-    # sensor's and the registration's resampling add about a 0.5 px Gaussian (measured 35 dB
-    # against the pin-hole image so blurred, 28 dB against the sharp one).
-    assert psnr(result.linear, cv2.GaussianBlur(pinhole, (0, 0), 0.5)) > 33.0
-    assert psnr(result.linear, pinhole) > 26.0
+    # sensor's and the registration's resampling add about a 0.5 px Gaussian (measured 35.50 dB
+    # against the pin-hole image so blurred, 27.50 dB against the sharp one; bounds 0.5 dB under).
+    assert psnr(result.linear, cv2.GaussianBlur(pinhole, (0, 0), 0.5)) > 35.0
+    assert psnr(result.linear, pinhole) > 27.0
+
+
+@pytest.fixture(scope="module")
+def reference(scene, _gl_session_context):
+    return render_reference(_gl_session_context, scene, lens_for(scene), OUTPUT, samples=96)
+
+
+def test_without_clean_plates_the_picture_holds_its_own_bound(station, scene, gl_context, reference):
+    """The operator setting ``shot.clean_plates = false``: half the photos, backgrounds predicted
+    from the calibration (measured 30.88 dB against the reference; bound 0.5 dB under)."""
+    session, result = shoot(station, scene, gl_context, clean_plates=False)
+    assert result.record["photos"] == 2 * len(session.plan.layers) and result.record["clean_plates"] is False
+    assert psnr(result.linear, reference) > 30.4
+
+
+def test_the_aberrated_rig_shoots_with_and_without_plates(scene, gl_context, reference):
+    """A 7-blade aperture, spherical aberration, cat's eye and longitudinal colour on the realistic
+    rig: the shot runs through, and the picture stays near the thin-lens reference (measured
+    32.49 dB with plates, 32.06 dB without; bounds 0.5 dB under)."""
+    measured = {}
+    with open_virtual_station("aberrated", rig=SMALL_RIG, sensor_px=SENSOR) as s:
+        for plates in (True, False):
+            _, result = shoot(s, scene, gl_context, clean_plates=plates)
+            assert result.record["station"]["kind"] == "virtual (aberrated)"
+            measured[plates] = psnr(result.linear, reference)
+    assert measured[True] > 32.0 and measured[False] > 31.5
 
 
 def test_same_seed_same_image_and_noise_differs_by_seed(scene, gl_context):
@@ -176,3 +203,67 @@ def test_a_whole_shot_through_libgphoto2_matches_the_direct_one(scene, gl_contex
             images[camera] = result.image
             assert result.record["station"]["camera"] == s.camera.name
     np.testing.assert_array_equal(images["virtual"], images["gphoto2-virtual"])
+
+
+def test_an_uncalibrated_station_is_refused_before_any_photo(station, scene, gl_context):
+    """A real station opened to be calibrated has the nominal calibration: shooting with it is
+    refused, with the command that fixes it, and nothing moves or is photographed."""
+    import dataclasses
+
+    from app.errors import CalibrationError
+    from app.shoot.calibration import nominal_calibration
+
+    calibrated = station.calibration
+    station.calibration = nominal_calibration(station.rig, calibrated.focus_map)
+    with pytest.raises(CalibrationError, match="not calibrated") as refused:
+        shoot(station, scene, gl_context)
+    assert "python -m app calibrate" in str(refused.value)
+    assert station.camera.captures == 0 and not station._homed      # nothing photographed, the motor not moved
+    assert not station.display.frame.any()                          # the screen left dark (make_safe)
+    station.calibration = dataclasses.replace(calibrated)
+    _, result = shoot(station, scene, gl_context)
+    assert result.image.shape == (160, 240, 3)
+
+
+def test_a_camera_that_does_not_see_the_whole_picture_is_refused_before_any_photo(station, scene, gl_context):
+    """The calibrated view made 1.6× tighter about the sensor's centre (the camera moved towards
+    the screen): the output's corners fall off the sensor, so the shot is refused up front."""
+    import dataclasses
+
+    from app.compose.registration import scale_about
+
+    calibrated = station.calibration
+    centre = (SENSOR[0] / 2 - 0.5, SENSOR[1] / 2 - 0.5)
+    station.calibration = dataclasses.replace(
+        calibrated, camera_from_display=scale_about(1.6, centre) @ np.asarray(calibrated.camera_from_display))
+    with pytest.raises(InfeasibleError, match="does not see the whole picture"):
+        shoot(station, scene, gl_context)
+    assert station.camera.captures == 0
+    station.calibration = calibrated
+    _, result = shoot(station, scene, gl_context)
+    assert result.image.shape == (160, 240, 3)
+
+
+@pytest.mark.parametrize("shift_px, sees", [((0.0, 0.0), True), ((18.0, 0.0), True), ((0.0, -12.0), True),
+                                             ((19.0, 0.0), False), ((0.0, 13.0), False), ((-19.0, 0.0), False)])
+def test_the_sensor_check_knows_where_the_corners_fall(shift_px, sees):
+    """Output 96×64 onto a 240×160 sensor at 2 camera px per output px, centred, then shifted by
+    s: at the tightest focus scale the check tries (lambda 0.95, the photo 1/0.95 larger about
+    the sensor's centre) the corners fall at 119.5 + (s ± 95) / 0.95 and 79.5 + (s ± 63) / 0.95,
+    inside 0…239 and 0…159 for |s| ≤ 18.5 px across and 12.5 px down."""
+    from app.compose.photometry import CameraResponse
+    from app.compose.shot_compositor import ShotCompositor
+    from app.shoot.calibration import RigCalibration, ThinLensFocusMap
+    from app.shoot.session import _check_camera_sees_picture
+
+    camera_from_display = np.array([[2.0, 0, 24.5 + shift_px[0]], [0, 2.0, 16.5 + shift_px[1]], [0, 0, 1.0]])
+    calibration = RigCalibration(camera_from_display=camera_from_display, response=CameraResponse.srgb(), gain=1.0,
+                                 black_level=0.0, focus_map=ThinLensFocusMap(50.0, 100.0, 0, 10_000))
+    compositor = ShotCompositor(output_size=(96, 64), output_from_display=np.eye(3), calibration=calibration,
+                                backgrounds=((0, 0, 0.2), (0, 0.2, 0)), use_plates=False, camera_size=(240, 160))
+    output = OutputFormat(width_px=96, height_px=64)
+    if sees:
+        _check_camera_sees_picture(compositor, output)
+    else:
+        with pytest.raises(InfeasibleError, match="does not see the whole picture"):
+            _check_camera_sees_picture(compositor, output)
