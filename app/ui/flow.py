@@ -148,14 +148,10 @@ class KioskFlow:
         if self._depth:
             # Inside another event: its dispatch owns the failure (one failsafe entry, the
             # outermost event named).
-            if handler is None:
-                raise InvalidParameterError(f"no handler for the kiosk event {event!r}")
-            return handler.run(*args, **kwargs)
+            return self._run(event, handler, args, kwargs)
         self._depth += 1
         try:
-            if handler is None:
-                raise InvalidParameterError(f"no handler for the kiosk event {event!r}")
-            return handler.run(*args, **kwargs)
+            return self._run(event, handler, args, kwargs)
         except BokehBoothError as e:
             if handler is not None and isinstance(e, handler.answers):
                 raise
@@ -168,6 +164,12 @@ class KioskFlow:
         finally:
             self._depth -= 1
         return None if handler is None else handler.failed_result
+
+    @staticmethod
+    def _run(event: str, handler: _Handler | None, args, kwargs):
+        if handler is None:     # a wiring bug, not something the visitor chose: the generic message
+            raise LookupError(f"no handler for the kiosk event {event!r}")
+        return handler.run(*args, **kwargs)
 
     # -------------------------------------------------------------------------- states
     def go(self, new: State) -> None:

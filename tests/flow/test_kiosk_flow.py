@@ -277,6 +277,7 @@ def test_an_event_without_a_handler_is_a_failure_not_a_crash():
     assert flow.dispatch("take_picture") is None
     assert flow.state is S.FAILSAFE
     assert "no handler for the kiosk event 'take_picture'" in flow.last_failure.operator_message
+    assert flow.failsafe_message == BokehBoothError.visitor_message      # a wiring bug: the generic message
 
 
 def test_a_background_failure_is_recorded_without_leaving_the_screen():
