@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from app.compose.backgrounds import BACKGROUNDS
 from app.compose.photometry import CameraResponse
 from app.compose.shot_compositor import ShotCompositor
 from app.shoot.calibration import RigCalibration, ThinLensFocusMap
-from app.shoot.session import BACKGROUNDS
 
 OUT_W, OUT_H = 96, 64
 CAM_W, CAM_H = 2 * OUT_W, 2 * OUT_H
