@@ -56,6 +56,13 @@ _MODE_LAYER, _MODE_PINHOLE, _MODE_DEPTH = 0, 1, 2
 
 DEFAULT_MSAA = 4
 
+# How many times over a scene's surfaces may cover the picture. The fragment shader writes
+# gl_FragDepth (linear depth), so no early depth test saves a hidden fragment: every covering
+# surface is shaded, ~80 ns a fragment on llvmpipe on a loaded 2-core machine (3 000 full-frame
+# quads at 1203x800: 226 s for one depth pass). 32 times over keeps a pass near 2-3 s at 1 Mpx;
+# the bundled scenes estimate 0.6-2.2 from 24 to 200 mm (see estimated_overdraw).
+MAX_OVERDRAW = 32.0
+
 _SCENE_VERTEX = """
 #version 330
 uniform mat4 u_view;
@@ -327,6 +334,10 @@ class LayerRenderer:
         # call and at release, so that no released framebuffer of ours stays bound.
         self._outer_fbo = ctx.fbo
         self.focal_px = pixel_focal_length_px(lens, output)
+        overdraw = estimated_overdraw(scene, self.focal_px, (output.width_px, output.height_px))
+        if overdraw > MAX_OVERDRAW:
+            raise SceneError(f"scene {scene.name}: its surfaces would cover the picture about {overdraw:.0f} times "
+                             f"over (limit {MAX_OVERDRAW:g}): too slow to render; simplify the scene")
         lo, hi = scene.bounds_m()
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         self.far_m = float(np.linalg.norm(corners - scene.camera.position, axis=1).max()) * 1.01 + 1.0
@@ -340,15 +351,25 @@ class LayerRenderer:
         self._objects.append(self._white)
         self._gpu_textures: dict[int, object] = {}
         self._draws = []
+        # One draw per material, not per part: a scene that places one mesh with 10 000 nodes is
+        # 10 000 parts of one material (the loader shares a Material among its users), and a draw
+        # call costs far more than its vertices on llvmpipe (issue 11).
+        batches: dict[int, list] = {}
         for part in scene.parts:
-            uvs = part.uvs if part.uvs is not None else np.zeros((len(part.positions), 2), np.float32)
-            interleaved = np.hstack([part.positions, part.normals, uvs]).astype(np.float32)
-            vbo = ctx.buffer(interleaved.tobytes())
-            ibo = ctx.buffer(np.ascontiguousarray(part.indices, dtype=np.uint32).tobytes())
+            batches.setdefault(id(part.material), []).append(part)
+        for parts in batches.values():
+            interleaved, indices, base = [], [], 0
+            for part in parts:
+                uvs = part.uvs if part.uvs is not None else np.zeros((len(part.positions), 2), np.float32)
+                interleaved.append(np.hstack([part.positions, part.normals, uvs]).astype(np.float32))
+                indices.append(np.asarray(part.indices, dtype=np.uint32) + np.uint32(base))
+                base += len(part.positions)
+            vbo = ctx.buffer(np.concatenate(interleaved).tobytes())
+            ibo = ctx.buffer(np.ascontiguousarray(np.concatenate(indices), dtype=np.uint32).tobytes())
             vao = ctx.vertex_array(self.program, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")],
                                    index_buffer=ibo, index_element_size=4)
             self._objects += [vao, vbo, ibo]
-            m = part.material
+            m = parts[0].material
             self._draws.append((vao, m, self._texture(m.base_texture), self._texture(m.emissive_texture)))
         self._set_lights()
 
@@ -620,6 +641,31 @@ class LayerRenderer:
         if self._depth_cache is None:
             self._depth_cache = self.render_depth()
         return float(self._depth_cache[int(y), int(x)])
+
+
+def estimated_overdraw(scene: Scene, focal_px: float, size_px: tuple[int, int]) -> float:
+    """An upper estimate of how many times over the scene's parts cover a ``size_px`` picture from
+    its camera (pin-hole, focal length ``focal_px``, principal point at the centre): the sum of the
+    parts' screen-space bounding boxes, clipped to the picture, over its area. A part reaching
+    behind the camera counts as covering it all. Cheap (8 corners a part), made before any draw."""
+    if not scene.parts:
+        return 0.0
+    w, h = size_px
+    lo = np.array([p.positions.min(axis=0) if len(p.positions) else np.zeros(3) for p in scene.parts], np.float64)
+    hi = np.array([p.positions.max(axis=0) if len(p.positions) else np.zeros(3) for p in scene.parts], np.float64)
+    corners = np.stack([np.stack([np.where(k & 1, hi[:, 0], lo[:, 0]), np.where(k & 2, hi[:, 1], lo[:, 1]),
+                                  np.where(k & 4, hi[:, 2], lo[:, 2])], axis=1) for k in range(8)], axis=1)
+    view = scene.camera.camera_from_world()
+    eye = corners @ view[:3, :3].T + view[:3, 3]                 # parts × 8 × 3, camera looks along −z
+    depth = -eye[:, :, 2]
+    behind = (depth <= 1e-6).any(axis=1)
+    safe = np.where(depth > 1e-6, depth, 1.0)
+    x = focal_px * eye[:, :, 0] / safe + w / 2
+    y = focal_px * eye[:, :, 1] / safe + h / 2
+    width = np.clip(x.max(axis=1), 0, w) - np.clip(x.min(axis=1), 0, w)
+    height = np.clip(y.max(axis=1), 0, h) - np.clip(y.min(axis=1), 0, h)
+    area = np.where(behind & ~(depth <= 1e-6).all(axis=1), 1.0, width * height / float(w * h))
+    return float(area.sum())
 
 
 def scene_depth_range_m(scene: Scene, lens: VirtualLens, output: OutputFormat, *, ctx=None) -> tuple[float, float]:

@@ -39,8 +39,11 @@ of the background at infinity (what shows where no geometry is; default black);
 ``focus_m`` — the recommended focus distance (metres, along the view axis); ``display_name``;
 optional ``ambient_linear`` and ``exposure`` as above.
 
-Anything malformed, unsupported or absurd raises :class:`app.errors.SceneError` naming the problem;
-sizes are checked against the file before anything is allocated.
+Anything malformed, unsupported or absurd raises :class:`app.errors.SceneError` naming the problem.
+Before anything is decoded, :mod:`app.render.gltf_checks` checks the JSON's shapes against the glTF
+schema, counts the scene's cost (primitive instances, vertices, triangles, draw calls, decoded
+texture pixels from the image headers) against its budget, and opens only regular files inside the
+scene's folder.
 """
 
 from __future__ import annotations
@@ -55,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import SceneError
+from app.render import gltf_checks
 
 BUNDLED_SCENES_DIR = Path(__file__).resolve().parents[2] / "assets" / "scenes"
 
@@ -70,9 +74,8 @@ MAX_LIGHTS = 64
 MAX_IMAGE_SIDE = 8192
 MAX_IMAGE_PIXELS = 4096 * 4096
 MAX_COORDINATE_M = 1.0e6
-# Objects of each top-level kind a scene may declare. pygltflib builds a Python object per JSON
-# object (~0.6 ms each), so a hostile file with a million of them would take minutes: these are
-# checked on the plain JSON first (json.loads is fast), before pygltflib sees it.
+# Objects of each top-level kind a scene may declare, checked on the plain JSON before anything
+# else walks it (the shape check costs ~1 µs a field).
 MAX_JSON_OBJECTS = {"nodes": MAX_NODES, "accessors": 50_000, "bufferViews": 50_000, "buffers": 1_000,
                     "meshes": 20_000, "materials": 10_000, "textures": 10_000, "images": 1_000,
                     "samplers": 1_000, "cameras": 1_000, "scenes": 100, "skins": 0, "animations": 1_000}
@@ -318,18 +321,43 @@ def load_scene(name_or_path) -> Scene:
         raise SceneError(f"scene file {path} is {size} bytes, more than the limit {MAX_FILE_BYTES}")
     if size == 0:
         raise SceneError(f"scene file {path} is empty")
-    data = path.read_bytes()
-    return _GltfReader(path, data).scene()
+    data = gltf_checks.read_scene_file(path, max_bytes=MAX_FILE_BYTES)
+    reader = _GltfReader(path, data)
+    try:
+        return reader.scene()
+    except SceneError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError, AttributeError, OverflowError, ZeroDivisionError,
+            RecursionError, MemoryError, struct.error, np.linalg.LinAlgError) as e:
+        # The shape check lets the decoder assume types; what still goes wrong while decoding is
+        # the file's fault all the same, and the station must go on.
+        raise SceneError(f"{path.name}: cannot be decoded ({type(e).__name__}: {e})") from e
 
 
-def _check_json_counts(json_text: str, where: str) -> None:
-    """Refuse absurd declared counts before the slow object-by-object parse."""
+class _GltfObject(dict):
+    """A glTF JSON object whose properties also read as attributes (``node.mesh``; None when absent)."""
+
+    __slots__ = ()
+
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        return self.get(name)
+
+
+def _parse_json(json_text: str, where: str) -> dict:
     import json
 
     try:
-        document = json.loads(json_text)
+        document = json.loads(json_text, object_hook=_GltfObject)
     except (ValueError, RecursionError) as e:
         raise SceneError(f"{where}: not a valid glTF 2.0 file: not valid JSON ({type(e).__name__}: {e})") from e
+    _check_json_counts(document, where)
+    return document
+
+
+def _check_json_counts(document, where: str) -> None:
+    """Refuse absurd declared counts before anything walks the document."""
     if not isinstance(document, dict):
         raise SceneError(f"{where}: not a valid glTF 2.0 file: the JSON is a {type(document).__name__}, not an object")
     total = 0
@@ -344,26 +372,31 @@ def _check_json_counts(json_text: str, where: str) -> None:
 
 
 class _GltfReader:
-    def __init__(self, path: Path, data: bytes):
-        import pygltflib
+    """Reads one glTF file: the JSON is shape-checked and budgeted (:mod:`gltf_checks`) here, in
+    the constructor, before :meth:`scene` decodes anything."""
 
+    def __init__(self, path: Path, data: bytes):
         self.path = path
         self.where = path.name
         binary = None
-        try:
-            if data[:4] == b"glTF":
-                json_text, binary = _split_glb(data, self.where)
-            else:
+        if data[:4] == b"glTF":
+            json_text, binary = _split_glb(data, self.where)
+        else:
+            try:
                 json_text = data.decode("utf-8")
-            _check_json_counts(json_text, self.where)
-            self.gltf = pygltflib.GLTF2.from_json(json_text)
-        except SceneError:
-            raise
-        except Exception as e:  # the parser raises many kinds on a malformed file; all mean the same here
-            raise SceneError(f"{self.where}: not a valid glTF 2.0 file ({type(e).__name__}: {e})") from e
+            except UnicodeDecodeError as e:
+                raise SceneError(f"{self.where}: not a valid glTF 2.0 file: not UTF-8 JSON ({e})") from e
+        self.gltf = _parse_json(json_text, self.where)
+        gltf_checks.validate_document(self.gltf, self.where)
         self.glb_binary = binary
         self._buffers: dict[int, bytes] = {}
+        self._encoded_images: dict[int, bytes] = {}
+        self._accessors: dict[int, np.ndarray] = {}
+        self._materials: dict[int, Material] = {}
         self._textures: dict[tuple, Texture] = {}
+        self.budget = gltf_checks.scene_budget(self.gltf, self.where, image_size=self._image_size,
+                                               max_vertices=MAX_VERTICES, max_triangles=MAX_TRIANGLES,
+                                               max_node_depth=MAX_NODE_DEPTH)
 
     # -- helpers
     def _fail(self, message: str):
@@ -585,18 +618,10 @@ class _GltfReader:
         return data
 
     def _external(self, uri: str, what: str) -> bytes:
-        from urllib.parse import unquote
-
-        base = self.path.parent.resolve()
-        target = (base / unquote(uri)).resolve()
-        if base not in target.parents:
-            self._fail(f"{what} refers to {uri!r}, outside the scene's folder")
         try:
-            if target.stat().st_size > MAX_FILE_BYTES:
-                self._fail(f"{what} file {uri!r} is larger than {MAX_FILE_BYTES} bytes")
-            return target.read_bytes()
-        except OSError as e:
-            raise SceneError(f"{self.where}: {what} file {uri!r} cannot be read: {e}") from e
+            return gltf_checks.read_referenced_file(self.path.parent, uri, what=what, max_bytes=MAX_FILE_BYTES)
+        except SceneError as e:
+            raise SceneError(f"{self.where}: {e}") from None
 
     def _buffer_view_bytes(self, index: int, what: str) -> tuple[bytes, int, int, int | None]:
         view = self._item("bufferViews", index, what)
@@ -609,7 +634,15 @@ class _GltfReader:
         return data, offset, length, view.byteStride
 
     def _accessor(self, index, what: str, *, max_count: int) -> np.ndarray:
+        """The accessor's elements (decoded once: a mesh placed by many nodes reads them again)."""
         acc = self._item("accessors", index, what)
+        if acc.count is not None and isinstance(acc.count, int) and acc.count > max_count:
+            self._fail(f"accessors[{index}] ({what}): count {acc.count} is more than the limit {max_count}")
+        if index not in self._accessors:
+            self._accessors[index] = self._decode_accessor(index, acc, what, max_count=max_count)
+        return self._accessors[index]
+
+    def _decode_accessor(self, index, acc, what: str, *, max_count: int) -> np.ndarray:
         if acc.sparse is not None:
             self._fail(f"accessors[{index}] ({what}) is sparse: sparse accessors are not supported")
         dtype = _COMPONENT.get(acc.componentType)
@@ -710,6 +743,12 @@ class _GltfReader:
 
     # -- materials and textures
     def _material(self, index) -> Material:
+        """The material (built once, so that the renderer can batch every part that shares it)."""
+        if index not in self._materials:
+            self._materials[index] = self._build_material(index)
+        return self._materials[index]
+
+    def _build_material(self, index) -> Material:
         m = self._item("materials", index, "a primitive's material")
         pbr = m.pbrMetallicRoughness
         ext = m.extensions or {}
@@ -762,9 +801,10 @@ class _GltfReader:
             self._textures[key] = Texture(self._image(tex.source, what), wrap_s, wrap_t, nearest)
         return self._textures[key]
 
-    def _image(self, index: int, what: str) -> np.ndarray:
-        from PIL import Image
-
+    def _encoded(self, index: int, what: str) -> bytes:
+        """An image's encoded bytes (PNG/JPEG), read once."""
+        if index in self._encoded_images:
+            return self._encoded_images[index]
         img = self._item("images", index, what)
         if img.bufferView is not None:
             data, offset, length, _ = self._buffer_view_bytes(img.bufferView, f"images[{index}]")
@@ -778,14 +818,37 @@ class _GltfReader:
             encoded = self._external(img.uri, f"images[{index}]")
         else:
             self._fail(f"images[{index}] has neither a bufferView nor a uri")
+        self._encoded_images[index] = encoded
+        return encoded
+
+    def _open_image(self, index: int, what: str):
+        """A Pillow image of ``images[index]`` with only its header read, its size checked."""
+        from PIL import Image
+
+        im = Image.open(io.BytesIO(self._encoded(index, what)))
+        if im.format not in ("PNG", "JPEG"):
+            im.close()
+            self._fail(f"images[{index}] is {im.format}, not PNG or JPEG")
+        w, h = im.size
+        if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
+            im.close()
+            self._fail(f"images[{index}] is {w}x{h} px, larger than the limit "
+                       f"({MAX_IMAGE_SIDE} a side, {MAX_IMAGE_PIXELS} px in all)")
+        return im
+
+    def _image_size(self, index: int) -> tuple[int, int]:
+        """Width and height from the image's header (nothing decoded): the texture budget."""
         try:
-            with Image.open(io.BytesIO(encoded)) as im:
-                if im.format not in ("PNG", "JPEG"):
-                    self._fail(f"images[{index}] is {im.format}, not PNG or JPEG")
-                w, h = im.size      # read from the header: check before decoding
-                if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE or w * h > MAX_IMAGE_PIXELS:
-                    self._fail(f"images[{index}] is {w}x{h} px, larger than the limit "
-                               f"({MAX_IMAGE_SIDE} a side, {MAX_IMAGE_PIXELS} px in all)")
+            with self._open_image(index, f"images[{index}]") as im:
+                return im.size
+        except SceneError:
+            raise
+        except Exception as e:  # Pillow raises several kinds on a corrupt header
+            raise SceneError(f"{self.where}: images[{index}] cannot be decoded ({type(e).__name__}: {e})") from e
+
+    def _image(self, index: int, what: str) -> np.ndarray:
+        try:
+            with self._open_image(index, what) as im:
                 rgba = np.array(im.convert("RGBA"), dtype=np.uint8)
         except SceneError:
             raise
