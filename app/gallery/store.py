@@ -33,8 +33,14 @@ random hex digits. They sort by time (within one store, ids are made strictly in
 checked against that pattern wherever one is given, so an id can never name a path outside the
 gallery. Times in sidecars are UTC, ISO 8601 with milliseconds and ``Z``.
 
-A :class:`GalleryStore` is safe to share between threads (one lock around every change and scan);
-one process at a time should own a gallery folder.
+A :class:`GalleryStore` is safe to share between threads (one lock around every change and scan).
+One process at a time owns a gallery folder: opening a store takes the folder's writer lock
+(:mod:`app.gallery.lock`, an ``flock`` on ``.lock``); a second process waits up to
+``lock_timeout_s`` and then gets a :class:`~app.errors.StorageError` saying the gallery is in use.
+Stores of one process on one folder share the lock. Recovery at open deletes only temporary files
+whose writer is gone (:mod:`app.io.atomic`). A damaged sidecar, whatever its damage (not
+JSON, nested beyond reason, ``Infinity``, wrong types, absurd size), is reported for that picture
+alone by :meth:`GalleryStore.scan`.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ import logging
 import os
 import re
 import secrets
+import stat
 import threading
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
@@ -56,6 +63,7 @@ import numpy as np
 from PIL import Image, PngImagePlugin
 
 from app.errors import InvalidParameterError, StorageError
+from app.gallery import lock as folder_lock
 from app.io.atomic import (
     fsync_directory,
     is_temporary_name,
@@ -97,6 +105,9 @@ DEFAULT_RESERVE_BYTES = 64 * 2**20
 DEFAULT_PNG_COMPRESS_LEVEL = 3
 
 _HASH_CHUNK_BYTES = 1 << 20
+# A sidecar holds a shot record (a few kB); anything far larger is damage, not a picture's record.
+MAX_SIDECAR_BYTES = 16 * 2**20
+_SHA256 = re.compile(r"^[0-9a-f]{64}$")
 
 
 def is_entry_id(text: object) -> bool:
@@ -230,6 +241,48 @@ class BudgetReport:
         )
 
 
+def _refuse_json_constant(name: str):
+    raise ValueError(f"sidecar holds {name}, which is not JSON")
+
+
+def _sidecar_field(mapping, key: str, kinds, where: str, *, optional: bool = False):
+    if not isinstance(mapping, dict):
+        raise ValueError(f"{where} must be an object, got {type(mapping).__name__}")
+    if key not in mapping:
+        if optional:
+            return None
+        raise ValueError(f"{where} has no {key!r}")
+    value = mapping[key]
+    if value is None and optional:
+        return None
+    if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
+        names = "/".join(k.__name__ for k in kinds)
+        raise ValueError(f"{where}.{key} must be {names}, got {type(value).__name__}")
+    if isinstance(value, int) and value < 0:
+        raise ValueError(f"{where}.{key} must not be negative, got {value}")
+    return value
+
+
+def _check_sidecar_shape(data) -> None:
+    """Every field the store reads has its type (ValueError naming the first that has not)."""
+    _sidecar_field(data, "id", (str,), "sidecar")
+    _sidecar_field(data, "created_utc", (str,), "sidecar")
+    image = _sidecar_field(data, "image", (dict,), "sidecar")
+    for key, kinds in (("file", (str,)), ("sha256", (str,)), ("bytes", (int,)), ("width", (int,)), ("height", (int,))):
+        _sidecar_field(image, key, kinds, "sidecar.image")
+    if not _SHA256.match(image["sha256"]):
+        raise ValueError("sidecar.image.sha256 is not a SHA-256 in hex")
+    linear = _sidecar_field(data, "linear", (dict,), "sidecar", optional=True)
+    if linear is not None:
+        for key, kinds in (("file", (str,)), ("sha256", (str,)), ("bytes", (int,))):
+            _sidecar_field(linear, key, kinds, "sidecar.linear")
+    _sidecar_field(data, "record", (dict,), "sidecar", optional=True)
+    exports = _sidecar_field(data, "exports", (list,), "sidecar", optional=True) or []
+    for k, mark in enumerate(exports):
+        _sidecar_field(mark, "target", (str,), f"sidecar.exports[{k}]")
+        _sidecar_field(mark, "at_utc", (str,), f"sidecar.exports[{k}]")
+
+
 def _validate_image(image_rgb_uint8: object) -> np.ndarray:
     if not isinstance(image_rgb_uint8, np.ndarray):
         raise InvalidParameterError(f"image must be a numpy array, got {type(image_rgb_uint8).__name__}")
@@ -289,6 +342,7 @@ class GalleryStore:
         thumbnail_size: int = DEFAULT_THUMBNAIL_SIZE,
         png_compress_level: int = DEFAULT_PNG_COMPRESS_LEVEL,
         wall_clock: Callable[[], datetime] = _utc_now,
+        lock_timeout_s: float = folder_lock.DEFAULT_LOCK_TIMEOUT_S,
     ):
         if budget_bytes is not None and (not isinstance(budget_bytes, int) or budget_bytes < 0):
             raise InvalidParameterError(f"budget_bytes must be a non-negative int or None, got {budget_bytes!r}")
@@ -304,17 +358,47 @@ class GalleryStore:
         self.thumbnail_size = thumbnail_size
         self.png_compress_level = png_compress_level
         self._wall_clock = wall_clock
-        self._lock = threading.RLock()
         self._last_id_ms = 0
+        self._folder_lock = None
         try:
-            for folder in (self.root, self.root / THUMBS_FOLDER, self.root / ORPHANS_FOLDER):
+            self.root.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise storage_error_from_os_error(e, action="create the gallery folder", path=self.root) from e
+        self._folder_lock = folder_lock.acquire(self.root, timeout_s=lock_timeout_s)
+        self._lock: threading.RLock = self._folder_lock.mutex
+        try:
+            for folder in (self.root / THUMBS_FOLDER, self.root / ORPHANS_FOLDER):
                 folder.mkdir(parents=True, exist_ok=True)
         except OSError as e:
+            self.close()
             raise storage_error_from_os_error(e, action="create the gallery folder", path=self.root) from e
         with self._lock:
             self.recovery: tuple[GalleryProblem, ...] = tuple(self._recover())
         for problem in self.recovery:
             log.warning("gallery recovery: %s %s: %s", problem.kind, problem.path, problem.detail)
+
+    # ------------------------------------------------------------------------- lifetime
+    def close(self) -> None:
+        """Give back the gallery's writer lock (safe twice); the store must not change it after."""
+        lock, self._folder_lock = self._folder_lock, None
+        if lock is not None:
+            folder_lock.release(lock)
+
+    def __enter__(self) -> "GalleryStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:      # interpreter shutdown: the kernel drops the lock with the process
+            pass
+
+    def _require_open(self) -> None:
+        if self._folder_lock is None:
+            raise StorageError(f"the gallery store of {self.root} was closed")
 
     # ----------------------------------------------------------------------------- paths
     def _image_path(self, entry_id: str) -> Path:
@@ -446,6 +530,7 @@ class GalleryStore:
             raise InvalidParameterError(f"record is not JSON-serialisable: {e}") from e
 
         with self._lock:
+            self._require_open()
             entry_id = self._new_id()
             created = self._created_from_id(entry_id)
             png = _encode_png(image, entry_id=entry_id, compress_level=self.png_compress_level)
@@ -500,9 +585,25 @@ class GalleryStore:
 
     # ----------------------------------------------------------------------------- read
     def _entry_from_sidecar(self, sidecar_path: Path) -> GalleryEntry:
-        """Parse and check one sidecar; ValueError/KeyError/TypeError/OSError if it is unusable."""
-        raw = sidecar_path.read_bytes()
-        data = json.loads(raw.decode("utf-8"))
+        """Parse and check one sidecar; OSError if it cannot be read, ValueError (saying what is
+        wrong) for any damage to its content."""
+        # Opened without following a link or waiting on a FIFO; only a regular file is read.
+        fd = os.open(sidecar_path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+        with os.fdopen(fd, "rb") as f:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):
+                raise ValueError("sidecar is not a regular file")
+            raw = f.read(MAX_SIDECAR_BYTES + 1)
+        if len(raw) > MAX_SIDECAR_BYTES:
+            raise ValueError(f"sidecar is larger than {MAX_SIDECAR_BYTES} bytes")
+        try:
+            return self._entry_from_sidecar_bytes(sidecar_path, raw)
+        except (KeyError, TypeError, AttributeError, IndexError, OverflowError, RecursionError) as e:
+            # Whatever the damage, the caller sees one kind: this picture's sidecar is unusable.
+            raise ValueError(f"{type(e).__name__}: {e}" if str(e) else type(e).__name__) from e
+
+    def _entry_from_sidecar_bytes(self, sidecar_path: Path, raw: bytes) -> GalleryEntry:
+        data = json.loads(raw.decode("utf-8"), parse_constant=_refuse_json_constant)
+        _check_sidecar_shape(data)
         if data.get("format") != SIDECAR_FORMAT or data.get("version") != SIDECAR_VERSION:
             raise ValueError(f"not a version {SIDECAR_VERSION} gallery sidecar (format {data.get('format')!r}, "
                              f"version {data.get('version')!r})")
@@ -550,7 +651,7 @@ class GalleryStore:
                             if name.endswith(SIDECAR_SUFFIX) and is_entry_id(name[: -len(SIDECAR_SUFFIX)])}
             for name in names:
                 path = self.root / name
-                if name in (THUMBS_FOLDER, ORPHANS_FOLDER):
+                if name in (THUMBS_FOLDER, ORPHANS_FOLDER, folder_lock.LOCK_NAME):
                     continue
                 if is_temporary_name(name):
                     # Every write holds the lock, so no write is in progress: a leftover of a
@@ -676,6 +777,7 @@ class GalleryStore:
         if not isinstance(target_label, str):
             raise InvalidParameterError(f"target_label must be a string, got {target_label!r}")
         with self._lock:
+            self._require_open()
             entry = self.get(entry_id)
             data = json.loads(entry.sidecar_path.read_bytes().decode("utf-8"))
             data.setdefault("exports", []).append({"target": target_label, "at_utc": _format_utc(self._wall_clock())})
@@ -698,6 +800,7 @@ class GalleryStore:
         picture; ``operator=False`` (an automatic clean-up) refuses one with :class:`StorageError`.
         """
         with self._lock:
+            self._require_open()
             entry = self._get(entry_id, check_files=False)  # a damaged entry can be deleted too
             if not entry.exported and not operator:
                 raise StorageError(f"gallery entry {entry_id} has not been exported; only the operator may delete it")

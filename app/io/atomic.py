@@ -13,7 +13,10 @@ configuration, counters):
 If anything fails before step 3 the temporary file is removed and the target is untouched. A
 process killed between steps 1 and 3 leaves a temporary file behind: its name matches
 :func:`is_temporary_name` and :func:`remove_stale_temporaries` deletes such leftovers (the
-gallery store calls it when it opens a folder).
+gallery store calls it when it opens a folder). The writer holds an ``flock`` on its temporary
+file from just after creating it until after the rename, and the lock goes with the writer's
+death, so a leftover is told from a write in progress (of another process, or another store in
+this one) by whether its lock can be taken: only temporaries whose owner is gone are deleted.
 
 Every ``OSError`` becomes a :class:`~app.errors.StorageError` that names the file and says what
 went wrong in words (disk full, read-only, permission); the ``OSError`` is kept as ``__cause__``.
@@ -22,6 +25,7 @@ went wrong in words (disk full, read-only, permission); the ``OSError`` is kept 
 from __future__ import annotations
 
 import errno
+import fcntl
 import json
 import os
 import re
@@ -108,12 +112,24 @@ def is_temporary_name(name: str) -> bool:
     return bool(_TEMPORARY_PATTERN.match(name))
 
 
-def remove_stale_temporaries(folder: Path | str) -> list[Path]:
-    """Delete leftover temporary files in ``folder`` (not recursive); return what was deleted.
+def _owner_is_gone(path: Path) -> bool:
+    """Whether nobody holds the writer's lock on temporary file ``path`` (see the module doc)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return False
+    finally:
+        os.close(fd)       # releases the probe's own lock
+    return True
 
-    Call only when no other writer is active in the folder (at start-up): a temporary file of a
-    write in progress looks exactly like a leftover.
-    """
+
+def remove_stale_temporaries(folder: Path | str) -> list[Path]:
+    """Delete leftover temporary files in ``folder`` (not recursive) whose writer is gone; return
+    what was deleted. A temporary file whose writer still holds its lock is left alone."""
     folder = Path(folder)
     removed: list[Path] = []
     try:
@@ -122,7 +138,8 @@ def remove_stale_temporaries(folder: Path | str) -> list[Path]:
         return removed
     for name in sorted(names):
         candidate = folder / name
-        if is_temporary_name(name) and candidate.is_file() and not candidate.is_symlink():
+        if (is_temporary_name(name) and candidate.is_file() and not candidate.is_symlink()
+                and _owner_is_gone(candidate)):
             try:
                 candidate.unlink()
             except FileNotFoundError:
@@ -152,11 +169,10 @@ def write_bytes_atomic(path: Path | str, data: bytes | bytearray | memoryview, *
     except OSError as e:
         raise storage_error_from_os_error(e, action="write", path=target) from e
     try:
-        try:
-            write_all(fd, data)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        # Held until the rename (the name is gone then): marks the temporary file as in use.
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        write_all(fd, data)
+        os.fsync(fd)
         os.replace(temporary, target)
     except BaseException as e:
         # Any failure (also KeyboardInterrupt) before the rename: the target is untouched; remove
@@ -167,9 +183,11 @@ def write_bytes_atomic(path: Path | str, data: bytes | bytearray | memoryview, *
             pass
         except OSError:
             pass  # the folder went away or became read-only: nothing more can be done here
+        os.close(fd)
         if isinstance(e, OSError):
             raise storage_error_from_os_error(e, action="write", path=target) from e
         raise
+    os.close(fd)
     try:
         fsync_directory(target.parent)
     except OSError as e:

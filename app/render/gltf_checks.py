@@ -21,15 +21,16 @@ so; each raises :class:`app.errors.SceneError` naming the problem:
 
 The limits, and why (measured on llvmpipe, 2 cores; see the issue-11 note):
 
-- :data:`MAX_PRIMITIVE_INSTANCES` = 10 000: the loader spends ~0.26 ms of Python per instance
-  (transform, normals, checks; measured with 5 000 on a loaded 2-core machine), so 10 000 load in
-  ~3 s and stay inside 10 s with room for a slower or busier machine.
+- :data:`MAX_PRIMITIVE_INSTANCES` = 5 000: the loader spends ~0.26 ms of Python per instance
+  (transform, normals, checks; measured with 5 000 on a loaded 2-core machine), and the whole
+  ``plan`` of 10 000 small instances took 7.1 s there: half that leaves room for a busier machine.
 - :data:`MAX_DRAW_CALLS` = 1 000 materials in use: a draw costs ~0.1 ms per pass on llvmpipe and a
   shot makes tens of passes; a thousand keeps a layer pass under a second.
-- :data:`MAX_TEXTURE_PIXELS` = 2²⁴ (16.8 Mpx, one 4096² image or sixteen 1024² ones) in all: each
-  pixel costs 4 bytes in the scene, 16 bytes linear float while uploading and 11–21 bytes with
-  mipmaps on the GPU (llvmpipe's GPU memory is process memory): ~0.7 GB at the limit, under
-  :data:`LOAD_BYTES` with the render targets.
+- :data:`MAX_TEXTURE_PIXELS` = 2²³ (8.4 Mpx, one 4096×2048 image or eight 1024² ones) in all:
+  each pixel costs 4 bytes in the scene, 16 bytes linear float while uploading and 11–21 bytes
+  with mipmaps on the GPU (llvmpipe's GPU memory is process memory). One 4096² image (2²⁴) took
+  7.7 s and 896 MiB to load and plan on the loaded 2-core machine: too near the bound; half of it
+  keeps both well inside.
 - vertices and triangles: the loader's existing limits (3 M, 2 M), now counted before decoding
   and over instances (a mesh used by 1 000 nodes costs 1 000 times).
 """
@@ -48,9 +49,9 @@ from app.errors import SceneError
 LOAD_SECONDS = 10.0
 LOAD_BYTES = 1536 * 1024 * 1024
 
-MAX_PRIMITIVE_INSTANCES = 10_000
+MAX_PRIMITIVE_INSTANCES = 5_000
 MAX_DRAW_CALLS = 1_000
-MAX_TEXTURE_PIXELS = 1 << 24
+MAX_TEXTURE_PIXELS = 1 << 23
 MAX_PRIMITIVES_DECLARED = 50_000      # primitives in all meshes, counted before the shape check
 
 _MODE_TRIANGLES, _MODE_STRIP, _MODE_FAN = 4, 5, 6
@@ -310,7 +311,7 @@ def scene_budget(document: dict, where: str, *, image_size, max_vertices: int, m
         pixels += w * h
         if pixels > MAX_TEXTURE_PIXELS:
             fail(f"textures of {pixels} pixels or more in all (decoded), more than the limit {MAX_TEXTURE_PIXELS} "
-                 f"(~{MAX_TEXTURE_PIXELS >> 20} Mpx, e.g. one 4096x4096 image)")
+                 f"(~{MAX_TEXTURE_PIXELS >> 20} Mpx, e.g. one 4096x2048 image)")
     return SceneBudget(instances, vertices, triangles, len(materials), pixels)
 
 

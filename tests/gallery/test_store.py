@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 
 from app.errors import InvalidParameterError, StorageError
+from app.gallery.lock import LOCK_NAME
 from app.io import atomic
 from app.io.atomic import is_temporary_name
 from app.gallery.store import GalleryEntryNotFound, GalleryStore, is_entry_id
@@ -65,7 +66,8 @@ def open_store(root: Path, **kwargs) -> GalleryStore:
 
 
 def files_in(folder: Path) -> list[str]:
-    return sorted(os.listdir(folder))
+    """The folder's files, less the gallery's (empty) writer-lock file."""
+    return sorted(name for name in os.listdir(folder) if name != LOCK_NAME)
 
 
 # ------------------------------------------------------------------------------ saving
@@ -329,6 +331,7 @@ def test_filling_a_small_filesystem_keeps_every_saved_picture(small_filesystem):
         assert np.array_equal(decode_rgb(entry.image_path), picture(entry.record["seed"], (96, 128)))
     assert store.scan().problems == ()
     assert not any(is_temporary_name(n) for n in files_in(store.root) + files_in(store.root / "thumbs"))
+    store.close()       # its lock file is open until then: the tmpfs could not be unmounted
 
 
 # ----------------------------------------------------------------------- budget, delete

@@ -64,6 +64,7 @@ def test_a_link_inside_the_folder_to_a_file_inside_it_is_followed(tmp_path):
     ("30 000 primitives in 3 meshes", lambda f: corpus.with_primitives(f, 30_000), "mesh primitives placed"),
     ("99 990 node instances", lambda f: corpus.with_instances(f, 99_990), "mesh primitives placed"),
     ("24 textures of 4096²", lambda f: corpus.with_textures(f, 24, 4096), "textures of"),
+    ("one 4096² texture", lambda f: corpus.with_textures(f, 1, 4096), "textures of"),
     ("2 000 quads each covering the picture", lambda f: corpus.with_instances(f, 2000, scale=1.0), "times over"),
 ])
 def test_scenes_that_would_exhaust_the_station_are_refused_in_bounds(tmp_path, case, make, words):
@@ -74,7 +75,7 @@ def test_scenes_that_would_exhaust_the_station_are_refused_in_bounds(tmp_path, c
 
 
 @pytest.mark.parametrize("case, make", [
-    ("one 4096² texture (the texture budget)", lambda f: corpus.with_textures(f, 1, 4096)),
+    ("two 2048² textures (the texture budget)", lambda f: corpus.with_textures(f, 2, 2048)),
     ("instances at the budget", lambda f: corpus.with_instances(f, gltf_checks.MAX_PRIMITIVE_INSTANCES)),
 ])
 def test_the_largest_accepted_scenes_load_and_plan_in_bounds(tmp_path, case, make):

@@ -375,6 +375,7 @@ def _child(*args: str, **kwargs) -> subprocess.Popen:
 ], ids=["in the picture", "in the linear data", "before the thumbnail", "in the sidecar", "before the sidecar"])
 def test_process_killed_mid_save_loses_only_the_unsaved_picture(gallery, die_at, how, left_behind):
     before = GalleryState.of(gallery)
+    gallery.close()           # one process at a time owns a gallery: the child takes its lock
     child = _child(str(gallery.root), "add", str(die_at), how)
     _, err = child.communicate(timeout=60)
     assert child.returncode == -signal.SIGKILL, err
@@ -396,6 +397,7 @@ def test_process_killed_mid_save_loses_only_the_unsaved_picture(gallery, die_at,
 def test_process_killed_while_marking_an_export_keeps_the_old_sidecar(gallery):
     entry = gallery.entries()[0]
     before = GalleryState.of(gallery)
+    gallery.close()
     child = _child(str(gallery.root), "mark-exported", "1", "half", entry.id)
     _, err = child.communicate(timeout=60)
     assert child.returncode == -signal.SIGKILL, err
@@ -409,6 +411,7 @@ def test_process_killed_at_a_random_moment_of_a_saving_loop(gallery):
     """Killed from outside while it saves picture after picture: every picture it reported saved
     is there and intact, whatever it was writing at the moment."""
     before = GalleryState.of(gallery)
+    gallery.close()
     child = _child(str(gallery.root), "loop", "0", "none")
     saved = [child.stdout.readline().strip() for _ in range(4)]
     child.send_signal(signal.SIGKILL)
