@@ -23,7 +23,7 @@ import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from app.errors import ConfigError, InvalidParameterError
 from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
@@ -36,6 +36,8 @@ SYSTEM_CONFIG = Path("/etc/bokeh-booth/config.toml")
 APPLIANCE_DATA_DIR = Path("/var/lib/bokeh-booth")          # the data partition (system/paths.toml)
 APPLIANCE_OVERRIDES = APPLIANCE_DATA_DIR / "config.toml"
 ENV_CONFIG = "BOKEH_BOOTH_CONFIG"
+# A settings file holds a few dozen keys; a megabyte is damage (or an attack), not settings.
+MAX_FILE_CHARS = 1 << 20
 
 
 def data_directory(environ: dict | None = None) -> Path:
@@ -69,6 +71,7 @@ class Setting:
     maximum: float | None = None
     choices: tuple | None = None
     operator_editable: bool = True
+    validate: Callable[[Any], None] | None = None     # a further check (raises ConfigError)
 
     def check(self, value, where: str):
         if self.type is float and isinstance(value, int) and not isinstance(value, bool):
@@ -85,7 +88,18 @@ class Setting:
             raise ConfigError(f"{where}: {self.key} = {value!r} is above the maximum {self.maximum:g}")
         if self.choices is not None and value not in self.choices:
             raise ConfigError(f"{where}: {self.key} = {value!r} is not one of {', '.join(map(str, self.choices))}")
+        if self.validate is not None:
+            try:
+                self.validate(value)
+            except ConfigError as e:
+                raise ConfigError(f"{where}: {e}") from e
         return value
+
+
+def _check_pin_hash(value: str) -> None:
+    from app.pin_hash import check_pin_hash_setting
+
+    check_pin_hash_setting(value)
 
 
 def _section(*settings: Setting) -> dict[str, Setting]:
@@ -133,7 +147,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),
         Setting("development", bool, False, "Both windows on one screen, as ordinary windows", operator_editable=False),
-        Setting("operator_pin_hash", str, "", "Salted hash of the operator PIN (set from the operator screen)", operator_editable=False),
+        Setting("operator_pin_hash", str, "", "Salted hash of the operator PIN (set from the operator screen)",
+                operator_editable=False, validate=_check_pin_hash),
     ),
     "gallery": _section(
         Setting("directory", str, "", "Where pictures are stored; empty = the data directory's gallery/", operator_editable=False),
@@ -169,7 +184,7 @@ class Config:
             if setting is None:
                 raise ConfigError(f"unknown setting {section}.{key}")
             values[section][key] = setting.check(value, "override")
-        return Config(values, self.sources + [f"overrides of [{section}]"])
+        return Config(values, self.sources + [f"overrides of [{section}]"], list(self.problems))
 
 
 def defaults() -> dict[str, dict[str, Any]]:
@@ -178,14 +193,19 @@ def defaults() -> dict[str, dict[str, Any]]:
 
 def parse(text: str, where: str) -> dict[str, dict[str, Any]]:
     """Parse and validate one TOML document (all of its keys are optional)."""
+    if len(text) > MAX_FILE_CHARS:
+        raise ConfigError(f"{where}: {len(text)} characters, more than a settings file may have ({MAX_FILE_CHARS})")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{where}: not valid TOML: {e}") from e
+    except RecursionError:
+        # tomllib's parser recurses once per nesting level: 100 000 nested arrays exhaust Python's stack.
+        raise ConfigError(f"{where}: not valid TOML: nested too deeply") from None
     version = data.pop("schema_version", None)
     if version is None:
         raise ConfigError(f"{where}: schema_version is missing (this software reads version {SCHEMA_VERSION})")
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:       # not true, not 1.0
         raise ConfigError(f"{where}: schema_version {version!r} is not {SCHEMA_VERSION}, the one this software reads")
     result: dict[str, dict[str, Any]] = {}
     for name, items in data.items():

@@ -703,6 +703,7 @@ class KioskController(QObject):
         return {"station": station, "gallery": {"pictures": len(self.store.entries()), "used_bytes": used,
                                                  "budget_bytes": self.store.budget_bytes,
                                                  "folder": str(self.store.root)},
+                "settings_problems": list(self.config.problems),
                 "shot_running": self.shot_running, "usb_sticks": [getattr(s, "label", str(s)) for s in self.sticks],
                 "last_failure": None if self.last_failure is None else {
                     "operator_message": self.last_failure.operator_message, "during": self.last_failure.during,

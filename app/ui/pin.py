@@ -21,7 +21,6 @@ from __future__ import annotations
 import base64
 import enum
 import hashlib
-import hmac
 import logging
 import secrets
 import time
@@ -29,17 +28,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from app.errors import ConfigError, InvalidParameterError
+from app.errors import InvalidParameterError
+from app.pin_hash import HASH_BYTES, SALT_BYTES, SCHEME, SCRYPT_N, SCRYPT_P, SCRYPT_R, StoredPin
+
+__all__ = ["StoredPin", "hash_pin", "verify_pin", "check_pin_format", "PinGate", "PinOutcome", "PinResult",
+           "store_pin_hash", "SCHEME", "SCRYPT_N", "SCRYPT_R", "SCRYPT_P", "SALT_BYTES", "HASH_BYTES"]
 
 log = logging.getLogger(__name__)
 
-SCHEME = "scrypt"
-# scrypt cost: 16 MiB of memory and ~40 ms per check on this class of machine; a stolen hash of
-# a short PIN is still brute-forced quickly, which is why the lockout, not the hash, is the guard
-# against a visitor, and the hash only keeps the PIN out of files and backups.
-SCRYPT_N, SCRYPT_R, SCRYPT_P = 2**14, 8, 1
-SALT_BYTES = 16
-HASH_BYTES = 32
+# scrypt cost (app.pin_hash): 16 MiB of memory and ~40 ms per check on this class of machine; a
+# stolen hash of a short PIN is still brute-forced quickly, which is why the lockout, not the
+# hash, is the guard against a visitor, and the hash only keeps the PIN out of files and backups.
 MIN_PIN_DIGITS, MAX_PIN_DIGITS = 4, 12
 
 FREE_ATTEMPTS = 3
@@ -65,44 +64,9 @@ def hash_pin(pin: str, *, salt: bytes | None = None) -> str:
     check_pin_format(pin)
     salt = secrets.token_bytes(SALT_BYTES) if salt is None else salt
     digest = hashlib.scrypt(pin.encode("ascii"), salt=salt, n=SCRYPT_N, r=SCRYPT_R, p=SCRYPT_P, dklen=HASH_BYTES)
-    return f"{SCHEME}${SCRYPT_N}${SCRYPT_R}${SCRYPT_P}${_b64(salt)}${_b64(digest)}"
-
-
-@dataclass(frozen=True)
-class StoredPin:
-    """A parsed stored hash."""
-
-    n: int
-    r: int
-    p: int
-    salt: bytes
-    digest: bytes
-
-    @classmethod
-    def parse(cls, stored: str) -> "StoredPin":
-        parts = stored.split("$") if isinstance(stored, str) else []
-        if len(parts) != 6 or parts[0] != SCHEME:
-            raise ConfigError(f"kiosk.operator_pin_hash is not a '{SCHEME}$n$r$p$salt$hash' string "
-                              f"(it has {len(parts)} '$'-separated parts)",
-                              remedy="set the PIN again with `python -m app set-pin`")
-        try:
-            n, r, p = (int(v) for v in parts[1:4])
-            salt, digest = base64.b64decode(parts[4], validate=True), base64.b64decode(parts[5], validate=True)
-        except ValueError as e:
-            raise ConfigError(f"kiosk.operator_pin_hash is malformed: {e}",
-                              remedy="set the PIN again with `python -m app set-pin`") from e
-        if n < 2 or n & (n - 1) or r < 1 or p < 1 or len(salt) < 8 or len(digest) < 16:
-            raise ConfigError(f"kiosk.operator_pin_hash has unusable parameters n={n} r={r} p={p}, "
-                              f"{len(salt)}-byte salt, {len(digest)}-byte hash",
-                              remedy="set the PIN again with `python -m app set-pin`")
-        return cls(n, r, p, salt, digest)
-
-    def matches(self, pin: str) -> bool:
-        if not isinstance(pin, str) or not pin.isascii():
-            return False
-        candidate = hashlib.scrypt(pin.encode("ascii"), salt=self.salt, n=self.n, r=self.r, p=self.p,
-                                   dklen=len(self.digest), maxmem=256 * 2**20)
-        return hmac.compare_digest(candidate, self.digest)
+    stored = f"{SCHEME}${SCRYPT_N}${SCRYPT_R}${SCRYPT_P}${_b64(salt)}${_b64(digest)}"
+    StoredPin.parse(stored)         # what is written must be inside the window it is read with
+    return stored
 
 
 def verify_pin(pin: str, stored: str) -> bool:

@@ -7,6 +7,8 @@ import getpass
 import sys
 from pathlib import Path
 
+from app.errors import InvalidParameterError
+
 HELP = "set the operator PIN of the kiosk (stored as a salted hash)"
 
 
@@ -22,8 +24,15 @@ def run(args) -> int:
     if args.stdin:
         pin = sys.stdin.readline().strip()
     else:
-        pin = getpass.getpass("New operator PIN (4-12 digits): ")
-        if getpass.getpass("Again: ") != pin:
+        if not (sys.stdin is not None and sys.stdin.isatty()):
+            raise InvalidParameterError("set-pin asks for the PIN on a terminal and there is none here; "
+                                        "give it on standard input with --stdin")
+        try:
+            pin = getpass.getpass("New operator PIN (4-12 digits): ")
+            again = getpass.getpass("Again: ")
+        except EOFError:
+            raise InvalidParameterError("no PIN was typed (end of input); nothing changed") from None
+        if again != pin:
             print("The two PINs differ; nothing changed.", file=sys.stderr)
             return 1
     check_pin_format(pin)

@@ -88,6 +88,8 @@ def format_status(status: dict) -> str:
                  + (f" of {budget / 1e6:.0f} MB" if budget else "") + f" in {gallery.get('folder', '?')}")
     sticks = status.get("usb_sticks") or []
     lines.append("USB sticks: " + (", ".join(sticks) if sticks else "none"))
+    for problem in status.get("settings_problems") or []:
+        lines.append(f"Settings: {problem}")
     lines.append("Shot running: " + ("yes" if status.get("shot_running") else "no"))
     failure = status.get("last_failure")
     if failure:
