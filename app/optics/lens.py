@@ -16,9 +16,21 @@ def _positive_int(name: str, value) -> int:
     return value
 
 
+# What a (virtual) lens can be: a wide range around real lenses (fisheyes to 2 m mirror lenses,
+# f/0.5 to pinholes, sensors from phones to 8x10 inch), so nothing real is refused.
+LENS_RANGES = {"focal_mm": (1.0, 2000.0), "f_number": (0.5, 256.0), "sensor_width_mm": (1.0, 300.0)}
+# Output: the COC step between layers in output pixels (a tenth of a pixel makes thousands of
+# layers; a thousand pixels, one layer for any scene).
+SIGMA_PX_RANGE = (0.1, 1000.0)
+
+
 @dataclass(frozen=True)
 class VirtualLens:
-    """The lens the visitor chose: a thin lens focused at ``focus_m`` on a sensor ``sensor_width_mm`` wide."""
+    """The lens the visitor chose: a thin lens focused at ``focus_m`` on a sensor ``sensor_width_mm`` wide.
+
+    Values far outside any lens (:data:`LENS_RANGES`) are refused: finite but absurd numbers
+    (``1e-300`` mm) would otherwise plan "1 layer at 0.000 m" or centres at infinity.
+    """
 
     focal_mm: float
     f_number: float
@@ -30,6 +42,10 @@ class VirtualLens:
         require_positive("f_number", self.f_number)
         require_positive("focus_m", self.focus_m)
         require_positive("sensor_width_mm", self.sensor_width_mm)
+        for name, (low, high) in LENS_RANGES.items():
+            value = getattr(self, name)
+            if not low <= value <= high:
+                raise InvalidParameterError(f"{name} = {value:g} is outside what a lens can be ({low:g} to {high:g})")
         if not self.focus_m * 1000.0 > self.focal_mm:
             raise InvalidParameterError(
                 f"focus_m {self.focus_m:g} m is inside the focal length {self.focal_mm:g} mm: "
@@ -67,6 +83,9 @@ class OutputFormat:
             raise InvalidParameterError(
                 f"output size {self.width_px}x{self.height_px} is larger than 16384 px on a side")
         require_positive("sigma_px", self.sigma_px)
+        if not SIGMA_PX_RANGE[0] <= self.sigma_px <= SIGMA_PX_RANGE[1]:
+            raise InvalidParameterError(f"sigma_px = {self.sigma_px:g} is outside {SIGMA_PX_RANGE[0]:g} to "
+                                        f"{SIGMA_PX_RANGE[1]:g} px (the COC step between layers)")
         if not (isinstance(self.ldot, (int, float)) and math.isfinite(self.ldot) and 0 <= self.ldot <= 1):
             raise InvalidParameterError(f"ldot must be between 0 and 1 (a fraction of a layer), got {self.ldot!r}")
 

@@ -63,6 +63,43 @@ DEFAULT_MSAA = 4
 # the bundled scenes estimate 0.6-2.2 from 24 to 200 mm (see estimated_overdraw).
 MAX_OVERDRAW = 32.0
 
+# Render targets of one image size (_Targets), bytes per pixel: premultiplied RGBA32F 16, depth 4,
+# depth texture 4, two linear RGBA32F 32, two RGBA8 8; with 4x MSAA a 4-sample RGBA32F colour 64
+# and depth 16 more. Mesa allocates them in process memory (llvmpipe); 1 GiB of them leaves the
+# shot's own arrays room on a 4 GiB single-board computer: about 7.4 Mpx with MSAA (2730x2730),
+# 16.7 Mpx without (the configuration's 8192x8192 would need ~9.7 GB with MSAA). Beyond, the GL
+# driver fails with "framebuffer is not complete" or the kernel kills the process; refusing
+# first names the problem.
+TARGET_BYTES_PER_PX = {0: 16 + 4 + 4 + 32 + 8, 4: 16 + 4 + 4 + 32 + 8 + 64 + 16}
+MAX_TARGET_BYTES = 1 << 30
+
+
+def max_image_side_px(ctx) -> int:
+    """The largest image side this GL context can render to: the least of its texture,
+    renderbuffer and viewport limits."""
+    info = ctx.info
+    limits = [int(info.get("GL_MAX_TEXTURE_SIZE", 0)), int(info.get("GL_MAX_RENDERBUFFER_SIZE", 0))]
+    viewport = info.get("GL_MAX_VIEWPORT_DIMS")
+    if viewport:
+        limits += [int(v) for v in viewport]
+    return min(v for v in limits if v > 0)
+
+
+def check_render_size(ctx, size: tuple[int, int], msaa: int) -> None:
+    """InvalidParameterError, before anything is allocated, if ``size`` (w, h px, margin included)
+    is beyond the context's limits or the render-target memory budget."""
+    w, h = size
+    side = max_image_side_px(ctx)
+    if w > side or h > side:
+        raise InvalidParameterError(f"an image of {w}x{h} px (margin included) is larger than this GPU can render "
+                                    f"({side} px a side, from GL_MAX_TEXTURE_SIZE/GL_MAX_RENDERBUFFER_SIZE)")
+    need = w * h * TARGET_BYTES_PER_PX[msaa]
+    if need > MAX_TARGET_BYTES:
+        largest = int(math.sqrt(MAX_TARGET_BYTES / TARGET_BYTES_PER_PX[msaa]))
+        raise InvalidParameterError(f"an image of {w}x{h} px (margin included) needs {need / 2**20:.0f} MiB of "
+                                    f"render targets{' with 4x MSAA' if msaa else ''}, more than the "
+                                    f"{MAX_TARGET_BYTES >> 20} MiB limit (about {largest}x{largest} px)")
+
 _SCENE_VERTEX = """
 #version 330
 uniform mat4 u_view;
@@ -333,6 +370,7 @@ class LayerRenderer:
         # The framebuffer bound before us (a Qt widget's, or none): bound again after each public
         # call and at release, so that no released framebuffer of ours stays bound.
         self._outer_fbo = ctx.fbo
+        check_render_size(ctx, (output.width_px, output.height_px), msaa)
         self.focal_px = pixel_focal_length_px(lens, output)
         overdraw = estimated_overdraw(scene, self.focal_px, (output.width_px, output.height_px))
         if overdraw > MAX_OVERDRAW:
@@ -429,6 +467,7 @@ class LayerRenderer:
 
     def _targets_for(self, size: tuple[int, int]) -> _Targets:
         if size not in self._targets:
+            check_render_size(self.ctx, size, self.msaa)
             self._targets[size] = _Targets(self.ctx, size, self.msaa)
         return self._targets[size]
 
