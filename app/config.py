@@ -51,8 +51,48 @@ def data_directory(environ: dict | None = None) -> Path:
 
 
 def gallery_directory(config: "Config", data_dir: Path | None = None) -> Path:
+    """``gallery.directory``: empty means ``<data dir>/gallery``; a relative path is relative to the
+    data directory (never to the working directory); an absolute one is used as it is. Either
+    was checked when the configuration was read (:func:`check_directory_setting`)."""
     configured = config.get("gallery", "directory")
-    return Path(configured).expanduser() if configured else (data_dir or data_directory()) / "gallery"
+    base = data_dir or data_directory()
+    if not configured:
+        return base / "gallery"
+    path = Path(configured)
+    return path if path.is_absolute() else base / path
+
+
+# Folders of the operating system: a configured directory may not be one of these or lie inside one
+# (a relative "../../etc" would otherwise be resolved against the working directory and written to).
+SYSTEM_FOLDERS = ("/bin", "/boot", "/dev", "/etc", "/lib", "/lib32", "/lib64", "/libx32", "/proc", "/root",
+                  "/run", "/sbin", "/sys", "/usr", "/var", "/opt", "/snap")
+# Inside /var, these are the product's own (the appliance's data partition and its logs).
+ALLOWED_UNDER_SYSTEM = ("/var/lib/bokeh-booth", "/var/log/bokeh-booth", "/run/media", "/media", "/mnt")
+
+
+def check_directory_setting(value: str) -> None:
+    """A configured directory: empty, a relative path without ``..`` (taken relative to the data
+    directory), or an absolute path that is not a system folder (:data:`SYSTEM_FOLDERS`). ``~``
+    is not expanded (the kiosk's home is not the operator's): write the absolute path."""
+    if not value:
+        return
+    if "\x00" in value:
+        raise ConfigError("a directory may not contain a NUL character")
+    path = Path(value)
+    if not path.is_absolute():
+        if ".." in path.parts or value.startswith("~"):
+            raise ConfigError(f"directory {value!r}: a relative directory is relative to the data directory and "
+                              "may not use '..' or '~'; give an absolute path instead")
+        return
+    normal = os.path.normpath(value)
+    if normal == "/" or normal in ("/home", "/tmp"):
+        raise ConfigError(f"directory {value!r} is a system folder; choose a folder of its own")
+    if any(normal == allowed or normal.startswith(allowed + "/") for allowed in ALLOWED_UNDER_SYSTEM):
+        return
+    for folder in SYSTEM_FOLDERS:
+        if normal == folder or normal.startswith(folder + "/"):
+            raise ConfigError(f"directory {value!r} is inside the system folder {folder}; choose a folder of its own "
+                              f"(e.g. under /var/lib/bokeh-booth or a home folder)")
 
 
 def calibration_directory(data_dir: Path | None = None) -> Path:
@@ -151,7 +191,9 @@ SCHEMA: dict[str, dict[str, Setting]] = {
                 operator_editable=False, validate=_check_pin_hash),
     ),
     "gallery": _section(
-        Setting("directory", str, "", "Where pictures are stored; empty = the data directory's gallery/", operator_editable=False),
+        Setting("directory", str, "", "Where pictures are stored: empty = the data directory's gallery/; a relative "
+                "path is relative to the data directory; never a system folder", operator_editable=False,
+                validate=check_directory_setting),
         Setting("budget_mb", float, 4096.0, "Disk space the gallery may use (MB)", 10, 10_000_000),
     ),
 }
@@ -250,6 +292,7 @@ def load(paths: list[Path] | None = None, *, set_aside_broken_overrides: bool = 
         if not path.is_file():
             continue
         try:
+            _check_file_permissions(path)
             try:
                 text = path.read_text(encoding="utf-8")
             except (OSError, UnicodeDecodeError) as e:
@@ -284,6 +327,23 @@ def load_config(config_file: str | Path | None = None, *, set_aside_broken_overr
     if not path.is_file():
         raise InvalidParameterError(f"--config {config_file}: no such file")
     return load([path], set_aside_broken_overrides=set_aside_broken_overrides)
+
+
+def _check_file_permissions(path: Path) -> None:
+    """Refuse a settings file anyone on the machine may change (it holds the operator PIN's hash
+    and where pictures go); warn about one its group may change."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot be read: {e}") from e
+    if mode & stat.S_IWOTH:
+        raise ConfigError(f"{path}: refused: the file is world-writable (mode {stat.S_IMODE(mode):o}), so anyone on "
+                          f"this machine could change the station's settings", remedy=f"chmod o-w {path}")
+    if mode & stat.S_IWGRP:
+        log.warning("%s is group-writable (mode %o): its group can change the station's settings",
+                    path, stat.S_IMODE(mode))
 
 
 def _set_aside(path: Path, error: ConfigError) -> str:

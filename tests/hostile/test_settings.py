@@ -16,7 +16,10 @@ from app.ui.pin import PinGate, PinOutcome, hash_pin
 from tests.hostile.harness import assert_refused, run_app
 from tests.hostile.settings_corpus import BROKEN_SETTINGS
 
-PIN_CHECK_BOUND_S = 2.0       # the window's most expensive check is ~4x the product's ~40 ms
+# The window's most expensive check does 4x the product's work (~40 ms on a quiet machine): bounded
+# by 2 s, or by 8x the product's own check in the same run when the machine is loaded (the
+# issue's p = 2000 took 78 s).
+PIN_CHECK_BOUND_S = 2.0
 
 
 @pytest.fixture
@@ -69,10 +72,13 @@ def test_the_most_expensive_allowed_hash_is_checked_quickly():
     salt = bytes(16)
     digest = hashlib.scrypt(b"2468", salt=salt, n=n, r=r, p=p, dklen=32, maxmem=2 * pin_hash.MAX_MEMORY_BYTES)
     stored = f"scrypt${n}${r}${p}${base64.b64encode(salt).decode()}${base64.b64encode(digest).decode()}"
-    gate = PinGate(stored)
+    gate, ours = PinGate(stored), PinGate(hash_pin("2468"))
+    start = time.monotonic()
+    assert ours.attempt("2468").outcome is PinOutcome.ACCEPTED
+    ours_s = time.monotonic() - start
     start = time.monotonic()
     assert gate.attempt("2468").outcome is PinOutcome.ACCEPTED
-    assert time.monotonic() - start <= PIN_CHECK_BOUND_S
+    assert time.monotonic() - start <= max(PIN_CHECK_BOUND_S, 8 * ours_s)
 
 
 def test_set_pin_without_a_terminal_says_so(tmp_path):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from app import config as configuration
+from app.ui.pin import hash_pin
 from app.errors import ConfigError, InvalidParameterError
 from app.ui.settings_form import editable_settings, write_overrides
 
@@ -43,10 +44,11 @@ def test_number_text_is_parsed_and_range_checked():
 
 def test_overrides_merge_into_the_file_and_read_back(tmp_path):
     path = tmp_path / "override.toml"
-    path.write_text('schema_version = 1\n\n[kiosk]\noperator_pin_hash = "keep-me"\n', encoding="utf-8")
+    kept = hash_pin("2468")      # a real hash: the configuration checks its form and parameters
+    path.write_text(f'schema_version = 1\n\n[kiosk]\noperator_pin_hash = "{kept}"\n', encoding="utf-8")
     write_overrides({"kiosk": {"idle_return_s": 42.0}, "shot": {"clean_plates": False}}, path)
     text = path.read_text(encoding="utf-8")
-    assert 'operator_pin_hash = "keep-me"' in text
+    assert f'operator_pin_hash = "{kept}"' in text
     loaded = configuration.load([path])
     assert loaded.get("kiosk", "idle_return_s") == 42.0
     assert loaded.get("shot", "clean_plates") is False
