@@ -118,7 +118,11 @@ def rig_from_args(args, config: configuration.Config) -> Rig:
 
 def output_from_args(args, config: configuration.Config) -> OutputFormat:
     def pick(flag, key):
-        return flag if flag is not None else config.get("shot", key)
+        if flag is None:
+            return config.get("shot", key)
+        # A flag obeys the configuration's range for its setting, as a settings file does.
+        name = {"width_px": "--width", "height_px": "--height", "sigma_px": "--sigma-px", "ldot": "--ldot"}[key]
+        return configuration.SCHEMA["shot"][key].check(flag, name)
 
     return OutputFormat(width_px=pick(args.width, "width_px"), height_px=pick(args.height, "height_px"),
                         sigma_px=pick(args.sigma_px, "sigma_px"), ldot=pick(args.ldot, "ldot"))

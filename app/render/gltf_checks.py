@@ -201,12 +201,16 @@ _DOCUMENT = _object(
 
 
 def validate_document(document, where: str) -> None:
-    """Refuse a glTF JSON document whose objects do not have the glTF 2.0 schema's shapes."""
+    """Refuse a glTF JSON document whose objects do not have the glTF 2.0 schema's shapes (or
+    that is not glTF 2)."""
     _check_declared_primitives(document, where)
     try:
         _DOCUMENT(document, "")
     except _Refused as e:
         raise SceneError(f"{where}: {e}") from None
+    version = document["asset"]["version"]
+    if not version.startswith("2."):
+        raise SceneError(f"{where}: glTF version {version!r} is not supported (need 2.x)")
 
 
 def _check_declared_primitives(document, where: str) -> None:
@@ -363,8 +367,11 @@ def read_referenced_file(folder: Path, uri: str, *, what: str, max_bytes: int) -
     if "\x00" in name:
         raise SceneError(f"{what} uri {uri!r} contains a NUL byte")
     scheme = uri.split(":", 1)[0] if ":" in uri.split("/", 1)[0] else None
-    if scheme is not None or name.startswith("/"):
-        raise SceneError(f"{what} uri {uri!r} is not a relative file path inside the scene's folder")
+    if scheme is not None:
+        raise SceneError(f"{what} uri {uri!r} is not a relative file path (a {scheme}: URI); "
+                         "only files inside the scene's folder are read")
+    if name.startswith("/"):
+        raise SceneError(f"{what} uri {uri!r} is an absolute path, outside the scene's folder")
     return read_scene_file(Path(folder) / name, max_bytes=max_bytes, folder=folder, what=f"{what} file", shown=uri)
 
 

@@ -151,7 +151,7 @@ MALFORMED = [
     ("NUL in a uri", _set(["buffers", 0, "uri"], "scene.bin%00.png"), "NUL"),
     ("traversal in a uri", _set(["buffers", 0, "uri"], "../../../../etc/passwd"), "outside the scene's folder"),
     ("encoded traversal", _set(["buffers", 0, "uri"], "%2e%2e/%2e%2e/etc/passwd"), "outside the scene's folder"),
-    ("absolute uri", _set(["buffers", 0, "uri"], "/etc/passwd"), "not a relative file path"),
+    ("absolute uri", _set(["buffers", 0, "uri"], "/etc/passwd"), "absolute path, outside the scene's folder"),
     ("file: uri", _set(["buffers", 0, "uri"], "file:///etc/passwd"), "not a relative file path"),
     ("missing buffer file", _set(["buffers", 0, "uri"], "nothere.bin"), "cannot be read"),
     ("extension is a list", _set(["materials", 0, "extensions"], {"KHR_materials_emissive_strength": [1]}),

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from app.cli.args import add_look_arguments, scene_and_lens_from_args
-from app.cli.output import add_output_arguments, write_outputs
+from app.cli.output import add_output_arguments, check_outputs, write_outputs
 
 HELP = "an image-space peer (gather or scatter) from the pin-hole image and its depth"
 
@@ -20,6 +20,7 @@ def run(args) -> int:
     from app.render.layers import LayerRenderer
     from app.render.peers import gather_bokeh, scatter_bokeh
 
+    outputs = check_outputs(args, record=False)
     scene, lens, output, _ = scene_and_lens_from_args(args)
     ctx = create_headless_context()
     try:
@@ -29,5 +30,5 @@ def run(args) -> int:
         ctx.release()
     method = gather_bokeh if args.method == "gather" else scatter_bokeh
     linear = method(image, depth, lens, output)
-    write_outputs(args, linear_to_srgb8(linear), linear, None)
+    write_outputs(outputs, args, linear_to_srgb8(linear), linear, None)
     return 0

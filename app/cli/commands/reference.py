@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from app.cli.args import add_look_arguments, scene_and_lens_from_args
-from app.cli.output import add_output_arguments, write_outputs
+from app.cli.output import add_output_arguments, check_outputs, seed, write_outputs
 from app.errors import InvalidParameterError
 
 HELP = "the thin-lens ground truth by accumulation (Haeberli & Akeley 1990)"
@@ -13,7 +13,7 @@ def add_arguments(parser):
     add_look_arguments(parser)
     add_output_arguments(parser)
     parser.add_argument("--samples", type=int, default=None, help="aperture samples (default: converged)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed, default=0)
 
 
 def run(args) -> int:
@@ -21,6 +21,7 @@ def run(args) -> int:
     from app.render.gl import create_headless_context
     from app.colour import linear_to_srgb8
 
+    outputs = check_outputs(args, record=False)
     scene, lens, output, _ = scene_and_lens_from_args(args)
     samples = args.samples if args.samples is not None else reference.DEFAULT_SAMPLES
     if samples <= 0:
@@ -30,5 +31,5 @@ def run(args) -> int:
         linear = reference.render_reference(ctx, scene, lens, output, samples=samples, seed=args.seed)
     finally:
         ctx.release()
-    write_outputs(args, linear_to_srgb8(linear), linear, None)
+    write_outputs(outputs, args, linear_to_srgb8(linear), linear, None)
     return 0

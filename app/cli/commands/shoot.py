@@ -7,7 +7,7 @@ from pathlib import Path
 
 from app.cli.args import (add_look_arguments, add_sensor_px_argument, add_virtual_rig_argument, rig_from_args,
                           scene_and_lens_from_args)
-from app.cli.output import add_output_arguments, write_outputs
+from app.cli.output import add_output_arguments, check_outputs, seed, write_outputs
 
 HELP = "take a picture: the whole shot on the virtual rig (or the configured station)"
 
@@ -28,7 +28,7 @@ def add_arguments(parser):
     plates.add_argument("--plates", dest="plates", action="store_true", default=None,
                         help="photograph clean background plates at each focus")
     plates.add_argument("--no-plates", dest="plates", action="store_false")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the virtual camera's noise")
+    parser.add_argument("--seed", type=seed, default=0, help="seed of the virtual camera's noise")
     parser.add_argument("--realtime", action="store_true", help="the virtual rig takes real time (demos)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
@@ -38,6 +38,7 @@ def run(args) -> int:
     from app import assembly
     from app.shoot.session import ShotSession
 
+    outputs = check_outputs(args, record=True)
     scene, lens, output, config = scene_and_lens_from_args(args)
     rig = rig_from_args(args, config)
     if args.rig == "virtual":
@@ -60,7 +61,7 @@ def run(args) -> int:
 
     with station:
         result = ShotSession(station, request, on_event=report).run()
-    write_outputs(args, result.image, result.linear, result.record)
+    write_outputs(outputs, args, result.image, result.linear, result.record)
     record = result.record
     if not args.quiet:
         print(f"{len(record['plan']['layers'])} layers, {record['photos']} photos; modelled station time "

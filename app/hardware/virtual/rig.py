@@ -47,6 +47,10 @@ class VirtualRigModel:
     seed: int = 0
 
     def __post_init__(self):
+        # numpy's generators take seeds 0 .. 2^128-1; a negative one fails deep inside a capture.
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
+            raise InvalidParameterError(f"the virtual camera's noise seed must be an integer from 0 to 2^63-1, "
+                                        f"got {self.seed!r}")
         if abs(self.rig.lens_focal_mm - self.lens.focal_mm) > 1e-9 or abs(self.rig.lens_f_number - self.lens.f_number) > 1e-9:
             raise InvalidParameterError(
                 f"the rig description's lens ({self.rig.lens_focal_mm} mm f/{self.rig.lens_f_number}) differs from "
