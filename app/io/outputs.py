@@ -107,6 +107,7 @@ class OutputSet:
 
         staged: list[tuple[Path, Path, int]] = []        # (target, temporary, fd)
         renamed: list[tuple[Path, Path | None]] = []     # (target, backup of its earlier content)
+        pending: list[Path] = []                         # a backup whose target is not replaced yet
         current = None
         try:
             for target, data in contents.items():
@@ -124,15 +125,17 @@ class OutputSet:
                 if target.exists():
                     backup = target.with_name(f".{target.name}.{secrets.token_hex(8)}.was")
                     os.link(target, backup)
+                    pending.append(backup)
                 os.replace(temporary, target)
+                pending.clear()
                 renamed.append((target, backup))
             for folder in {target.parent for target, _, _ in staged}:
                 fsync_directory(folder)
         except OSError as e:
-            self._roll_back(staged, renamed)
+            self._roll_back(staged, renamed, pending)
             raise storage_error_from_os_error(e, action="write", path=current) from e
         except BaseException:
-            self._roll_back(staged, renamed)
+            self._roll_back(staged, renamed, pending)
             raise
         finally:
             for _, _, fd in staged:
@@ -148,7 +151,12 @@ class OutputSet:
                     pass
 
     @staticmethod
-    def _roll_back(staged, renamed) -> None:
+    def _roll_back(staged, renamed, pending) -> None:
+        for backup in pending:              # its target was not replaced: the link goes
+            try:
+                os.unlink(backup)
+            except OSError:
+                pass
         for target, backup in reversed(renamed):
             try:
                 if backup is not None:

@@ -39,10 +39,26 @@ def run_app(args: list[str], *, tmp_path: Path, env: dict | None = None, input: 
     return Outcome(proc.returncode, proc.stdout, proc.stderr, float(seconds), int(rss))
 
 
+def _message_lines(stderr: str) -> list[str]:
+    """stderr's lines, less argparse's usage block (``usage: …`` and its indented continuation)
+    that precedes its one-line error for a bad flag."""
+    lines, in_usage = [], False
+    for line in stderr.splitlines():
+        if line.startswith("usage: "):
+            in_usage = True
+            continue
+        if in_usage and line.startswith(" "):
+            continue
+        in_usage = False
+        if line.strip():
+            lines.append(line)
+    return lines
+
+
 def assert_refused(outcome: Outcome, *, code: int, names: str, bound_s: float, bound_bytes: int,
                    outputs=()) -> None:
     """``outcome`` is a clean refusal: see the module docstring. ``names`` must appear in the line."""
-    lines = [line for line in outcome.stderr.splitlines() if line.strip()]
+    lines = _message_lines(outcome.stderr)
     assert "Traceback" not in outcome.stderr, outcome.stderr[-3000:]
     assert outcome.code == code, (outcome.code, outcome.stderr[-2000:])
     assert len(lines) == 1, outcome.stderr[-2000:]
