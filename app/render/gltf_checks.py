@@ -53,6 +53,7 @@ MAX_PRIMITIVE_INSTANCES = 5_000
 MAX_DRAW_CALLS = 1_000
 MAX_TEXTURE_PIXELS = 1 << 23
 MAX_PRIMITIVES_DECLARED = 50_000      # primitives in all meshes, counted before the shape check
+MAX_JSON_OBJECTS_PARSED = 1_000_000   # '{' in the JSON text (an upper bound of its objects)
 
 _MODE_TRIANGLES, _MODE_STRIP, _MODE_FAN = 4, 5, 6
 
@@ -198,6 +199,18 @@ _DOCUMENT = _object(
      **{name: _list_of(check) for name, check in _COLLECTIONS.items()}},
     required=("asset",),
     extensions={"KHR_lights_punctual": _object({"lights": _list_of(_LIGHT)}, required=("lights",))})
+
+
+def check_json_text(text: str, where: str) -> None:
+    """Counts on the raw JSON text, before it is parsed (parsing builds a Python object per JSON
+    object: ~3 µs each, seconds for a file of a million): every primitive has an ``"attributes"``
+    key and every object a ``{``, so their counts bound what the file declares."""
+    primitives = text.count('"attributes"')
+    if primitives > MAX_PRIMITIVES_DECLARED:
+        raise SceneError(f"{where}: {primitives} mesh primitives declared, more than the limit {MAX_PRIMITIVES_DECLARED}")
+    objects = text.count("{")
+    if objects > MAX_JSON_OBJECTS_PARSED:
+        raise SceneError(f"{where}: {objects} JSON objects, more than the limit {MAX_JSON_OBJECTS_PARSED}")
 
 
 def validate_document(document, where: str) -> None:

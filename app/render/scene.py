@@ -348,6 +348,7 @@ class _GltfObject(dict):
 def _parse_json(json_text: str, where: str) -> dict:
     import json
 
+    gltf_checks.check_json_text(json_text, where)
     try:
         document = json.loads(json_text, object_hook=_GltfObject)
     except (ValueError, RecursionError) as e:

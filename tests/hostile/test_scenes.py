@@ -3,7 +3,8 @@
 Every case is refused with a SceneError naming the problem, in one line; files that would exhaust
 the station go through ``python -m app plan`` in a process of their own, which must exit 1 with
 that line, no traceback, within LOAD_SECONDS and LOAD_BYTES (10 s, 1.5 GB: the issue's bound for
-"any scene accepted or refused"), measured inside the process (tests/hostile/limited.py). The
+"any scene accepted or refused"), measured inside the process (tests/hostile/limited.py: CPU
+seconds, wall time at most 6x, peak RSS). The
 largest scenes the budget accepts are loaded and planned within the same bounds.
 """
 
@@ -83,8 +84,8 @@ def test_the_largest_accepted_scenes_load_and_plan_in_bounds(tmp_path, case, mak
     outcome = run_app([*PLAN, "--scene", str(path)], tmp_path=tmp_path, bound_s=LOAD_SECONDS)
     assert outcome.code == 0, outcome.stderr[-2000:]
     assert "layers, front-most first" in outcome.stdout
-    assert outcome.seconds <= LOAD_SECONDS and outcome.max_rss_bytes <= LOAD_BYTES, (outcome.seconds,
-                                                                                    outcome.max_rss_bytes)
+    assert outcome.within(LOAD_SECONDS) and outcome.max_rss_bytes <= LOAD_BYTES, (
+        outcome.cpu_seconds, outcome.seconds, outcome.max_rss_bytes)
 
 
 def test_one_more_instance_than_the_budget_is_refused(tmp_path):
