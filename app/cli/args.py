@@ -20,6 +20,9 @@ VIRTUAL_RIGS = ("ideal", "realistic", "aberrated")
 
 
 # ------------------------------------------------------------------------------ value parsers
+MAX_FINITE_DISTANCE_M = 1.0e6
+
+
 def distance_m(text: str) -> float:
     """A distance in metres; ``inf`` allowed (an open background)."""
     try:
@@ -28,6 +31,10 @@ def distance_m(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a distance in metres: {text!r}") from None
     if math.isnan(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"a distance must be positive, got {text!r}")
+    if math.isfinite(value) and value > MAX_FINITE_DISTANCE_M:
+        # Beyond this every lens is focused at infinity; a finite 1e300 m planned "centre 1e300 m".
+        raise argparse.ArgumentTypeError(f"a distance beyond {MAX_FINITE_DISTANCE_M:g} m is infinity for any lens: "
+                                         f"give inf, got {text!r}")
     return value
 
 

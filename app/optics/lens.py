@@ -22,6 +22,7 @@ LENS_RANGES = {"focal_mm": (1.0, 2000.0), "f_number": (0.5, 256.0), "sensor_widt
 # Output: the COC step between layers in output pixels (a tenth of a pixel makes thousands of
 # layers; a thousand pixels, one layer for any scene).
 SIGMA_PX_RANGE = (0.1, 1000.0)
+MAX_FOCUS_M = 1.0e6
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,9 @@ class VirtualLens:
             value = getattr(self, name)
             if not low <= value <= high:
                 raise InvalidParameterError(f"{name} = {value:g} is outside what a lens can be ({low:g} to {high:g})")
+        if self.focus_m > MAX_FOCUS_M:
+            raise InvalidParameterError(f"focus_m = {self.focus_m:g} m is beyond {MAX_FOCUS_M:g} m, where every lens "
+                                        "is focused at infinity")
         if not self.focus_m * 1000.0 > self.focal_mm:
             raise InvalidParameterError(
                 f"focus_m {self.focus_m:g} m is inside the focal length {self.focal_mm:g} mm: "

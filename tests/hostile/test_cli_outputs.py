@@ -36,6 +36,8 @@ def refused(tmp_path, args, *, code=2, names, outputs=()):
     (["--lens-mm", "1e-300"], "focal_mm = 1e-300 is outside what a lens can be"),
     (["--f-number", "1e308"], "f_number"),
     (["--seed", "-1"], "a seed is an integer from 0"),
+    (["--focus-m", "1e300"], "is infinity for any lens: give inf"),
+    (["--far-m", "1e300"], "is infinity for any lens: give inf"),
 ])
 def test_sizes_and_values_the_station_cannot_do_are_refused_before_the_shot(tmp_path, flags, names):
     out = tmp_path / "pic.png"

@@ -46,6 +46,7 @@ def test_the_largest_side_comes_from_the_gl_limits(gl_context):
     (lambda: VirtualLens(1e-300, 2.8, 2.0), "focal_mm"),
     (lambda: VirtualLens(50, 1e308, 2.0), "f_number"),
     (lambda: VirtualLens(50, 2.8, 2.0, sensor_width_mm=1e9), "sensor_width_mm"),
+    (lambda: VirtualLens(50, 2.8, 1e300), "focus_m = 1e\\+300 m is beyond"),
     (lambda: OutputFormat(1203, 800, sigma_px=1e308), "sigma_px"),
     (lambda: OutputFormat(1203, 800, sigma_px=1e-9), "sigma_px"),
 ])
