@@ -312,7 +312,9 @@ def scene_budget(document: dict, where: str, *, image_size, max_vertices: int, m
     if len(materials) > MAX_DRAW_CALLS:
         fail(f"{len(materials)} materials in use, more than the limit {MAX_DRAW_CALLS} (one draw call each)")
 
-    # Textures the renderer uploads: base colour and emissive of the materials in use.
+    # Textures the renderer uploads: base colour and emissive of the materials in use. A loader
+    # that reads more of a material's textures (PBR: metallicRoughness, normal, occlusion) must
+    # count them here too, or they escape the texture budget.
     images: set[int] = set()
     for index in materials - {None}:
         m = item("materials", index, "a primitive's material")
