@@ -27,6 +27,7 @@ def check_outputs(args, *, record: bool):
     outputs.add("--out-linear", args.out_linear, suffixes=(".npy",), what="the picture in linear light")
     if record and out is not None:
         outputs.add("--out (its shot record)", out.with_suffix(".json"), suffixes=(".json",), named=False)
+    outputs.add_folder("--layers-out", getattr(args, "layers_out", None))
     outputs.check()
     return outputs
 

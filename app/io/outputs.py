@@ -8,6 +8,9 @@ checked before the work starts, written all or none.
 - a path that is a folder, or whose folder is a file, or lies in ``/proc``, ``/sys`` or ``/dev``,
   or whose folder cannot be created or written (read-only file system, permissions);
 - two outputs on the same file;
+- a folder for many files (``--layers-out``) that is a file, or already holds files (they would be
+  mixed with or replaced by this shot's) unless ``--force`` is given; its files are written while
+  the shot runs, each atomically, not as part of the set;
 - replacing a file that the command was not asked for by name: the shot record
   ``<out>.json`` replaces only an earlier shot record (a JSON file whose ``software.name`` is this
   product) unless ``--force`` is given. Files named by a flag are the user's to replace.
@@ -47,6 +50,17 @@ class OutputSet:
     def __init__(self, *, force: bool = False):
         self.force = force
         self.outputs: list[Output] = []
+        self.folders: list[Output] = []
+
+    def add_folder(self, flag: str, path: str | os.PathLike | None) -> Path | None:
+        """Register a folder the command fills (None: the flag was not given)."""
+        if path is None or path == "":
+            return None
+        text = os.fspath(path)
+        if "\x00" in text:
+            raise InvalidParameterError(f"{flag} {text!r}: a path may not contain a NUL character")
+        self.folders.append(Output(flag, Path(text), True))
+        return Path(text)
 
     def add(self, flag: str, path: str | os.PathLike | None, *, suffixes: tuple[str, ...], named: bool = True,
             what: str = "") -> Path | None:
@@ -73,6 +87,27 @@ class OutputSet:
                                             "are the same file")
             seen[key] = out
             self._check_one(out, key)
+        for folder in self.folders:
+            self._check_folder(folder)
+
+    def _check_folder(self, out: Output) -> None:
+        where = f"{out.flag} {out.path}"
+        real = os.path.realpath(out.path)
+        for root in _FORBIDDEN_ROOTS:
+            if real == root or real.startswith(root + "/"):
+                raise InvalidParameterError(f"{where}: {root} is not a place for pictures")
+        path = Path(real)
+        if path.exists():
+            if not path.is_dir():
+                raise InvalidParameterError(f"{where} is not a folder")
+            try:
+                holds_files = any(path.iterdir())
+            except OSError as e:
+                raise InvalidParameterError(f"{where} cannot be read: {e.strerror}") from e
+            if holds_files and not self.force:
+                raise InvalidParameterError(f"{where} already holds files; this shot's would be mixed with them "
+                                            "(or replace them): give an empty or new folder, or --force")
+        self._check_parent_writable(where, path / "x")
 
     def _check_one(self, out: Output, real: str) -> None:
         where = f"{out.flag} {out.path}"
@@ -88,7 +123,11 @@ class OutputSet:
             if not out.named and not self.force and not _is_our_record(path):
                 raise InvalidParameterError(f"{where} exists and is not a shot record of this program: "
                                             "it would be replaced; move it, or give --force")
-        # The nearest existing folder must be a folder we may write in (we create the rest).
+        self._check_parent_writable(where, path)
+
+    @staticmethod
+    def _check_parent_writable(where: str, path: Path) -> None:
+        """The nearest existing folder of ``path`` must be a folder we may write in (we create the rest)."""
         folder = path.parent
         while not folder.exists():
             folder = folder.parent

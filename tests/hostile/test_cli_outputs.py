@@ -92,6 +92,19 @@ def test_bad_output_paths_are_refused_before_the_shot(tmp_path, case):
     refused(tmp_path, args, names=names, outputs=checked)
 
 
+@pytest.mark.parametrize("case, names", [("a file", "is not a folder"), ("not empty", "already holds files")])
+def test_a_layers_folder_that_is_a_file_or_holds_files_is_refused_before_the_shot(tmp_path, case, names):
+    layers, out = tmp_path / "layers", tmp_path / "pic.png"
+    if case == "a file":
+        layers.write_text("x")
+    else:
+        layers.mkdir()
+        (layers / "layer+0-bg1.png").write_bytes(b"an earlier shot's photo")
+    refused(tmp_path, [*QUICK, "--layers-out", str(layers), "--out", str(out)], names=names,
+            outputs=[out, out.with_suffix(".json")])
+    assert case == "a file" or (layers / "layer+0-bg1.png").read_bytes() == b"an earlier shot's photo"
+
+
 def test_two_outputs_on_one_file_are_refused(tmp_path):
     outputs = OutputSet()
     target = tmp_path / "one.npy"
