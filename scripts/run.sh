@@ -9,5 +9,7 @@ if [ -n "${DISPLAY:-}" ] || [ -n "${WAYLAND_DISPLAY:-}" ]; then
 fi
 echo "No screen (DISPLAY/WAYLAND_DISPLAY unset): taking a picture on the virtual rig instead of starting the kiosk."
 mkdir -p out
-"$PY" -m app shoot --scene room-spheres --preset classic-50 --out out/room-spheres.png --layers-out out/room-spheres-layers "$@"
+# --force: out/ is this script's own, so the previous run's photos may be replaced.
+"$PY" -m app shoot --scene room-spheres --preset classic-50 --out out/room-spheres.png --layers-out out/room-spheres-layers \
+  --force "$@"
 echo "The picture: out/room-spheres.png (its shot record: out/room-spheres.json; every photo: out/room-spheres-layers/)"
