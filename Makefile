@@ -14,9 +14,19 @@ DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglib2.0-0 libfont
 # What the appliance image build needs besides (make image only).
 IMAGE_DEB_PACKAGES := debootstrap fdisk dosfstools mtools zstd
 
-.PHONY: setup run test bench scenes clean bundle image
+.PHONY: setup run test bench scenes clean bundle image translations
 
-setup: $(STAMP)
+# The compiled translations (generated, not committed): one .qm per assets/translations/*.ts, so a
+# language is added by dropping its .ts there (app/ui/i18n.py).
+TS_FILES := $(wildcard assets/translations/bokeh_booth_*.ts)
+QM_FILES := $(TS_FILES:.ts=.qm)
+
+setup: $(STAMP) $(QM_FILES)
+
+translations: $(QM_FILES)
+
+assets/translations/%.qm: assets/translations/%.ts $(STAMP)
+	$(VENV)/bin/pyside6-lrelease -silent $< -qm $@
 
 $(STAMP): pyproject.toml Makefile
 	@scripts/install-system-packages.sh $(DEB_PACKAGES)

@@ -54,6 +54,14 @@ def open_gallery(config: Config, data_dir: Path | None = None):
     return GalleryStore(gallery_directory(config, data), budget_bytes=gallery_budget_bytes(config))
 
 
+def open_counters(data_dir: Path | None = None):
+    """The exhibit's per-day counters (:mod:`app.stats.counters`) in ``<data>/stats/``."""
+    from app.stats.counters import FILE_NAME, DailyCounters
+
+    data = data_directory() if data_dir is None else Path(data_dir)
+    return DailyCounters(data / "stats" / FILE_NAME)
+
+
 def open_station(config: Config, **options):
     """The station the configuration names (:func:`app.shoot.station.open_station`)."""
     from app.shoot.station import open_station as open_configured_station
@@ -69,4 +77,4 @@ def open_virtual_station(preset: str = "ideal", **options):
 
 
 __all__ = ["output_format", "shot_backgrounds", "shot_request", "gallery_budget_bytes", "open_gallery",
-           "open_station", "open_virtual_station", "BYTES_PER_MB"]
+           "open_counters", "open_station", "open_virtual_station", "BYTES_PER_MB"]

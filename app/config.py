@@ -186,6 +186,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),
+        Setting("language", str, "en", "Language each visitor starts in (en, de, or another translation's code)"),
         Setting("development", bool, False, "Both windows on one screen, as ordinary windows", operator_editable=False),
         Setting("operator_pin_hash", str, "", "Salted hash of the operator PIN (set from the operator screen)",
                 operator_editable=False, validate=_check_pin_hash),

@@ -8,10 +8,17 @@ operator can do about it.
 from __future__ import annotations
 
 
+def QT_TRANSLATE_NOOP(context: str, text: str) -> str:
+    """Marks ``text`` for Qt's translation tools (``pyside6-lupdate`` knows this name) without
+    importing Qt here: it returns ``text`` unchanged; the kiosk translates it when it shows it
+    (:mod:`app.ui.i18n`, context ``"messages"`` for the visitor messages)."""
+    return text
+
+
 class BokehBoothError(Exception):
     """Root of every error the product raises on purpose."""
 
-    visitor_message = "Something went wrong. Please ask a member of staff."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "Something went wrong. Please ask a member of staff.")
     remedy = ""
 
     def __init__(self, message: str, *, remedy: str | None = None, visitor_message: str | None = None):
@@ -29,7 +36,7 @@ class BokehBoothError(Exception):
 class InvalidParameterError(BokehBoothError, ValueError):
     """A value given to the product (flag, configuration, function argument) is out of range."""
 
-    visitor_message = "That setting can't be used. Please choose another."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "That setting can't be used. Please choose another.")
 
 
 class StationBusyError(InvalidParameterError):
@@ -42,13 +49,14 @@ class StationBusyError(InvalidParameterError):
 class InfeasibleError(BokehBoothError):
     """The rig cannot physically produce what was asked (a blur beyond the lens's focus range)."""
 
-    visitor_message = "This look can't be made on this station. Please choose another look."
+    visitor_message = QT_TRANSLATE_NOOP(
+        "messages", "This look can't be made on this station. Please choose another look.")
 
 
 class SceneError(BokehBoothError):
     """A scene file is missing, malformed, unsupported or absurd."""
 
-    visitor_message = "This scene can't be shown right now. Please choose another."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "This scene can't be shown right now. Please choose another.")
 
 
 class ConfigError(BokehBoothError):
@@ -58,7 +66,7 @@ class ConfigError(BokehBoothError):
 class HardwareError(BokehBoothError):
     """A device failed. Subclasses name the device."""
 
-    visitor_message = "The camera station needs a moment. Please try again."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "The camera station needs a moment. Please try again.")
 
 
 class CameraError(HardwareError):
@@ -80,16 +88,17 @@ class DeviceTimeoutError(HardwareError):
 class CancelledError(BokehBoothError):
     """The caller stopped waiting: the visitor or the operator cancelled."""
 
-    visitor_message = "Cancelled."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "Cancelled.")
 
 
 class CalibrationError(BokehBoothError):
     """Calibration is missing, stale, or does not match this rig."""
 
-    visitor_message = "The station needs to be calibrated. Please ask a member of staff."
+    visitor_message = QT_TRANSLATE_NOOP(
+        "messages", "The station needs to be calibrated. Please ask a member of staff.")
 
 
 class StorageError(BokehBoothError):
     """The gallery or an export could not be written (disk full, stick pulled, permissions)."""
 
-    visitor_message = "The picture couldn't be saved. Please ask a member of staff."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "The picture couldn't be saved. Please ask a member of staff.")

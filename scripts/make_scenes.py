@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from app.errors import QT_TRANSLATE_NOOP  # the scene names are visitor texts (app/ui/i18n.py)
+
 THUMBNAIL_SIZE = (320, 213)
 
 
@@ -310,7 +312,7 @@ def room_spheres() -> GltfBuilder:
     b.node(light=sun, rotation=quaternion_about((1, 0.6, 0), -0.9), name="sun")
     lamp = b.light("point", colour=(1.0, 0.9, 0.8), intensity=0.6, range_m=20.0)
     b.node(light=lamp, translation=(0.6, 1.4, -0.6), name="lamp")
-    b.set_extras(display_name="Room with spheres", focus_m=1.45, background_linear=[0.45, 0.55, 0.75],
+    b.set_extras(display_name=QT_TRANSLATE_NOOP("scenes", "Room with spheres"), focus_m=1.45, background_linear=[0.45, 0.55, 0.75],
                  ambient_linear=[0.12, 0.13, 0.15])
     return b
 
@@ -367,7 +369,7 @@ def holiday() -> GltfBuilder:
            rotation=quaternion_about((1.0, 0.8, 0.0), -0.7), name="key light")
     fill = b.light("point", colour=(0.6, 0.7, 1.0), intensity=0.5)
     b.node(light=fill, translation=(-0.6, 1.0, 0.0), name="fill light")
-    b.set_extras(display_name="Holiday lights", focus_m=2.2, background_linear=[0.01, 0.012, 0.03],
+    b.set_extras(display_name=QT_TRANSLATE_NOOP("scenes", "Holiday lights"), focus_m=2.2, background_linear=[0.01, 0.012, 0.03],
                  ambient_linear=[0.03, 0.03, 0.04])
     return b
 
@@ -395,7 +397,7 @@ def fence() -> GltfBuilder:
     _add(b, quad(40.0, 20.0), backdrop, name="backdrop", translation=(0.0, 5.0, -25.0))
     sun = b.light("directional", colour=(1.0, 0.97, 0.92), intensity=2.0)
     b.node(light=sun, rotation=quaternion_about((1, -0.5, 0), -0.8), name="sun")
-    b.set_extras(display_name="Fence and crate", focus_m=3.0, background_linear=[0.5, 0.6, 0.8],
+    b.set_extras(display_name=QT_TRANSLATE_NOOP("scenes", "Fence and crate"), focus_m=3.0, background_linear=[0.5, 0.6, 0.8],
                  ambient_linear=[0.15, 0.16, 0.18])
     return b
 

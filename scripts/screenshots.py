@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
         controller.go_home()
         controller.request_operator()
         login = window.current_screen()
-        login.message.setText(controller.submit_pin("1111").message)
+        login.show_result(controller.submit_pin("1111"))
         for digit in "24":
             login.keypad.press(digit)
         grab("09-operator-pin")

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
-from app.errors import InvalidParameterError, StorageError
+from app.errors import QT_TRANSLATE_NOOP, InvalidParameterError, StorageError
 from app.io.atomic import storage_error_from_os_error, write_all
 from app.gallery.store import GalleryEntry, GalleryStore
 from app.gallery.udisks import (
@@ -58,6 +58,7 @@ __all__ = [
     "UdisksMedia",
     "find_usb_sticks",
     "export",
+    "export_document",
     "ExportReport",
     "ExportProgress",
     "ExportedFile",
@@ -94,7 +95,8 @@ class StickRemovedError(StorageError):
     ``partial``: names that may be left incomplete on the stick.
     """
 
-    visitor_message = "The USB stick was removed too early. Your pictures are safe: please insert it and try again."
+    visitor_message = QT_TRANSLATE_NOOP(
+        "messages", "The USB stick was removed too early. Your pictures are safe: please insert it and try again.")
 
     def __init__(self, message: str, *, copied: Sequence[str] = (), partial: Sequence[str] = ()):
         super().__init__(message, remedy="insert the stick again and repeat the export")
@@ -105,7 +107,7 @@ class StickRemovedError(StorageError):
 class StickFullError(StorageError):
     """The USB stick has no room for the export (nothing partial is left on it)."""
 
-    visitor_message = "The USB stick is full. Please use another stick."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "The USB stick is full. Please use another stick.")
 
     def __init__(self, message: str, *, copied: Sequence[str] = ()):
         super().__init__(message, remedy="use a stick with more free space, or export fewer pictures")
@@ -488,6 +490,74 @@ def export(
         unmounted=unmounted,
         unmount_error=unmount_error,
     )
+
+
+def export_document(media: RemovableMedia, name: str, data: bytes, *, folder: str = DEFAULT_EXPORT_FOLDER) -> str:
+    """Write one document the station made (e.g. the operator's counters as CSV) to ``folder`` on
+    ``media``, with the same rules as :func:`export`: a safe name, never overwriting (a clash gets
+    ``-2``, ``-3`` …), fsync, read-back check, unmount. Returns the name written on the stick.
+
+    Raises :class:`StickRemovedError`, :class:`StickFullError` or :class:`StorageError`; the stick
+    is unmounted where it is still there.
+    """
+    folder_name = safe_file_name(folder, fallback=DEFAULT_EXPORT_FOLDER)
+    base_name = safe_file_name(name, fallback="document")
+    data = bytes(data)
+    if not media.present():
+        raise StorageError(f"no USB stick is inserted ({media.label})", remedy="insert a USB stick")
+    mount_point = media.mount()
+    released = False
+    mount_fd = folder_fd = -1
+    current: str | None = None
+    try:
+        try:
+            mount_fd = os.open(mount_point, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC)
+            folder_fd = _open_export_folder(mount_fd, folder_name, mount_point)
+            _check_room(folder_fd, len(data), mount_point)
+            fd, current = _create_exclusive(folder_fd, base_name)
+            try:
+                write_all(fd, data)
+                os.fsync(fd)
+                _drop_cached_pages(fd)
+            finally:
+                os.close(fd)
+            os.fsync(folder_fd)
+            _check_still_there(media, mount_fd, folder_fd, folder_name)
+            _verify_written(folder_fd, current, len(data), hashlib.sha256(data).hexdigest(), mount_point / folder_name)
+            written, current = current, None
+            os.fsync(mount_fd)
+        except _StickGone as e:
+            raise _removed_error(media, [], current, detail=str(e)) from None
+        except OSError as e:
+            if e.errno in _PULLED_ERRNOS or not media.present():
+                raise _removed_error(media, [], current, detail=os.strerror(e.errno or 0)) from e
+            if current is not None:
+                _unlink_quietly(folder_fd, current)
+                current = None
+            if e.errno in _FULL_ERRNOS:
+                raise StickFullError(f"the USB stick {media.label} is full: {base_name} was not copied") from e
+            raise storage_error_from_os_error(e, action="copy to the USB stick", path=mount_point / folder_name) from e
+        except BaseException:
+            if current is not None and media.present():
+                _unlink_quietly(folder_fd, current)
+            raise
+        finally:
+            for fd in (folder_fd, mount_fd):
+                if fd >= 0:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+        media.unmount()
+        released = True
+    finally:
+        if not released:
+            try:
+                if media.present():
+                    media.unmount()
+            except StorageError as e:
+                log.warning("could not unmount %s after a failed export: %s", media.label, e)
+    return written
 
 
 def _plan(entries: list[GalleryEntry], media: RemovableMedia, *, include_sidecars: bool

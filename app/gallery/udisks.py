@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from app.errors import StorageError
+from app.errors import QT_TRANSLATE_NOOP, StorageError
 
 try:  # import-guarded: the product runs (without USB export) where jeepney is missing
     from jeepney import DBusAddress, MessageType, new_method_call
@@ -67,7 +67,7 @@ DEFAULT_CALL_TIMEOUT_S = 30.0
 class UsbExportUnavailable(StorageError):
     """USB export cannot work on this machine: no jeepney, no system bus, or no udisks2 daemon."""
 
-    visitor_message = "USB export is not available on this station right now."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "USB export is not available on this station right now.")
 
 
 class UdisksError(StorageError):
@@ -76,7 +76,7 @@ class UdisksError(StorageError):
     ``dbus_error`` is the D-Bus error name, e.g. ``org.freedesktop.UDisks2.Error.NotAuthorized``.
     """
 
-    visitor_message = "The USB stick could not be used. Please ask a member of staff."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "The USB stick could not be used. Please ask a member of staff.")
 
     def __init__(self, message: str, *, dbus_error: str = "", remedy: str | None = None):
         super().__init__(message, remedy=remedy)

@@ -16,7 +16,7 @@ Nothing personal and no picture is in these numbers: no time of day, no picture 
 visitor typed; scene and look ids and error class names only.
 
 The file is JSON, ``{"schema_version": 1, "days": {"YYYY-MM-DD": {...counters...}}}``, written
-atomically (:func:`app.gallery.atomic.write_json_atomic`) after every change. Its size is bounded:
+atomically (:func:`app.io.atomic.write_json_atomic`) after every change. Its size is bounded:
 at most :data:`KEEP_DAYS` days are kept (the oldest go first), each breakdown holds at most
 :data:`MAX_KEYS` keys (further ones are counted under ``"other"``), and keys are at most
 :data:`MAX_KEY_LENGTH` characters. A file that cannot be read (damaged, wrong version) does not
@@ -195,7 +195,7 @@ class DailyCounters:
         self._trim()
         if self.path is None:
             return
-        from app.gallery.atomic import write_json_atomic
+        from app.io.atomic import write_json_atomic
 
         data = {"schema_version": SCHEMA_VERSION,
                 "days": {day.isoformat(): counts.to_json() for day, counts in sorted(self._days.items())}}

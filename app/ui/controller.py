@@ -38,7 +38,7 @@ from typing import Callable
 from PySide6.QtCore import QObject, QTimer, Signal, Slot
 
 from app import assembly
-from app.errors import BokehBoothError, InvalidParameterError
+from app.errors import QT_TRANSLATE_NOOP, BokehBoothError, InvalidParameterError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.presets import Look
 from app.shoot.events import ShotFailed
@@ -126,12 +126,13 @@ class KioskController(QObject):
     calibration_finished = Signal(str, bool)    # message for the operator, success
     log_line = Signal(str)
     quit_requested = Signal()
+    idle_returned = Signal()                    # back to ATTRACT because nobody touched the screen
 
     def __init__(self, config, station, store, *, looks: dict[str, Look] | None = None,
                  scenes: list[SceneInfo] | None = None, sticks_provider: Callable[[], list] | None = None,
                  settings_path: Path | None = None, diagnostics_dir: Path | None = None,
                  pin_clock: Callable[[], float] = time.monotonic, start_workers: bool = True,
-                 parent: QObject | None = None):
+                 counters=None, parent: QObject | None = None):
         super().__init__(parent)
         from app.optics.presets import load_looks
 
@@ -145,6 +146,12 @@ class KioskController(QObject):
         self.development = bool(config.get("kiosk", "development"))
         self.idle_return_s = float(config.get("kiosk", "idle_return_s"))
         self.pin_gate = PinGate(config.get("kiosk", "operator_pin_hash"), clock=pin_clock)
+        from app.stats.counters import DailyCounters
+        from app.ui.stats import StatsRecorder
+
+        # The museum's numbers (app.stats); None: counted in memory only (tests, screenshots).
+        self.counters = counters if counters is not None else DailyCounters(None)
+        self._stats_recorder = StatsRecorder(self, self.counters)
 
         self.flow = KioskFlow()
         self.scene: SceneInfo | None = None
@@ -165,6 +172,7 @@ class KioskController(QObject):
         self.last_diagnostics_dir: Path | None = None
 
         self.sticks: list = []
+        self.last_export_report = None
         self._export: ExportWorker | None = None
         self._calibration = None
         self._old_workers: list = []
@@ -303,6 +311,7 @@ class KioskController(QObject):
         if self.shot_running:
             log.info("idle during a shot: it continues in the background and will land in the gallery")
         self.go_home()
+        self.idle_returned.emit()
 
     # ------------------------------------------------------------------------ visitor flow
     @routed("go_home")
@@ -371,7 +380,7 @@ class KioskController(QObject):
             return
         self.preview = preview
         if preview.image is None:
-            self._fail("This scene can't be shown right now. Please choose another.",
+            self._fail(QT_TRANSLATE_NOOP("messages", "This scene can't be shown right now. Please choose another."),
                        f"the preview could not be rendered: {preview.error}")
             return
         self._depth_range_m = focus_preview.visible_depth_range_m(preview.depth_mm)
@@ -405,8 +414,8 @@ class KioskController(QObject):
             log.info("focus %.2f m with look %s is not feasible on this rig: %s", lens.focus_m, self.look.id,
                      "; ".join(check.reasons))
             choice = FocusChoice(lens.focus_m, False, check.layer_count,
-                                 "This station can't make that picture with this look. "
-                                 "Tap something farther away, or choose another look.")
+                                 QT_TRANSLATE_NOOP("messages", "This station can't make that picture with this look. "
+                                                               "Tap something farther away, or choose another look."))
             if self.focus is None or not self.focus.feasible:
                 self.focus = choice
         self.focus_changed.emit(choice)
@@ -572,6 +581,7 @@ class KioskController(QObject):
     @Slot(object)
     @routed("export_done")
     def _on_export_done(self, report) -> None:
+        self.last_export_report = report         # the screens word the message in their language
         self.gallery_changed.emit()
         self.export_finished.emit(report.message, True)
 

@@ -107,7 +107,8 @@ def run_kiosk(config, *, development: bool = False, usb_folder: str | None = Non
     try:
         controller = KioskController(config, station, store,
                                      sticks_provider=sticks_provider(usb_folder),
-                                     diagnostics_dir=data / "diagnostics")
+                                     diagnostics_dir=data / "diagnostics",
+                                     counters=assembly.open_counters(data))
         window = KioskWindow(controller, development=development,
                              metrics=Metrics.for_screen(app.primaryScreen()))
         # exit(), not quit(): Qt 6's quit() first asks every window to close, and the kiosk

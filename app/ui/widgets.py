@@ -1,7 +1,9 @@
 """Small widgets every screen uses: picture views, buttons and labels with a style role, the keypad.
 
 Widgets only bind: they show what the controller holds and call its actions; no state of the flow
-lives here. Touch sizes come from :class:`app.ui.style.Metrics`.
+lives here. Touch sizes come from :class:`app.ui.style.Metrics`. Texts given to :func:`label`,
+:func:`button` and :class:`ImageView` are source texts, translated in their ``context``
+(:mod:`app.ui.i18n`; ``context=None`` for a text shown as it is, e.g. a digit or a log line).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-from PySide6.QtCore import QPointF, QRectF, QSize, Qt, Signal
+from PySide6.QtCore import QT_TRANSLATE_NOOP, QPointF, QRectF, QSize, Qt, Signal
 from PySide6.QtGui import QColor, QImage, QImageReader, QPainter, QPen, QPixmap
 from PySide6.QtWidgets import (
     QGridLayout,
@@ -24,6 +26,7 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
+from app.ui import i18n
 from app.ui.style import COLOURS, Metrics
 
 
@@ -56,8 +59,12 @@ def styled(widget: QWidget, role: str | None) -> QWidget:
 
 
 def label(text: str = "", role: str | None = None, *, wrap: bool = True,
-          align: Qt.AlignmentFlag | None = None) -> QLabel:
-    widget = QLabel(text)
+          align: Qt.AlignmentFlag | None = None, context: str | None = i18n.KIOSK) -> QLabel:
+    widget = QLabel()
+    if text and context:
+        i18n.set_text(widget, text, context=context)
+    else:
+        widget.setText(text)
     widget.setWordWrap(wrap)
     if align is not None:
         widget.setAlignment(align)
@@ -65,8 +72,12 @@ def label(text: str = "", role: str | None = None, *, wrap: bool = True,
 
 
 def button(text: str, on_click: Callable | None = None, role: str | None = None, *,
-           name: str | None = None, checkable: bool = False) -> QPushButton:
-    widget = QPushButton(text)
+           name: str | None = None, checkable: bool = False, context: str | None = i18n.KIOSK) -> QPushButton:
+    widget = QPushButton()
+    if text and context:
+        i18n.set_text(widget, text, context=context)
+    else:
+        widget.setText(text)
     widget.setCheckable(checkable)
     widget.setFocusPolicy(Qt.FocusPolicy.NoFocus)   # touch only: no keyboard focus to steer
     if name:
@@ -115,7 +126,9 @@ class ImageView(QWidget):
         super().__init__(parent)
         self._pixmap: QPixmap | None = None
         self._marker: tuple[float, float] | None = None
-        self._placeholder = placeholder
+        self._placeholder = ""
+        if placeholder:
+            i18n.set_text(self, placeholder)
         self.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
         self.setMinimumSize(64, 64)
 
@@ -133,6 +146,10 @@ class ImageView(QWidget):
     def set_placeholder(self, text: str) -> None:
         self._placeholder = text
         self.update()
+
+    @property
+    def placeholder(self) -> str:
+        return self._placeholder
 
     def has_image(self) -> bool:
         return self._pixmap is not None
@@ -227,7 +244,8 @@ def card_button(on_click: Callable | None = None, role: str | None = "tile", *, 
 class PictureTile(LayoutButton):
     """A big button showing a picture with a caption under it."""
 
-    def __init__(self, pixmap: QPixmap | None, caption: str, size: QSize, *, checkable: bool = False):
+    def __init__(self, pixmap: QPixmap | None, caption: str, size: QSize, *, checkable: bool = False,
+                 context: str | None = i18n.KIOSK):
         super().__init__()
         self.setProperty("role", "tile")
         self.setCheckable(checkable)
@@ -240,7 +258,7 @@ class PictureTile(LayoutButton):
         self.picture.setMinimumSize(size)
         layout.addWidget(self.picture, 1)
         if caption:
-            text = label(caption, None, align=Qt.AlignmentFlag.AlignCenter)
+            text = label(caption, None, align=Qt.AlignmentFlag.AlignCenter, context=context)
             text.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
             layout.addWidget(text)
 
@@ -252,14 +270,14 @@ class Keypad(QWidget):
     changed = Signal(str)
 
     def __init__(self, metrics: Metrics, *, masked: bool, decimal: bool = False, max_length: int = 12,
-                 ok_text: str = "OK", parent: QWidget | None = None):
+                 ok_text: str = QT_TRANSLATE_NOOP("kiosk", "OK"), parent: QWidget | None = None):
         super().__init__(parent)
         self.masked = masked
         self.max_length = max_length
         self._text = ""
         layout = QVBoxLayout(self)
         layout.setSpacing(metrics.gap_px)
-        self.display = label("", "title", wrap=False, align=Qt.AlignmentFlag.AlignCenter)
+        self.display = label("", "title", wrap=False, align=Qt.AlignmentFlag.AlignCenter, context=None)
         self.display.setFixedHeight(metrics.big_button_px)
         self.display.setProperty("role", "panel")
         layout.addWidget(self.display)
@@ -271,7 +289,7 @@ class Keypad(QWidget):
         for index, key in enumerate(keys):
             if not key:
                 continue
-            widget = button(key, lambda k=key: self.press(k), name=f"key-{key}")
+            widget = button(key, lambda k=key: self.press(k), name=f"key-{key}", context=None)
             widget.setMinimumSize(side, side)
             widget.setSizePolicy(QSizePolicy.Policy.Expanding, QSizePolicy.Policy.Expanding)
             grid.addWidget(widget, index // 3, index % 3)

@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import logging
 
-from PySide6.QtCore import QEvent, QObject, Qt
+from PySide6.QtCore import QEvent, QObject, Qt, QTimer
 from PySide6.QtGui import QKeySequence
 from PySide6.QtWidgets import QApplication, QStackedWidget, QVBoxLayout, QWidget
 
+from app.ui import i18n
 from app.ui.controller import State
 from app.ui.screens.gallery import GalleryScreen
 from app.ui.screens.operator import OperatorLoginScreen, OperatorScreen
@@ -75,7 +76,7 @@ def is_escape_key(event) -> bool:
 
 class KioskWindow(QWidget):
     def __init__(self, controller, *, metrics: Metrics | None = None, development: bool = False,
-                 parent: QWidget | None = None):
+                 languages: i18n.Languages | None = None, parent: QWidget | None = None):
         super().__init__(parent)
         app = QApplication.instance()
         self.controller = controller
@@ -86,6 +87,10 @@ class KioskWindow(QWidget):
         self.setWindowTitle("Bokeh Booth")
         self.setAttribute(Qt.WidgetAttribute.WA_StyledBackground, True)
         self.setStyleSheet(style_sheet(self.metrics))
+        # The visitor's language: the operator's default, a visitor's choice on the attract
+        # screen, back to the default when the kiosk returns to the attract loop by itself.
+        self.languages = languages or i18n.Languages(str(controller.config.get("kiosk", "language")), parent=self)
+        self._own_languages = languages is None
         if not development:
             self.setWindowFlags(Qt.WindowType.FramelessWindowHint | Qt.WindowType.WindowStaysOnTopHint)
         layout = QVBoxLayout(self)
@@ -99,17 +104,41 @@ class KioskWindow(QWidget):
             self.screens[state] = screen
             self.stack.addWidget(screen)
         self._current = None
+        self.screens[State.ATTRACT].bind_languages(self.languages)
+        self.languages.changed.connect(self._language_changed)
+        # A visitor who picked a language on the attract screen and walked away: the next one
+        # gets the default again after the idle time.
+        self._language_timer = QTimer(self)
+        self._language_timer.setObjectName("language-idle")
+        self._language_timer.setSingleShot(True)
+        self._language_timer.timeout.connect(self._language_idle)
+        controller.idle_returned.connect(self.languages.reset)
         controller.state_changed.connect(self._state_changed)
         self._guard = _TouchGuard(controller, self)
         if app is not None:
             app.installEventFilter(self._guard)
         self._show(controller.state)
 
+    def _language_changed(self, _code: str) -> None:
+        i18n.retranslate(self)
+        self._arm_language_timer()
+
+    def _arm_language_timer(self) -> None:
+        if self.controller.state is State.ATTRACT and self.languages.current != self.languages.default:
+            self._language_timer.start(int(self.controller.idle_return_s * 1000))
+        else:
+            self._language_timer.stop()
+
+    def _language_idle(self) -> None:
+        if self.controller.state is State.ATTRACT:
+            self.languages.reset()
+
     def current_screen(self):
         return self.stack.currentWidget()
 
     def _state_changed(self, new: str, _old: str) -> None:
         self._show(State(new))
+        self._arm_language_timer()
 
     def _show(self, state: State) -> None:
         screen = self.screens[state]
@@ -141,6 +170,12 @@ class KioskWindow(QWidget):
         if self._current is not None:
             self._current.on_leave()
             self._current = None
+        self._language_timer.stop()
+        for screen in self.screens.values():
+            if hasattr(screen, "shutdown"):
+                screen.shutdown()
         self.controller.shutdown()
+        if self._own_languages:
+            self.languages.close()
         self._closing_allowed = True
         self.close()

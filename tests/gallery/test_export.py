@@ -621,3 +621,35 @@ def test_udisks_errors_say_what_to_do(udisks_bus):
         with pytest.raises(UsbExportUnavailable, match="udisks2 is not running"):
             client.list_sticks()
     client.close()  # safe twice
+
+
+# ------------------------------------------------------------------- a document (the CSV)
+def test_a_document_is_written_checked_never_overwritten_and_unmounted(stick):
+    from app.gallery.export import export_document
+
+    data = "date,sessions\r\n2026-03-01,4\r\n".encode("utf-8")
+    first = export_document(stick, "numbers/../2026.csv", data)
+    second = export_document(stick, "numbers/../2026.csv", b"other")
+    assert SAFE_NAME.match(first) and second != first and not stick.mounted
+    folder = stick.path / "BokehBooth"
+    assert sorted(os.listdir(folder)) == sorted([first, second])
+    assert (folder / first).read_bytes() == data and (folder / second).read_bytes() == b"other"
+
+
+def test_a_document_on_a_full_stick_leaves_nothing(stick, monkeypatch):
+    from app.gallery.export import export_document
+
+    def full(fd, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(export_module, "write_all", full)
+    with pytest.raises(StickFullError, match="full"):
+        export_document(stick, "numbers.csv", b"x" * 100)
+    assert os.listdir(stick.path / "BokehBooth") == [] and not stick.mounted
+
+
+def test_a_document_without_a_stick_is_a_clear_error(tmp_path):
+    from app.gallery.export import export_document
+
+    with pytest.raises(StorageError, match="no USB stick"):
+        export_document(FolderMedia(tmp_path / "absent", label="GONE"), "numbers.csv", b"x")

@@ -96,7 +96,7 @@ def test_a_damaged_file_is_set_aside_and_counting_goes_on(tmp_path):
 
 
 def test_a_full_disk_does_not_stop_the_exhibit(tmp_path, caplog, monkeypatch):
-    from app.gallery import atomic
+    from app.io import atomic
 
     path = tmp_path / "c.json"
     counters = DailyCounters(path, clock=Clock(local(2026, 3, 1)))

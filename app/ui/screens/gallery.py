@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import logging
 
-from PySide6.QtCore import QSize
+from PySide6.QtCore import QT_TRANSLATE_NOOP, QSize
 from PySide6.QtWidgets import QGridLayout, QHBoxLayout, QStackedWidget, QVBoxLayout, QWidget
 
 from app.errors import BokehBoothError
+from app.ui.i18n import plural_source, set_text
 from app.ui.widgets import ImageView, PictureTile, Screen, button, label, pixmap_from_file, touch_scroll_area
 
 log = logging.getLogger(__name__)
@@ -19,7 +20,7 @@ THUMBNAIL_PX = 320
 class GalleryScreen(Screen):
     def __init__(self, controller, metrics, parent=None):
         super().__init__(controller, metrics, parent)
-        layout = self.page_layout("Gallery")
+        layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Gallery"))
         self.pages = QStackedWidget()
         layout.addWidget(self.pages, 1)
 
@@ -42,9 +43,9 @@ class GalleryScreen(Screen):
         self.large = ImageView()
         view_layout.addWidget(self.large, 1)
         view_row = QHBoxLayout()
-        view_row.addWidget(button("Back to all pictures", self.show_grid, name="gallery-grid"))
+        view_row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back to all pictures"), self.show_grid, name="gallery-grid"))
         view_row.addStretch(1)
-        self.export_one = button("Copy this one to USB", self._export_open, name="export-one")
+        self.export_one = button(QT_TRANSLATE_NOOP("kiosk", "Copy this one to USB"), self._export_open, name="export-one")
         view_row.addWidget(self.export_one)
         view_layout.addLayout(view_row)
         self.pages.addWidget(view_page)
@@ -52,12 +53,12 @@ class GalleryScreen(Screen):
         self.status = label("", None)
         layout.addWidget(self.status)
         row = QHBoxLayout()
-        row.addWidget(button("Done", controller.back, name="gallery-done"))
-        self.select = button("Select", self._toggle_select, name="select", checkable=True)
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Done"), controller.back, name="gallery-done"))
+        self.select = button(QT_TRANSLATE_NOOP("kiosk", "Select"), self._toggle_select, name="select", checkable=True)
         row.addWidget(self.select)
         row.addStretch(1)
-        self.export_selected = button("Copy selected to USB", self._export_selected, name="export-selected")
-        self.export_all = button("Copy all to USB", self._export_all, name="export-all")
+        self.export_selected = button(QT_TRANSLATE_NOOP("kiosk", "Copy selected to USB"), self._export_selected, name="export-selected")
+        self.export_all = button(QT_TRANSLATE_NOOP("kiosk", "Copy all to USB"), self._export_all, name="export-all")
         row.addWidget(self.export_selected)
         row.addWidget(self.export_all)
         layout.addLayout(row)
@@ -74,7 +75,7 @@ class GalleryScreen(Screen):
     # -------------------------------------------------------------------------- content
     def on_enter(self) -> None:
         self.select.setChecked(False)
-        self.status.setText("")
+        set_text(self.status, "", context=None)
         self.reload()
         self.show_grid()
 
@@ -105,9 +106,15 @@ class GalleryScreen(Screen):
             self.grid.addWidget(tile, index // COLUMNS, index % COLUMNS)
             self.tiles[entry.id] = tile
         self.grid.setRowStretch(self.grid.rowCount(), 1)
-        self.hint.setText("No pictures yet." if not entries else
-                          f"{len(entries)} picture{'s' if len(entries) != 1 else ''}. Tap one to see it large.")
+        self._set_hint(len(entries))
         self._update_buttons()
+
+    def _set_hint(self, pictures: int) -> None:
+        if pictures:
+            set_text(self.hint, plural_source("kiosk", "%n picture(s). Tap one to see it large.", None, pictures),
+                     n=pictures)
+        else:
+            set_text(self.hint, QT_TRANSLATE_NOOP("kiosk", "No pictures yet."))
 
     def selected_ids(self) -> list[str]:
         return [entry_id for entry_id, tile in self.tiles.items() if tile.isChecked()]
@@ -136,9 +143,12 @@ class GalleryScreen(Screen):
         if not selecting:
             for tile in self.tiles.values():
                 tile.setChecked(False)
-        self.select.setText("Stop selecting" if selecting else "Select")
-        self.hint.setText("Tap pictures to select them." if selecting else
-                          f"{len(self.tiles)} pictures. Tap one to see it large.")
+        set_text(self.select, QT_TRANSLATE_NOOP("kiosk", "Stop selecting") if selecting else
+                 QT_TRANSLATE_NOOP("kiosk", "Select"))
+        if selecting:
+            set_text(self.hint, QT_TRANSLATE_NOOP("kiosk", "Tap pictures to select them."))
+        else:
+            self._set_hint(len(self.tiles))
         self._update_buttons()
 
     # --------------------------------------------------------------------------- export
@@ -157,7 +167,7 @@ class GalleryScreen(Screen):
 
     def _start_export(self, ids: list[str] | None) -> None:
         if self.controller.export_pictures(ids):
-            self.status.setText("Copying to the USB stick… Please don't remove it.")
+            set_text(self.status, QT_TRANSLATE_NOOP("kiosk", "Copying to the USB stick… Please don't remove it."))
 
     def _export_open(self) -> None:
         if self.open_id is not None:
@@ -171,6 +181,8 @@ class GalleryScreen(Screen):
     def _export_all(self) -> None:
         self._start_export(None)
 
-    def _export_finished(self, message: str, _ok: bool) -> None:
+    def _export_finished(self, message: str, ok: bool) -> None:
+        from app.ui.screens.visitor import set_export_message
+
         if self.isVisible():
-            self.status.setText(message)
+            set_export_message(self.status, self.controller, message, ok)

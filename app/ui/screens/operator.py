@@ -7,7 +7,7 @@ import logging
 import math
 from pathlib import Path
 
-from PySide6.QtCore import QSize, Qt, QTimer
+from PySide6.QtCore import QT_TRANSLATE_NOOP, QSize, Qt, QTimer
 from PySide6.QtWidgets import (
     QButtonGroup,
     QGridLayout,
@@ -21,6 +21,7 @@ from PySide6.QtWidgets import (
 )
 
 from app.errors import BokehBoothError
+from app.ui.i18n import plural_source, set_text
 from app.ui.pin import PinOutcome
 from app.ui.settings_form import EditableSetting, editable_settings
 from app.ui.widgets import Keypad, PictureTile, Screen, button, label, pixmap_from_file, touch_scroll_area
@@ -31,19 +32,19 @@ log = logging.getLogger(__name__)
 class OperatorLoginScreen(Screen):
     def __init__(self, controller, metrics, parent=None):
         super().__init__(controller, metrics, parent)
-        layout = self.page_layout("Staff only")
+        layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Staff only"))
         body = QHBoxLayout()
         left = QVBoxLayout()
-        left.addWidget(label("Enter the operator PIN.", "subtitle"))
+        left.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "Enter the operator PIN."), "subtitle"))
         self.message = label("", "error")
         left.addWidget(self.message)
         left.addStretch(1)
         cancel_row = QHBoxLayout()
-        cancel_row.addWidget(button("Cancel", controller.back, name="pin-cancel"))
+        cancel_row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Cancel"), controller.back, name="pin-cancel"))
         cancel_row.addStretch(1)
         left.addLayout(cancel_row)
         body.addLayout(left, 1)
-        self.keypad = Keypad(metrics, masked=True, max_length=12, ok_text="Enter")
+        self.keypad = Keypad(metrics, masked=True, max_length=12, ok_text=QT_TRANSLATE_NOOP("kiosk", "Enter"))
         self.keypad.setMaximumWidth(round(metrics.screen_width_px * 0.4))
         self.keypad.submitted.connect(self._submit)
         body.addWidget(self.keypad, 1)
@@ -52,13 +53,36 @@ class OperatorLoginScreen(Screen):
     def on_enter(self) -> None:
         self.keypad.clear()
         wait = self.controller.pin_gate.locked_for_s()
-        self.message.setText(f"Locked after wrong PINs: try again in {math.ceil(wait)} s." if wait > 0 else "")
+        if wait > 0:
+            set_text(self.message, QT_TRANSLATE_NOOP("kiosk", "Locked after wrong PINs: try again in {seconds} s."),
+                     seconds=math.ceil(wait))
+        else:
+            set_text(self.message, "", context=None)
 
     def _submit(self, pin: str) -> None:
         result = self.controller.submit_pin(pin)
         self.keypad.clear()
         if result.outcome is not PinOutcome.ACCEPTED:
-            self.message.setText(result.message)
+            self.show_result(result)
+
+    def show_result(self, result) -> None:
+        """The keypad's answer, in the visitor's language (the PIN screen is reachable by anyone)."""
+        if result.outcome is PinOutcome.NOT_SET:
+            set_text(self.message, QT_TRANSLATE_NOOP("kiosk", "No operator PIN is set on this station."))
+        elif result.retry_in_s > 0:
+            seconds = max(1, round(result.retry_in_s))
+            if seconds < 90:
+                set_text(self.message, QT_TRANSLATE_NOOP("kiosk", "Wrong PIN. Locked: try again in {seconds} s."),
+                         seconds=seconds)
+            else:
+                set_text(self.message, QT_TRANSLATE_NOOP("kiosk", "Wrong PIN. Locked: try again in {minutes} min."),
+                         minutes=round(seconds / 60))
+        elif result.outcome is PinOutcome.WRONG:
+            set_text(self.message, plural_source("kiosk", "Wrong PIN. %n more tries before a lockout.", None,
+                                                 result.attempts_left),
+                     n=result.attempts_left)
+        else:
+            set_text(self.message, "", context=None)
 
 
 def format_status(status: dict) -> str:
@@ -168,6 +192,10 @@ class OperatorScreen(Screen):
         self.tabs.addTab(self._logs_tab(), "Logs")
         self.tabs.addTab(self._last_shot_tab(), "Last shot")
         self.tabs.addTab(self._calibration_tab(), "Calibration")
+        from app.ui.stats import StatsPanel
+
+        self.stats = StatsPanel(controller, metrics)
+        self.tabs.addTab(self.stats, "Numbers")
         row = QHBoxLayout()
         row.addWidget(button("Log out", controller.operator_logout, "primary", name="logout"))
         row.addStretch(1)
@@ -185,7 +213,11 @@ class OperatorScreen(Screen):
         self.refresh_logs()
         self.refresh_last_shot()
         self.refresh_calibration()
+        self.stats.refresh()
         self.refresh_timer.start()
+
+    def shutdown(self) -> None:
+        self.stats.stop()
 
     def on_leave(self) -> None:
         self.refresh_timer.stop()

@@ -6,11 +6,13 @@ import logging
 import math
 from pathlib import Path
 
-from PySide6.QtCore import QSize, Qt, QTimer
+from PySide6.QtCore import QT_TRANSLATE_NOOP, QSize, Qt, QTimer
 from PySide6.QtWidgets import QGridLayout, QHBoxLayout, QProgressBar, QVBoxLayout, QWidget
 
 from app.errors import BokehBoothError
 from app.optics.presets import LOOKS_FILE, Look
+from app.ui import i18n
+from app.ui.i18n import Number, Text, plural_source, set_text
 from app.ui.widgets import (
     ImageView,
     PictureTile,
@@ -28,19 +30,41 @@ ATTRACT_SLIDE_S = 6.0
 ATTRACT_PICTURES = 24
 
 
-def _distance_text(metres: float) -> str:
+def _distance(metres: float) -> Text | Number:
+    """The focus distance as a field of "Focus: {distance}"."""
     if math.isinf(metres):
-        return "far away"
-    return f"{metres:.1f} m" if metres < 10 else f"{metres:.0f} m"
+        return Text(i18n.KIOSK, QT_TRANSLATE_NOOP("kiosk", "far away"))
+    return Number(metres, 1 if metres < 10 else 0)
 
 
-def _seconds_text(seconds: float) -> str:
+def _set_seconds_left(widget, seconds: float) -> None:
     seconds = max(0, round(seconds))
     if seconds < 5:
-        return "almost done"
-    if seconds < 90:
-        return f"about {seconds} s left"
-    return f"about {round(seconds / 60)} min left"
+        set_text(widget, QT_TRANSLATE_NOOP("kiosk", "almost done"))
+    elif seconds < 90:
+        set_text(widget, QT_TRANSLATE_NOOP("kiosk", "about {seconds} s left"), seconds=seconds)
+    else:
+        set_text(widget, QT_TRANSLATE_NOOP("kiosk", "about {minutes} min left"), minutes=round(seconds / 60))
+
+
+def set_export_message(widget, controller, message: str, ok: bool) -> None:
+    """The end of a USB export, worded in the visitor's language: a failure by its error's visitor
+    message, a success from the controller's last export report."""
+    report = controller.last_export_report
+    if not ok or report is None:
+        set_text(widget, message, context=i18n.MESSAGES)
+        return
+    pictures = len(report.exported_ids)
+    if report.refused and report.unmounted:
+        set_text(widget, plural_source("kiosk", "%n picture(s) copied, {refused} could not be copied. "
+                                                "You can remove the stick.", None, pictures),
+                 n=pictures, refused=len(report.refused))
+    elif report.unmounted:
+        set_text(widget, plural_source("kiosk", "%n picture(s) copied. You can remove the stick.", None, pictures),
+                 n=pictures)
+    else:
+        set_text(widget, plural_source("kiosk", "%n picture(s) copied. Please wait before removing the stick: "
+                                                "ask a member of staff.", None, pictures), n=pictures)
 
 
 class AttractScreen(Screen):
@@ -51,20 +75,27 @@ class AttractScreen(Screen):
         layout = self.page_layout()
         self.picture = ImageView()
         self.picture.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
-        layout.addWidget(label("Bokeh Booth", "title", wrap=False, align=Qt.AlignmentFlag.AlignCenter))
-        layout.addWidget(label("Photographs of 3D worlds through a real lens", "subtitle",
+        layout.addWidget(label("Bokeh Booth", "title", wrap=False, align=Qt.AlignmentFlag.AlignCenter, context=None))
+        layout.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "Photographs of 3D worlds through a real lens"), "subtitle",
                                align=Qt.AlignmentFlag.AlignCenter))
         layout.addWidget(self.picture, 1)
         self.caption = label("", "muted", align=Qt.AlignmentFlag.AlignCenter)
         self.caption.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
         layout.addWidget(self.caption)
-        self.invite = label("Touch to start", "huge", wrap=False, align=Qt.AlignmentFlag.AlignCenter)
+        self.invite = label(QT_TRANSLATE_NOOP("kiosk", "Touch to start"), "huge", wrap=False, align=Qt.AlignmentFlag.AlignCenter)
         self.invite.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
         layout.addWidget(self.invite)
         row = QHBoxLayout()
-        row.addWidget(button("Staff", controller.request_operator, "quiet", name="staff"))
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Staff"), controller.request_operator, "quiet", name="staff"))
         row.addStretch(1)
-        row.addWidget(button("See the gallery", controller.open_gallery, "secondary", name="attract-gallery"))
+        # The language buttons, each name in its own language (filled by bind_languages).
+        self.language_row = QHBoxLayout()
+        row.addLayout(self.language_row)
+        self.language_buttons: dict[str, object] = {}
+        self.languages = None
+        row.addStretch(1)
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "See the gallery"), controller.open_gallery, "secondary",
+                             name="attract-gallery"))
         layout.addLayout(row)
         self._slides: list = []
         self._index = 0
@@ -72,6 +103,25 @@ class AttractScreen(Screen):
         self.timer.setInterval(int(ATTRACT_SLIDE_S * 1000))
         self.timer.timeout.connect(self.next_slide)
         controller.gallery_changed.connect(self._reload_if_shown)
+
+    def bind_languages(self, languages) -> None:
+        """One button per language the kiosk speaks (none when it speaks only one)."""
+        self.languages = languages
+        if len(languages.codes) < 2:
+            return
+        for code in languages.codes:
+            widget = button(languages.name(code), lambda c=code: languages.set_language(c), "quiet",
+                            name=f"language-{code}", checkable=True, context=None)
+            widget.setChecked(code == languages.current)
+            self.language_row.addWidget(widget)
+            self.language_buttons[code] = widget
+        languages.changed.connect(self._language_changed)
+
+    def _language_changed(self, code: str) -> None:
+        for other, widget in self.language_buttons.items():
+            widget.setChecked(other == code)
+        if self.isVisible():
+            self.next_slide(advance=False)
 
     def mousePressEvent(self, event) -> None:
         self.controller.start_visit()
@@ -93,31 +143,32 @@ class AttractScreen(Screen):
         store = self.controller.store
         for entry in self.controller.gallery_entries()[:ATTRACT_PICTURES]:
             try:
-                slides.append((store.thumbnail(entry.id, 1024), "A picture made here"))
+                slides.append((store.thumbnail(entry.id, 1024), (i18n.KIOSK, QT_TRANSLATE_NOOP("kiosk", "A picture made here"))))
             except (BokehBoothError, OSError) as e:  # a damaged entry must not stop the loop
                 log.warning("attract loop skips %s: %s", entry.id, e)
         if not slides:
-            slides = [(s.thumbnail, s.display_name) for s in self.controller.scenes if s.thumbnail]
+            slides = [(s.thumbnail, (i18n.SCENES, s.display_name)) for s in self.controller.scenes if s.thumbnail]
         self._slides = slides
         self._index = -1
         self.next_slide()
 
-    def next_slide(self) -> None:
+    def next_slide(self, *, advance: bool = True) -> None:
         if not self._slides:
             self.picture.set_image(None)
-            self.caption.setText("")
+            set_text(self.caption, "", context=None)
             return
-        self._index = (self._index + 1) % len(self._slides)
-        path, caption = self._slides[self._index]
+        if advance or self._index < 0:
+            self._index = (self._index + 1) % len(self._slides)
+        path, (context, caption) = self._slides[self._index]
         self.picture.set_image(pixmap_from_file(path))
-        self.caption.setText(caption)
+        set_text(self.caption, caption, context=context)
 
 
 class SceneScreen(Screen):
     def __init__(self, controller, metrics, parent=None):
         super().__init__(controller, metrics, parent)
-        layout = self.page_layout("Choose a scene")
-        layout.addWidget(label("Which world would you like to photograph?", "subtitle"))
+        layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Choose a scene"))
+        layout.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "Which world would you like to photograph?"), "subtitle"))
         grid_host = QWidget()
         grid = QGridLayout(grid_host)
         grid.setSpacing(metrics.gap_px * 2)
@@ -126,7 +177,7 @@ class SceneScreen(Screen):
         size = QSize(tile_w - metrics.gap_px * 2, round((tile_w - metrics.gap_px * 2) * 0.62))
         self.tiles = {}
         for index, scene in enumerate(controller.scenes):
-            tile = PictureTile(pixmap_from_file(scene.thumbnail), scene.display_name, size)
+            tile = PictureTile(pixmap_from_file(scene.thumbnail), scene.display_name, size, context=i18n.SCENES)
             tile.setObjectName(f"scene-{scene.name}")
             tile.clicked.connect(lambda _c=False, n=scene.name: controller.choose_scene(n))
             grid.addWidget(tile, index // columns, index % columns)
@@ -134,7 +185,7 @@ class SceneScreen(Screen):
         grid.setRowStretch(grid.rowCount(), 1)
         layout.addWidget(touch_scroll_area(grid_host), 1)
         row = QHBoxLayout()
-        row.addWidget(button("Back", controller.back, name="back"))
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back"), controller.back, name="back"))
         row.addStretch(1)
         layout.addLayout(row)
 
@@ -153,8 +204,9 @@ def look_example_path(look: Look) -> Path | None:
 class LookScreen(Screen):
     def __init__(self, controller, metrics, parent=None):
         super().__init__(controller, metrics, parent)
-        layout = self.page_layout("Choose a look")
-        layout.addWidget(label("Each look is a different lens. Pick the feeling you like.", "subtitle"))
+        layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Choose a look"))
+        layout.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "Each look is a different lens. Pick the feeling you like."),
+                               "subtitle"))
         host = QWidget()
         grid = QGridLayout(host)
         grid.setSpacing(metrics.gap_px * 2)
@@ -175,10 +227,13 @@ class LookScreen(Screen):
                 picture.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
                 inner.addWidget(picture)
             texts = QVBoxLayout()
-            name = label(look.name, "subtitle")
-            description = label(look.description, "muted")
-            expert = label(f"{look.focal_mm:g} mm lens · f/{look.f_number:g} · {look.sensor_width_mm:g} mm sensor",
-                           "muted")
+            name = label(look.name, "subtitle", context=i18n.LOOKS)
+            description = label(look.description, "muted", context=i18n.LOOKS)
+            expert = label("", "muted")
+            set_text(expert, QT_TRANSLATE_NOOP("kiosk", "{focal} mm lens · f/{f_number} · {sensor} mm sensor"),
+                     focal=Number(look.focal_mm, 0 if look.focal_mm == round(look.focal_mm) else 1),
+                     f_number=Number(look.f_number, 0 if look.f_number == round(look.f_number) else 1),
+                     sensor=Number(look.sensor_width_mm, 0 if look.sensor_width_mm == round(look.sensor_width_mm) else 1))
             expert.setVisible(False)
             self.expert_labels.append(expert)
             for widget in (name, description, expert):
@@ -190,9 +245,10 @@ class LookScreen(Screen):
         grid.setRowStretch(grid.rowCount(), 1)
         layout.addWidget(touch_scroll_area(host), 1)
         row = QHBoxLayout()
-        row.addWidget(button("Back", controller.back, name="back"))
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back"), controller.back, name="back"))
         row.addStretch(1)
-        self.expert = button("Show the lens numbers", self._toggle_expert, name="expert", checkable=True)
+        self.expert = button(QT_TRANSLATE_NOOP("kiosk", "Show the lens numbers"), self._toggle_expert, name="expert",
+                             checkable=True)
         row.addWidget(self.expert)
         layout.addLayout(row)
 
@@ -200,7 +256,8 @@ class LookScreen(Screen):
         shown = self.expert.isChecked()
         for widget in self.expert_labels:
             widget.setVisible(shown)
-        self.expert.setText("Hide the lens numbers" if shown else "Show the lens numbers")
+        set_text(self.expert, QT_TRANSLATE_NOOP("kiosk", "Hide the lens numbers") if shown else
+                 QT_TRANSLATE_NOOP("kiosk", "Show the lens numbers"))
 
     def on_enter(self) -> None:
         if self.expert.isChecked():
@@ -213,26 +270,26 @@ class FocusScreen(Screen):
 
     def __init__(self, controller, metrics, parent=None):
         super().__init__(controller, metrics, parent)
-        layout = self.page_layout("Tap what should be sharp")
+        layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Tap what should be sharp"))
         body = QHBoxLayout()
         body.setSpacing(metrics.gap_px * 2)
-        self.view = ImageView(placeholder="Preparing the preview…")
+        self.view = ImageView(placeholder=QT_TRANSLATE_NOOP("kiosk", "Preparing the preview…"))
         self.view.setObjectName("focus-preview")
         self.view.tapped.connect(self._tapped)
         body.addWidget(self.view, 5)
         side = QVBoxLayout()
         side.setSpacing(metrics.gap_px)
-        self.look_name = label("", "subtitle")
+        self.look_name = label("", "subtitle", context=i18n.LOOKS)
         self.focus_text = label("", None)
         self.status = label("", "muted")
         self.problem = label("", "error")
-        self.take = button("Take the picture", controller.take_picture, "primary", name="take")
+        self.take = button(QT_TRANSLATE_NOOP("kiosk", "Take the picture"), controller.take_picture, "primary", name="take")
         self.take.setMinimumHeight(metrics.big_button_px * 2)
         for widget in (self.look_name, self.focus_text, self.status, self.problem):
             side.addWidget(widget)
         side.addStretch(1)
         side.addWidget(self.take)
-        side.addWidget(button("Back", controller.back, name="back"))
+        side.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back"), controller.back, name="back"))
         host = QWidget()
         host.setLayout(side)
         host.setMinimumWidth(metrics.body_px * 14)
@@ -246,7 +303,7 @@ class FocusScreen(Screen):
 
     def on_enter(self) -> None:
         c = self.controller
-        self.look_name.setText(f"{c.look.name}" if c.look else "")
+        set_text(self.look_name, c.look.name if c.look else "", context=i18n.LOOKS)
         self._marker = None
         self.view.set_marker(None)
         if c.blur is not None and c.blur.image is not None:
@@ -268,7 +325,7 @@ class FocusScreen(Screen):
         preview = self.controller.preview
         if preview is not None and preview.image is not None:
             self.view.set_image(preview.image)
-            self.status.setText("Making the blur preview…")
+            set_text(self.status, QT_TRANSLATE_NOOP("kiosk", "Making the blur preview…"))
         self._update_button()
 
     def _blur(self) -> None:
@@ -277,36 +334,36 @@ class FocusScreen(Screen):
             return
         if blur.image is not None:
             self.view.set_image(blur.image)
-            self.status.setText("Preview (approximate). The real lens makes the final picture.")
+            set_text(self.status, QT_TRANSLATE_NOOP("kiosk", "Preview (approximate). The real lens makes the final picture."))
         else:
-            self.status.setText("No blur preview for this focus; the picture will show it.")
+            set_text(self.status, QT_TRANSLATE_NOOP("kiosk", "No blur preview for this focus; the picture will show it."))
 
     def _focus(self, choice) -> None:
-        self.focus_text.setText(f"Focus: {_distance_text(choice.focus_m)}")
-        self.problem.setText("" if choice.feasible else choice.message)
+        set_text(self.focus_text, QT_TRANSLATE_NOOP("kiosk", "Focus: {distance}"), distance=_distance(choice.focus_m))
+        set_text(self.problem, "" if choice.feasible else choice.message, context=i18n.MESSAGES)
         if choice.feasible and self.controller.preview is not None:
-            self.status.setText("Making the blur preview…")
+            set_text(self.status, QT_TRANSLATE_NOOP("kiosk", "Making the blur preview…"))
         self._update_button()
 
     def _update_button(self) -> None:
         c = self.controller
         self.take.setEnabled(c.can_take_picture)
         if c.shot_running:
-            self.take.setText("Finishing the previous picture…")
+            set_text(self.take, QT_TRANSLATE_NOOP("kiosk", "Finishing the previous picture…"))
         else:
-            self.take.setText("Take the picture")
+            set_text(self.take, QT_TRANSLATE_NOOP("kiosk", "Take the picture"))
 
 
 class ShootingScreen(Screen):
     def __init__(self, controller, metrics, parent=None):
         super().__init__(controller, metrics, parent)
-        layout = self.page_layout("Taking your picture…")
-        self.explain = label("The station shows your scene layer by layer to a real camera, "
-                             "and adds each photo to your picture.", "subtitle")
+        layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Taking your picture…"))
+        self.explain = label(QT_TRANSLATE_NOOP("kiosk", "The station shows your scene layer by layer to a real camera, "
+                                                        "and adds each photo to your picture."), "subtitle")
         layout.addWidget(self.explain)
-        self.view = ImageView(placeholder="The first layer is on its way…")
+        self.view = ImageView(placeholder=QT_TRANSLATE_NOOP("kiosk", "The first layer is on its way…"))
         layout.addWidget(self.view, 1)
-        self.layer_text = label("Getting ready", "subtitle", wrap=False)
+        self.layer_text = label(QT_TRANSLATE_NOOP("kiosk", "Getting ready"), "subtitle", wrap=False)
         self.time_text = label("", "muted", wrap=False)
         row = QHBoxLayout()
         row.addWidget(self.layer_text, 1)
@@ -318,7 +375,7 @@ class ShootingScreen(Screen):
         layout.addWidget(self.bar)
         buttons = QHBoxLayout()
         buttons.addStretch(1)
-        self.cancel = button("Cancel", self._cancel, "danger", name="cancel")
+        self.cancel = button(QT_TRANSLATE_NOOP("kiosk", "Cancel"), self._cancel, "danger", name="cancel")
         buttons.addWidget(self.cancel)
         layout.addLayout(buttons)
         controller.shot_progress.connect(self._progress)
@@ -326,26 +383,27 @@ class ShootingScreen(Screen):
 
     def on_enter(self) -> None:
         self.view.set_image(None)
-        self.layer_text.setText("Getting ready")
-        self.time_text.setText("")
+        set_text(self.layer_text, QT_TRANSLATE_NOOP("kiosk", "Getting ready"))
+        set_text(self.time_text, "", context=None)
         self.bar.setValue(0)
         self.cancel.setEnabled(True)
-        self.cancel.setText("Cancel")
+        set_text(self.cancel, QT_TRANSLATE_NOOP("kiosk", "Cancel"))
 
     def _cancel(self) -> None:
         self.cancel.setEnabled(False)
-        self.cancel.setText("Stopping…")
+        set_text(self.cancel, QT_TRANSLATE_NOOP("kiosk", "Stopping…"))
         self.controller.cancel_shot()
 
     def _progress(self, progress) -> None:
         if progress.layer_count:
             shown = max(1, min(progress.layer_number, progress.layer_count))
-            self.layer_text.setText(f"Layer {shown} of {progress.layer_count}")
+            set_text(self.layer_text, QT_TRANSLATE_NOOP("kiosk", "Layer {number} of {count}"),
+                     number=shown, count=progress.layer_count)
         elif progress.phase == "planning":
-            self.layer_text.setText("Planning the layers")
+            set_text(self.layer_text, QT_TRANSLATE_NOOP("kiosk", "Planning the layers"))
         if progress.phase == "compositing":
-            self.layer_text.setText("Finishing your picture")
-        self.time_text.setText(_seconds_text(progress.remaining_s))
+            set_text(self.layer_text, QT_TRANSLATE_NOOP("kiosk", "Finishing your picture"))
+        _set_seconds_left(self.time_text, progress.remaining_s)
         self.bar.setValue(round(progress.fraction * 1000))
 
     def _partial(self, partial) -> None:
@@ -355,20 +413,21 @@ class ShootingScreen(Screen):
 class ResultScreen(Screen):
     def __init__(self, controller, metrics, parent=None):
         super().__init__(controller, metrics, parent)
-        layout = self.page_layout("Your picture")
+        layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Your picture"))
         self.view = ImageView()
         layout.addWidget(self.view, 1)
-        self.saved = label("Saved in the gallery.", "subtitle")
+        self.saved = label(QT_TRANSLATE_NOOP("kiosk", "Saved in the gallery."), "subtitle")
         self.export_text = label("", None)
         layout.addWidget(self.saved)
         layout.addWidget(self.export_text)
         row = QHBoxLayout()
-        row.addWidget(button("Done", controller.go_home, name="done"))
-        row.addWidget(button("Gallery", controller.open_gallery, name="result-gallery"))
-        self.export = button("Copy to USB stick", self._export, name="export")
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Done"), controller.go_home, name="done"))
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Gallery"), controller.open_gallery, name="result-gallery"))
+        self.export = button(QT_TRANSLATE_NOOP("kiosk", "Copy to USB stick"), self._export, name="export")
         row.addWidget(self.export)
         row.addStretch(1)
-        row.addWidget(button("New picture", controller.new_picture, "primary", name="new-picture"))
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "New picture"), controller.new_picture, "primary",
+                             name="new-picture"))
         layout.addLayout(row)
         controller.sticks_changed.connect(lambda _s: self._update_export())
         controller.export_running_changed.connect(lambda _r: self._update_export())
@@ -377,7 +436,7 @@ class ResultScreen(Screen):
     def on_enter(self) -> None:
         entry = self.controller.result_entry
         self.view.set_image(pixmap_from_file(entry.image_path) if entry is not None else None)
-        self.export_text.setText("")
+        set_text(self.export_text, "", context=None)
         self._update_export()
 
     def _update_export(self) -> None:
@@ -388,11 +447,11 @@ class ResultScreen(Screen):
     def _export(self) -> None:
         entry = self.controller.result_entry
         if entry is not None and self.controller.export_pictures([entry.id]):
-            self.export_text.setText("Copying to the USB stick… Please don't remove it.")
+            set_text(self.export_text, QT_TRANSLATE_NOOP("kiosk", "Copying to the USB stick… Please don't remove it."))
 
-    def _export_finished(self, message: str, _ok: bool) -> None:
+    def _export_finished(self, message: str, ok: bool) -> None:
         if self.isVisible():
-            self.export_text.setText(message)
+            set_export_message(self.export_text, self.controller, message, ok)
 
 
 class FailsafeScreen(Screen):
@@ -402,17 +461,17 @@ class FailsafeScreen(Screen):
         super().__init__(controller, metrics, parent)
         layout = self.page_layout()
         layout.addStretch(1)
-        layout.addWidget(label("Sorry!", "huge", align=Qt.AlignmentFlag.AlignCenter))
-        self.message = label("", "title", align=Qt.AlignmentFlag.AlignCenter)
+        layout.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "Sorry!"), "huge", align=Qt.AlignmentFlag.AlignCenter))
+        self.message = label("", "title", align=Qt.AlignmentFlag.AlignCenter, context=i18n.MESSAGES)
         layout.addWidget(self.message)
-        layout.addWidget(label("The staff can see what happened on their screen.", "subtitle",
+        layout.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "The staff can see what happened on their screen."), "subtitle",
                                align=Qt.AlignmentFlag.AlignCenter))
         layout.addStretch(1)
         row = QHBoxLayout()
         row.addStretch(1)
-        row.addWidget(button("OK", controller.go_home, "primary", name="failsafe-ok"))
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "OK"), controller.go_home, "primary", name="failsafe-ok"))
         row.addStretch(1)
         layout.addLayout(row)
 
     def on_enter(self) -> None:
-        self.message.setText(self.controller.failsafe_message)
+        set_text(self.message, self.controller.failsafe_message, context=i18n.MESSAGES)
