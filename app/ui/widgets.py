@@ -208,7 +208,16 @@ def touch_scroll_area(content: QWidget) -> QScrollArea:
 
 
 class LayoutButton(QPushButton):
-    """A button whose content is a layout of widgets (a card): it is as large as that content."""
+    """A button whose content is a layout of widgets (a card): it is as large as that content.
+
+    Its height follows its width where the content wraps (a longer translation takes another
+    line): a push button's fixed vertical policy would hold it at the height of its size hint."""
+
+    def __init__(self, parent: QWidget | None = None):
+        super().__init__(parent)
+        policy = QSizePolicy(QSizePolicy.Policy.Preferred, QSizePolicy.Policy.Minimum)
+        policy.setHeightForWidth(True)
+        self.setSizePolicy(policy)
 
     def sizeHint(self) -> QSize:
         layout = self.layout()

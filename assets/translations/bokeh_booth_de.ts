@@ -211,8 +211,12 @@
         <translation>Fokus: {distance}</translation>
     </message>
     <message>
-        <source>Finishing the previous picture…</source>
-        <translation>Das vorige Bild wird fertiggestellt …</translation>
+        <source>Please wait…</source>
+        <translation>Bitte warten …</translation>
+    </message>
+    <message>
+        <source>The previous picture is still being finished.</source>
+        <translation>Das vorige Bild wird noch fertiggestellt.</translation>
     </message>
     <message>
         <source>Taking your picture…</source>

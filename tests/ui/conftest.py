@@ -151,9 +151,12 @@ def kiosk(qtbot, kiosk_config, station, store, stick, settings_file, pin_clock, 
     def sticks():
         return [FolderMedia(stick, label="TEST STICK")] if stick.is_dir() else []
 
+    from app.stats.counters import DailyCounters
+
     controller = KioskController(kiosk_config, station, store, sticks_provider=sticks,
                                  settings_path=settings_file, diagnostics_dir=tmp_path / "diagnostics",
-                                 pin_clock=pin_clock, scenes=scenes)
+                                 pin_clock=pin_clock, scenes=scenes,
+                                 counters=DailyCounters(tmp_path / "stats" / "counters.json"))
     window = KioskWindow(controller, metrics=Metrics(96.0, 1280, 800), development=True)
     qtbot.addWidget(window)
     window.resize(1280, 800)

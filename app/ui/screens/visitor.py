@@ -208,8 +208,11 @@ class LookScreen(Screen):
         layout.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "Each look is a different lens. Pick the feeling you like."),
                                "subtitle"))
         host = QWidget()
-        grid = QGridLayout(host)
+        # Rows of boxes, not a grid: QGridLayout under-sizes rows of height-for-width cards (the
+        # wrapped descriptions were clipped); a box layout gives each card its height at its width.
+        grid = QVBoxLayout(host)
         grid.setSpacing(metrics.gap_px * 2)
+        rows: list[QHBoxLayout] = []
         self.cards = {}
         self.expert_labels = []
         columns = 2
@@ -240,9 +243,15 @@ class LookScreen(Screen):
                 widget.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
                 texts.addWidget(widget)
             inner.addLayout(texts, 1)
-            grid.addWidget(card, index // columns, index % columns)
+            if index % columns == 0:
+                rows.append(QHBoxLayout())
+                rows[-1].setSpacing(metrics.gap_px * 2)
+                grid.addLayout(rows[-1])
+            rows[-1].addWidget(card, 1)
             self.cards[look.id] = card
-        grid.setRowStretch(grid.rowCount(), 1)
+        if len(controller.looks) % columns:
+            rows[-1].addStretch(columns - len(controller.looks) % columns)   # a lone last card keeps its width
+        grid.addStretch(1)
         layout.addWidget(touch_scroll_area(host), 1)
         row = QHBoxLayout()
         row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back"), controller.back, name="back"))
@@ -278,21 +287,24 @@ class FocusScreen(Screen):
         self.view.tapped.connect(self._tapped)
         body.addWidget(self.view, 5)
         side = QVBoxLayout()
+        side.setContentsMargins(0, 0, 0, 0)
         side.setSpacing(metrics.gap_px)
         self.look_name = label("", "subtitle", context=i18n.LOOKS)
         self.focus_text = label("", None)
         self.status = label("", "muted")
         self.problem = label("", "error")
+        self.busy = label("", "muted")
         self.take = button(QT_TRANSLATE_NOOP("kiosk", "Take the picture"), controller.take_picture, "primary", name="take")
         self.take.setMinimumHeight(metrics.big_button_px * 2)
-        for widget in (self.look_name, self.focus_text, self.status, self.problem):
+        for widget in (self.look_name, self.focus_text, self.status, self.problem, self.busy):
             side.addWidget(widget)
         side.addStretch(1)
         side.addWidget(self.take)
         side.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back"), controller.back, name="back"))
+        # A strut, not a fixed minimum: the panel grows with a longer button text (German).
+        side.addStrut(metrics.body_px * 14)
         host = QWidget()
         host.setLayout(side)
-        host.setMinimumWidth(metrics.body_px * 14)
         body.addWidget(host, 2)
         layout.addLayout(body, 1)
         self._marker = None
@@ -348,10 +360,13 @@ class FocusScreen(Screen):
     def _update_button(self) -> None:
         c = self.controller
         self.take.setEnabled(c.can_take_picture)
+        # The button's text stays short (a big font, no wrapping); the reason goes in a label.
         if c.shot_running:
-            set_text(self.take, QT_TRANSLATE_NOOP("kiosk", "Finishing the previous picture…"))
+            set_text(self.take, QT_TRANSLATE_NOOP("kiosk", "Please wait…"))
+            set_text(self.busy, QT_TRANSLATE_NOOP("kiosk", "The previous picture is still being finished."))
         else:
             set_text(self.take, QT_TRANSLATE_NOOP("kiosk", "Take the picture"))
+            set_text(self.busy, "", context=None)
 
 
 class ShootingScreen(Screen):
