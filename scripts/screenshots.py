@@ -1,6 +1,10 @@
 """Render a PNG of every kiosk screen into ``docs/screenshots/`` (for the README).
 
     python -m scripts.screenshots [--out docs/screenshots] [--width 900 --height 600]
+    python -m scripts.screenshots --language de --out docs/screenshots/de
+
+With ``--language`` the visitor's screens are shown in that language (the operator's screen,
+which is English, is left out).
 
 Runs the real kiosk (controller, screens, the shot session on the virtual rig, instant clock)
 in a 1920×1080 window under Xvfb: when no display is there it starts itself again under
@@ -39,6 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="docs/screenshots", help="folder for the PNGs")
     parser.add_argument("--width", type=int, default=900, help="output picture width (px)")
     parser.add_argument("--height", type=int, default=600, help="output picture height (px)")
+    parser.add_argument("--language", default="en", help="the visitor's language (default en)")
     args = parser.parse_args(argv)
     if not os.environ.get("DISPLAY"):
         return _reexec_under_xvfb(argv)
@@ -72,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ[configuration.ENV_CONFIG] = str(settings)
     config = (configuration.load([settings])
               .with_overrides("shot", width_px=args.width, height_px=args.height)
-              .with_overrides("kiosk", operator_pin_hash=hash_pin(PIN)))
+              .with_overrides("kiosk", operator_pin_hash=hash_pin(PIN), language=args.language))
     station = open_virtual_station("ideal", sensor_px=(1504, 1000))
     store = GalleryStore(work / "gallery", budget_bytes=None, reserve_bytes=None)
     media = FolderMedia(stick, label="USB STICK")
@@ -161,13 +166,16 @@ def main(argv: list[str] | None = None) -> int:
             login.keypad.press(digit)
         grab("09-operator-pin")
         login.keypad.clear()
-        controller.submit_pin(PIN)
-        operator = window.current_screen()
-        for index, name in enumerate(("10-operator-status", "11-operator-settings", "12-operator-logs",
-                                      "13-operator-last-shot", "14-operator-calibration")):
-            operator.tabs.setCurrentIndex(index)
-            grab(name)
-        controller.operator_logout()
+        if args.language == "en":     # the operator's screen is in English only
+            controller.submit_pin(PIN)
+            operator = window.current_screen()
+            for index, name in enumerate(("10-operator-status", "11-operator-settings", "12-operator-logs",
+                                          "13-operator-last-shot", "14-operator-calibration", "16-operator-numbers")):
+                operator.tabs.setCurrentIndex(index)
+                grab(name)
+            controller.operator_logout()
+        else:
+            controller.back()
         station.camera.fail_at_capture = station.camera.captures + 3
         controller.start_visit()
         controller.choose_scene("room-spheres")

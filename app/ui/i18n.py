@@ -67,18 +67,9 @@ class Number:
         self.value, self.decimals = float(value), int(decimals)
 
 
-class Text:
-    """A field that is itself a translatable text."""
-
-    def __init__(self, context: str, source: str):
-        self.context, self.source = context, source
-
-
 def _field_json(value) -> object:
     if isinstance(value, Number):
         return {"number": [value.value, value.decimals]}
-    if isinstance(value, Text):
-        return {"text": [value.context, value.source]}
     return str(value)
 
 
@@ -86,8 +77,6 @@ def _field_value(data) -> str:
     if isinstance(data, dict) and "number" in data:
         value, decimals = data["number"]
         return QLocale().toString(float(value), "f", int(decimals))
-    if isinstance(data, dict) and "text" in data:
-        return tr(*data["text"])
     return str(data)
 
 

@@ -9,7 +9,8 @@ is cancelled, workers are joined, the station is closed.
 
 Paths: the data directory is ``/var/lib/bokeh-booth`` on the appliance (where it exists and is
 writable), else ``$XDG_DATA_HOME/bokeh-booth`` (``~/.local/share/bokeh-booth``); the gallery is
-``gallery.directory`` or ``<data>/gallery``; shot diagnostics go to ``<data>/diagnostics``.
+``gallery.directory`` or ``<data>/gallery``; shot diagnostics go to ``<data>/diagnostics``, the
+per-day counters (:mod:`app.stats.counters`) to ``<data>/stats/counters.json``.
 """
 
 from __future__ import annotations

@@ -131,7 +131,9 @@ class DailyChart(QWidget):
                              QColor(COLOURS["accent"]))
             if (len(self.days) - 1 - index) % 5 == 0:
                 painter.setPen(QColor(COLOURS["muted"]))
-                painter.drawText(QRectF(left - slot * 2, plot.bottom() + 4, slot * 5, text_h),
+                box_w = slot * 5
+                box_left = min(max(0.0, left + slot / 2 - box_w / 2), self.width() - box_w)   # the newest stays inside
+                painter.drawText(QRectF(box_left, plot.bottom() + 4, box_w, text_h),
                                  Qt.AlignmentFlag.AlignHCenter, day.day.strftime("%d.%m"))
         painter.setPen(QColor(COLOURS["text"]))
         painter.drawText(QRectF(plot.left(), self.height() - text_h - 2, plot.width(), text_h),

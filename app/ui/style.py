@@ -7,7 +7,7 @@ screen that reports nonsense (Xvfb, some HDMI panels report 0 or absurd sizes) g
 few metres (about 1/36 of the height: 30 px on a 1080-line screen) and never below 4 mm.
 
 Widgets pick their look with the dynamic property ``role`` (``primary``, ``secondary``, ``quiet``,
-``danger`` buttons; ``title``, ``subtitle``, ``muted``, ``huge``, ``panel`` labels/frames); nothing
+``danger``, ``language`` buttons; ``title``, ``subtitle``, ``muted``, ``huge``, ``panel`` labels/frames); nothing
 sets colours or fonts of its own.
 """
 
@@ -154,6 +154,18 @@ QPushButton[role="quiet"] {{
     color: {c['muted']};
     font-weight: normal;
     font-size: {m.small_px}px;
+}}
+/* No font change on :checked: the button's width is laid out for one font (a bolder one is clipped). */
+QPushButton[role="language"] {{
+    background: transparent;
+    border: none;
+    color: {c['muted']};
+    font-weight: normal;
+}}
+QPushButton[role="language"]:checked {{
+    color: {c['text']};
+    border-bottom: 4px solid {c['accent']};
+    border-radius: 0;
 }}
 QPushButton[role="tile"] {{
     padding: {m.gap_px}px;

@@ -94,8 +94,12 @@
         </translation>
     </message>
     <message>
-        <source>far away</source>
-        <translation>weit weg</translation>
+        <source>Focus: far away</source>
+        <translation>Fokus: weit weg</translation>
+    </message>
+    <message>
+        <source>Focus: {metres} m</source>
+        <translation>Fokus: {metres} m</translation>
     </message>
     <message>
         <source>almost done</source>
@@ -205,10 +209,6 @@
     <message>
         <source>No blur preview for this focus; the picture will show it.</source>
         <translation>Für diesen Fokus gibt es keine Unschärfe-Vorschau; das Bild wird sie zeigen.</translation>
-    </message>
-    <message>
-        <source>Focus: {distance}</source>
-        <translation>Fokus: {distance}</translation>
     </message>
     <message>
         <source>Please wait…</source>

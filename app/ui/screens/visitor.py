@@ -12,7 +12,7 @@ from PySide6.QtWidgets import QGridLayout, QHBoxLayout, QProgressBar, QVBoxLayou
 from app.errors import BokehBoothError
 from app.optics.presets import LOOKS_FILE, Look
 from app.ui import i18n
-from app.ui.i18n import Number, Text, plural_source, set_text
+from app.ui.i18n import Number, plural_source, set_text
 from app.ui.widgets import (
     ImageView,
     PictureTile,
@@ -30,11 +30,11 @@ ATTRACT_SLIDE_S = 6.0
 ATTRACT_PICTURES = 24
 
 
-def _distance(metres: float) -> Text | Number:
-    """The focus distance as a field of "Focus: {distance}"."""
+def _set_focus_distance(widget, metres: float) -> None:
     if math.isinf(metres):
-        return Text(i18n.KIOSK, QT_TRANSLATE_NOOP("kiosk", "far away"))
-    return Number(metres, 1 if metres < 10 else 0)
+        set_text(widget, QT_TRANSLATE_NOOP("kiosk", "Focus: far away"))
+    else:
+        set_text(widget, QT_TRANSLATE_NOOP("kiosk", "Focus: {metres} m"), metres=Number(metres, 1 if metres < 10 else 0))
 
 
 def _set_seconds_left(widget, seconds: float) -> None:
@@ -110,7 +110,7 @@ class AttractScreen(Screen):
         if len(languages.codes) < 2:
             return
         for code in languages.codes:
-            widget = button(languages.name(code), lambda c=code: languages.set_language(c), "quiet",
+            widget = button(languages.name(code), lambda c=code: languages.set_language(c), "language",
                             name=f"language-{code}", checkable=True, context=None)
             widget.setChecked(code == languages.current)
             self.language_row.addWidget(widget)
@@ -351,7 +351,7 @@ class FocusScreen(Screen):
             set_text(self.status, QT_TRANSLATE_NOOP("kiosk", "No blur preview for this focus; the picture will show it."))
 
     def _focus(self, choice) -> None:
-        set_text(self.focus_text, QT_TRANSLATE_NOOP("kiosk", "Focus: {distance}"), distance=_distance(choice.focus_m))
+        _set_focus_distance(self.focus_text, choice.focus_m)
         set_text(self.problem, "" if choice.feasible else choice.message, context=i18n.MESSAGES)
         if choice.feasible and self.controller.preview is not None:
             set_text(self.status, QT_TRANSLATE_NOOP("kiosk", "Making the blur preview…"))
