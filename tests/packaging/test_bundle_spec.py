@@ -109,6 +109,15 @@ def test_assets_land_where_the_frozen_resolver_looks(spec, monkeypatch, tmp_path
         assert (path.resolve(), PurePosixPath(str(dest).rstrip("/."))) in datas, path
 
 
+def test_every_language_is_bundled_compiled(spec):
+    """Each .ts has its .qm (made by make setup) among the bundle's data, where app.ui.i18n looks."""
+    datas = {(Path(src).resolve(), PurePosixPath(dest)) for src, dest in analysis(spec)["datas"]}
+    sources = sorted((REPO / "assets" / "translations").glob("*.ts"))
+    assert {p.stem for p in sources} >= {"bokeh_booth_de", "bokeh_booth_en"}
+    for ts in sources:
+        assert (ts.with_suffix(".qm").resolve(), PurePosixPath("assets/translations")) in datas, ts.name
+
+
 def test_libgphoto2_drivers_are_where_the_runtime_hook_points(spec, monkeypatch, tmp_path):
     import gphoto2
 

@@ -94,6 +94,35 @@ def test_every_failure_message_look_and_scene_is_translated(scenes):
         assert (i18n.SCENES, scene.display_name) in found, scene.name
 
 
+def test_a_dropped_translation_is_a_new_language(tmp_path, qapp):
+    """A .ts dropped in the folder and compiled is offered, named in its own language."""
+    from scripts.update_translations import compile_all
+
+    tree = ET.parse(i18n.translations_dir() / "bokeh_booth_de.ts")
+    for context in tree.iter("context"):
+        for message in context.iter("message"):
+            if (context.find("name").text, message.find("source").text) == ("language", "English"):
+                message.find("translation").text = "Français"
+            elif (context.find("name").text, message.find("source").text) == ("kiosk", "Touch to start"):
+                message.find("translation").text = "Touchez pour commencer"
+    tree.getroot().set("language", "fr")
+    tree.write(tmp_path / "bokeh_booth_fr.ts", encoding="utf-8", xml_declaration=True)
+    shutil.copy(i18n.translations_dir() / "bokeh_booth_en.ts", tmp_path)
+    compile_all(tmp_path)
+    languages = i18n.Languages("fr", directory=tmp_path)
+    try:
+        assert languages.codes == ("en", "fr") and languages.current == "fr"
+        assert languages.name("fr") == "Français" and languages.name("en") == "English"
+        assert i18n.tr(i18n.KIOSK, "Touch to start") == "Touchez pour commencer"
+        languages.reset()
+        languages.set_language("en")
+        assert i18n.tr(i18n.KIOSK, "Touch to start") == "Touch to start"
+        with pytest.raises(ValueError, match="no language 'de'"):
+            languages.set_language("de")
+    finally:
+        languages.close()
+
+
 # ------------------------------------------------------------------------------ the kiosk
 def texts_now(window) -> dict[int, tuple[str, str]]:
     return {id(widget): (describe(widget), text) for widget, text in visible_texts(window.current_screen())}
