@@ -43,7 +43,7 @@ class StationBusyError(InvalidParameterError):
     """The station is already shooting (or calibrating): one thing at a time. A subclass of
     :class:`InvalidParameterError`, as which it was raised before, so its callers still catch it."""
 
-    visitor_message = "The booth is busy with another picture. Please wait a moment."
+    visitor_message = QT_TRANSLATE_NOOP("messages", "The booth is busy with another picture. Please wait a moment.")
 
 
 class InfeasibleError(BokehBoothError):

@@ -340,6 +340,10 @@
         <translation>Diese Einstellung ist nicht möglich. Bitte wählen Sie eine andere.</translation>
     </message>
     <message>
+        <source>The booth is busy with another picture. Please wait a moment.</source>
+        <translation>Die Station macht gerade ein anderes Bild. Bitte warten Sie einen Moment.</translation>
+    </message>
+    <message>
         <source>This look can&apos;t be made on this station. Please choose another look.</source>
         <translation>Dieser Look ist an dieser Station nicht möglich. Bitte wählen Sie einen anderen.</translation>
     </message>

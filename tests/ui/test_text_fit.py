@@ -63,7 +63,7 @@ def situations(window, store, entries):
 
     def shooting():
         show(State.SHOOTING)
-        screens[State.SHOOTING]._progress(ShotProgress("shooting", 12, 12, 48, 48, 10.0, 100.0))
+        screens[State.SHOOTING]._progress(ShotProgress("capturing", 12, 12, 48, 48, 10.0, 100.0))
 
     def shooting_planning():
         show(State.SHOOTING)
