@@ -147,6 +147,15 @@ def _section(*settings: Setting) -> dict[str, Setting]:
 
 
 _RIG = Rig()
+
+
+def _language_codes() -> tuple[str, ...]:
+    """The kiosk's languages: English (its texts' own) and every translation in
+    ``assets/translations/bokeh_booth_<code>.ts`` (a dropped file adds its code here)."""
+    from app.resources import assets_dir
+
+    found = {p.stem.removeprefix("bokeh_booth_") for p in (assets_dir() / "translations").glob("bokeh_booth_*.ts")}
+    return ("en", *sorted(found - {"en"}))
 _OUTPUT = OutputFormat()
 
 SCHEMA: dict[str, dict[str, Setting]] = {
@@ -186,7 +195,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),
-        Setting("language", str, "en", "Language each visitor starts in (en, de, or another translation's code)"),
+        Setting("language", str, "en", "Language each visitor starts in (a visitor can change it on the first screen)",
+                choices=_language_codes()),
         Setting("development", bool, False, "Both windows on one screen, as ordinary windows", operator_editable=False),
         Setting("operator_pin_hash", str, "", "Salted hash of the operator PIN (set from the operator screen)",
                 operator_editable=False, validate=_check_pin_hash),

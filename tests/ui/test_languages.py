@@ -16,7 +16,7 @@ import xml.etree.ElementTree as ET
 import pytest
 from PySide6.QtCore import Qt
 
-from app.errors import CameraError
+from app.errors import CameraError, ConfigError
 from app.ui import i18n
 from app.ui.controller import State
 from tests.ui.test_flow import press, wait_for_state, walk_to_focus
@@ -228,7 +228,7 @@ def test_a_language_chosen_on_the_attract_screen_resets_after_the_idle_time(qtbo
     assert kiosk.current_screen().invite.text() == "Touch to start"
 
 
-def test_the_operator_chooses_the_default_language(qtbot, kiosk_config, station, store, scenes, caplog):
+def test_the_operator_chooses_the_default_language(qtbot, kiosk_config, station, store, scenes, caplog, tmp_path):
     from app.ui.controller import KioskController
     from app.ui.style import Metrics
     from app.ui.window import KioskWindow
@@ -246,11 +246,17 @@ def test_the_operator_chooses_the_default_language(qtbot, kiosk_config, station,
         assert window.languages.current == "de"
     finally:
         window.shutdown()
-    controller = KioskController(kiosk_config.with_overrides("kiosk", language="xx"), station, store, scenes=scenes,
-                                 start_workers=False)
-    window = KioskWindow(controller, metrics=Metrics(96.0, 1280, 800), development=True)
-    qtbot.addWidget(window)
+    # Only the languages there are translation files for can be configured (the operator's
+    # settings page offers them as choices) …
+    from app.config import SCHEMA
+
+    assert SCHEMA["kiosk"]["language"].choices == ("en", "de")
+    with pytest.raises(ConfigError, match="language = 'xx' is not one of en, de"):
+        kiosk_config.with_overrides("kiosk", language="xx")
+    # … and one whose file is not compiled falls back to English, with a log line.
+    languages = i18n.Languages("de", directory=tmp_path)
     try:
-        assert window.languages.current == "en" and "'xx' is not available" in caplog.text
+        assert languages.codes == ("en",) and languages.current == "en"
+        assert "'de' is not available" in caplog.text
     finally:
-        window.shutdown()
+        languages.close()
