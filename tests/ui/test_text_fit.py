@@ -109,7 +109,7 @@ def situations(window, store, entries):
              ("login", lambda: show(State.OPERATOR_LOGIN)), ("login-wrong", login_wrong), ("login-locked", login_locked)]
     for index, message in enumerate(message_sources()):
         def failsafe(message=message):
-            c.failsafe_message = message
+            c.flow.failsafe_message = message      # what the flow holds after a failure
             show(State.FAILSAFE)
         items.append((f"failsafe-{index}", failsafe))
 
