@@ -131,10 +131,12 @@ class DailyChart(QWidget):
                              QColor(COLOURS["accent"]))
             if (len(self.days) - 1 - index) % 5 == 0:
                 painter.setPen(QColor(COLOURS["muted"]))
-                box_w = slot * 5
-                box_left = min(max(0.0, left + slot / 2 - box_w / 2), self.width() - box_w)   # the newest stays inside
-                painter.drawText(QRectF(box_left, plot.bottom() + 4, box_w, text_h),
-                                 Qt.AlignmentFlag.AlignHCenter, day.day.strftime("%d.%m"))
+                text = day.day.strftime("%d.%m")
+                box_w = metrics.horizontalAdvance(text) + 4.0
+                # Centred under its bar, moved inward only as far as the widget's edge needs.
+                box_left = min(max(0.0, left + slot / 2 - box_w / 2), self.width() - box_w)
+                painter.drawText(QRectF(box_left, plot.bottom() + 4, box_w, text_h), Qt.AlignmentFlag.AlignHCenter,
+                                 text)
         painter.setPen(QColor(COLOURS["text"]))
         painter.drawText(QRectF(plot.left(), self.height() - text_h - 2, plot.width(), text_h),
                          Qt.AlignmentFlag.AlignLeft, "grey: sessions started · orange: pictures made")
