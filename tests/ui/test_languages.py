@@ -94,6 +94,19 @@ def test_every_failure_message_look_and_scene_is_translated(scenes):
         assert (i18n.SCENES, scene.display_name) in found, scene.name
 
 
+def test_plural_forms_in_english_and_german(qapp):
+    languages = i18n.Languages("en")
+    source = "%n picture(s). Tap one to see it large."
+    try:
+        assert i18n.tr(i18n.KIOSK, source, 1) == "1 picture. Tap it to see it large."
+        assert i18n.tr(i18n.KIOSK, source, 3) == "3 pictures. Tap one to see it large."
+        languages.set_language("de")
+        assert i18n.tr(i18n.KIOSK, source, 1) == "1 Bild. Tippen Sie es an, um es groß zu sehen."
+        assert i18n.tr(i18n.KIOSK, source, 3) == "3 Bilder. Tippen Sie eines an, um es groß zu sehen."
+    finally:
+        languages.close()
+
+
 def test_a_dropped_translation_is_a_new_language(tmp_path, qapp):
     """A .ts dropped in the folder and compiled is offered, named in its own language."""
     from scripts.update_translations import compile_all

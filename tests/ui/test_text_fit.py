@@ -142,8 +142,7 @@ def test_every_text_fits_on_every_screen_in_every_language(qtbot, kiosk_config, 
     english = catalogue_sources()
     try:
         assert len(window.languages.codes) >= 2, "no translation is compiled (run make setup)"
-        controller.choose_scene  # the flow's own state does not matter here: screens are shown directly
-        controller.look = controller.looks["portrait"]
+        controller.look = controller.looks["portrait"]     # the screens are shown directly, not walked to
         steps = situations(window, store, entries)
         for name, action in steps:
             action()
