@@ -32,13 +32,21 @@ def shot_backgrounds(config: Config) -> tuple[str, str]:
 def shot_request(config: Config, *, scene, lens=None, output: OutputFormat | None = None,
                  backgrounds: tuple[str, str] | None = None, clean_plates: bool | None = None, **options):
     """A :class:`app.shoot.session.ShotRequest` with the configuration's defaults for whatever the
-    caller leaves out (``None``): output format, backgrounds and clean plates."""
+    caller leaves out (``None``): output format, backgrounds, clean plates and the fidelity options."""
     from app.shoot.session import ShotRequest
 
+    options.setdefault("fidelity", fidelity_options(config))
     return ShotRequest(scene=scene, lens=lens, output=output_format(config) if output is None else output,
                        backgrounds=shot_backgrounds(config) if backgrounds is None else tuple(backgrounds),
                        clean_plates=config.get("shot", "clean_plates") if clean_plates is None else clean_plates,
                        **options)
+
+
+def fidelity_options(config: Config):
+    """The ``[fidelity]`` section as :class:`app.shoot.fidelity.FidelityOptions` (issue 12's measures)."""
+    from app.shoot.fidelity import FidelityOptions
+
+    return FidelityOptions.from_config(config)
 
 
 def gallery_budget_bytes(config: Config) -> int:

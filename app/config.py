@@ -184,6 +184,17 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("width_px", int, _OUTPUT.width_px, "Output width (px)", 16, 8192),
         Setting("height_px", int, _OUTPUT.height_px, "Output height (px)", 16, 8192),
     ),
+    # Issue 12's measures beyond the paper (app.shoot.fidelity), each off-able for comparison.
+    "fidelity": _section(
+        Setting("dither", bool, True, "Dither each layer by one 8-bit code before the display (no contour rings)"),
+        Setting("scene_seams", bool, True, "Layer boundaries moved into gaps of the scene's depth; dissolve only where a surface crosses"),
+        Setting("seam_tolerance_layers", float, 0.25, "How far a boundary may move (layers): COC error at most (0.5 + this) sigma", 0.0, 0.5),
+        Setting("digital_in_focus", bool, True, "Layers under digital_coc_px of blur composited from the renderer, not photographed"),
+        Setting("digital_coc_px", float, 1.0, "COC radius below which a layer is composited digitally (output px)", 0.0, 5.0),
+        Setting("highlight_brackets", bool, True, "Light above the display's white shown as extra frames with longer exposure"),
+        Setting("max_highlight_exposure", float, 64.0, "Longest highlight exposure, times the shot's", 1.0, 1024.0),
+        Setting("layer_support", bool, True, "Zero each layer's matte where the renderer drew nothing of it (no matting leak)"),
+    ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),
         Setting("development", bool, False, "Both windows on one screen, as ordinary windows", operator_editable=False),

@@ -26,12 +26,13 @@ import numpy as np
 
 from app.compose.blending import IncrementalCompositor
 from app.colour import linear_to_srgb8
+from app.compose.brackets import merge_highlight
 from app.compose.matting import matte
 from app.compose.photometry import camera_from_display_value, scene_from_camera
 from app.compose.registration import scale_about, warp_to_output
 from app.errors import CameraError, InvalidParameterError
 
-PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2")
+PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight_1", "highlight_2")
 PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's scale, averages ~200 px of noise
 
 
@@ -84,8 +85,15 @@ class ShotCompositor:
         linear = self.calibration.response.linearise(pixels)
         return warp_to_output(linear, self.output_from_camera(scale), (self.width, self.height))
 
-    def add_photo(self, layer_key: int, role: str, pixels: np.ndarray, scale: float):
+    def add_photo(self, layer_key: int, role: str, pixels: np.ndarray, scale: float, *, highlight=None,
+                  support=None):
         """Take one photo; when its layer is complete, matte and blend it.
+
+        ``highlight=(weight, exposure)`` on a layer's photos says it has highlight frames
+        (``highlight_1``, ``highlight_2``, taken at ``exposure`` times the shot's exposure), merged
+        into its shots before matting (:func:`app.compose.brackets.merge_highlight`). ``support``
+        (H×W in the output frame, 0..1) is where the layer can have content: its matte is zeroed
+        elsewhere (the matting's error where the layer is empty would otherwise add up over layers).
 
         Returns ``(colour, alpha)`` of the layer (scene-linear, premultiplied) once it is complete,
         else ``None``.
@@ -93,6 +101,10 @@ class ShotCompositor:
         if role not in PHOTO_ROLES:
             raise InvalidParameterError(f"photo role must be one of {PHOTO_ROLES}, got {role!r}")
         photos = self._pending.setdefault(layer_key, {})
+        if highlight is not None:
+            photos["_highlight"] = highlight
+        if support is not None:
+            photos["_support"] = support
         registered = self.register(pixels, scale)
         if role.startswith("plate"):
             # A plate is a uniform background seen through the lens: only slow variations
@@ -100,7 +112,8 @@ class ShotCompositor:
             # enter the matte, so it is low-passed (as it arrives, not after the last photo).
             registered = cv2.GaussianBlur(registered, (0, 0), PLATE_SMOOTHING_PX)
         photos[role] = registered
-        needed = PHOTO_ROLES if self.use_plates else PHOTO_ROLES[:2]
+        needed = ["shot_1", "shot_2"] + (["plate_1", "plate_2"] if self.use_plates else []) \
+            + (["highlight_1", "highlight_2"] if "_highlight" in photos else [])
         if not all(r in photos for r in needed):
             return None
         del self._pending[layer_key]
@@ -118,10 +131,33 @@ class ShotCompositor:
                 k1, k2 = k1.reshape(3), k2.reshape(3)
             else:
                 k1, k2 = (np.ascontiguousarray(np.broadcast_to(k, photos["shot_1"].shape)) for k in (k1, k2))
-        colour, alpha = matte(photos["shot_1"], photos["shot_2"], k1, k2)
+        shots = [photos["shot_1"], photos["shot_2"]]
+        if "_highlight" in photos:
+            weight, exposure = photos["_highlight"]
+            black_camera = camera_from_display_value(0.0, gain=gain, black_level=black)
+            shots = [merge_highlight(shot, photos[f"highlight_{n}"], weight=weight, exposure=exposure,
+                                     black_camera=black_camera) for n, shot in ((1, shots[0]), (2, shots[1]))]
+        colour, alpha = matte(shots[0], shots[1], k1, k2)
+        if "_support" in photos:
+            support = np.asarray(photos["_support"], np.float32)
+            alpha = alpha * support
+            colour = colour * support[..., None]
         premultiplied = scene_from_camera(colour, alpha, gain=gain, black_level=black)
         if self.scene_gain != 1.0:
             premultiplied *= np.float32(1.0 / self.scene_gain)
+        self.blend.add(premultiplied, alpha)
+        self.last_alpha = alpha
+        return premultiplied, alpha
+
+    def add_layer(self, premultiplied: np.ndarray, alpha: np.ndarray):
+        """A layer that was not photographed (composited from the renderer: scene-linear
+        premultiplied colour and coverage in the output frame), blended in its turn (eq 22)."""
+        premultiplied = np.asarray(premultiplied, np.float32)
+        alpha = np.asarray(alpha, np.float32)
+        if premultiplied.shape != (self.height, self.width, 3) or alpha.shape != (self.height, self.width):
+            raise InvalidParameterError(
+                f"a digital layer must be {self.height}x{self.width} (colour and alpha), got {premultiplied.shape} "
+                f"and {alpha.shape}")
         self.blend.add(premultiplied, alpha)
         self.last_alpha = alpha
         return premultiplied, alpha

@@ -68,6 +68,13 @@ class Layer:
     coc_px: float                 # signed virtual COC at the centre, output px
     screen_blur_mm: float         # signed blur the rig must make, in the screen plane
     focus: FocusSolution
+    # The boundary behind this layer and the dissolve behind it, in continuous layers (eq 4):
+    # ``index + 0.5`` and the output's ldot (eq 6), unless scene-aware seams moved them
+    # (app.optics.seams); ``seam_reason`` says why.
+    back_layer: float | None = None
+    dissolve_layers: float | None = None
+    seam_reason: str = ""
+    digital: bool = False         # composited from the renderer, not photographed (|COC| under a pixel)
 
     @property
     def feasible(self) -> bool:
@@ -91,6 +98,10 @@ class Layer:
             "scale": f.scale,
             "feasible": f.feasible,
             "reason": f.reason or None,
+            "back_layer": self.back_layer,
+            "dissolve_layers": self.dissolve_layers,
+            "seam": self.seam_reason or None,
+            "digital": self.digital,
         }
 
 
@@ -133,7 +144,8 @@ class LayerPlan:
 
 
 def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: float, far_m: float = math.inf,
-                antimoire: bool = True) -> LayerPlan:
+                antimoire: bool = True, depth_mm: np.ndarray | None = None, seam_tolerance_layers: float = 0.25,
+                digital_coc_px: float = 0.0) -> LayerPlan:
     """Plan the layers a scene spanning ``near_m`` to ``far_m`` (``inf`` for an open background) needs.
 
     A rig with ``screen_px_per_output_px == 0`` gets it fitted to this picture; the plan's ``rig``
@@ -141,6 +153,11 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
 
     ``antimoire`` gives any layer whose blur would be smaller than
     :func:`antimoire_screen_blur_mm` that blur instead (the in-focus layer, usually).
+
+    ``depth_mm``, the scene's pin-hole axial depth map, makes the seams scene-aware
+    (:func:`app.optics.seams.choose_seams`, within ``seam_tolerance_layers``); without it the
+    seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
+    ``digital`` (composited from the renderer instead of photographed).
     """
     try:
         near_mm, far_mm = float(near_m) * 1000.0, float(far_m) * 1000.0
@@ -175,10 +192,23 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
         k = fit_screen_px_per_output_px(rig, output, margin_output_px(max(abs(c) for c in cocs_px.values())))
         rig = dataclasses.replace(rig, screen_px_per_output_px=k)
     antimoire_mm = antimoire_screen_blur_mm(rig) if antimoire else 0.0
+    seams = {}
+    if depth_mm is not None:
+        from app.optics.seams import choose_seams
+
+        depth = np.asarray(depth_mm, np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            layer_map = np.where(depth > 0, layer_of_distance(np.where(depth > 0, depth, 1.0), **optics), np.nan)
+        seams = {s.index: s for s in choose_seams(layer_map, list(indices), ldot=output.ldot,
+                                                  tolerance=seam_tolerance_layers)}
     layers = []
     for index in indices:
+        before, seam = seams.get(index - 1), seams.get(index)
+        front_l = before.position if before else index - 0.5
+        back_l = seam.position if seam else index + 0.5
+        dissolve = seam.dissolve if seam else output.ldot
         front, centre, back, transitive_end = (
-            float(distance_of_layer_mm(index + offset, **optics)) for offset in (-0.5, 0.0, 0.5, 0.5 + output.ldot))
+            float(distance_of_layer_mm(value, **optics)) for value in (front_l, index, back_l, back_l + dissolve))
         if index == last:
             # The farthest layer takes everything behind it, the background at infinity included
             # (the scene's clear colour is a surface at infinity, drawn in this layer only).
@@ -189,6 +219,10 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
             blur_mm = antimoire_mm if blur_mm >= 0 else -antimoire_mm
         layers.append(Layer(index=index, front_mm=front, centre_mm=centre, back_mm=back,
                             transitive_end_mm=transitive_end, coc_px=coc_px, screen_blur_mm=blur_mm,
-                            focus=physical_focus_for_screen_blur(blur_mm, rig)))
+                            focus=physical_focus_for_screen_blur(blur_mm, rig),
+                            back_layer=None if index == last else back_l,
+                            dissolve_layers=None if index == last else dissolve,
+                            seam_reason="" if index == last else (seam.reason if seam else "eq 6 (l + 0.5, dissolve l̇)"),
+                            digital=abs(coc_px) < digital_coc_px))
     return LayerPlan(lens=lens, output=output, rig=rig, near_mm=near_mm, far_mm=far_mm, layer_of_infinity=l_inf,
                      sigma_mm=sigma_mm, layers=tuple(layers))

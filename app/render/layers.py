@@ -128,7 +128,7 @@ uniform int u_mode;                 // 0 layer (eq 6), 1 pin-hole colour, 2 dept
 uniform float u_front_mm;
 uniform float u_back_mm;
 uniform float u_transitive_end_mm;
-uniform float u_layer_index;
+uniform float u_back_layer;          // continuous layer of the back end (eq 6: index + 0.5)
 uniform float u_ldot;
 uniform float u_coc_scale;          // A f u_f / ((u_f - f) sigma): l(u) = scale (1/u_f - 1/u), eq 3-4
 uniform float u_inv_focus_mm;
@@ -224,7 +224,7 @@ void main() {
         if (u >= u_transitive_end_mm) alpha = 0.0;
         else if (u >= u_back_mm) {
             float l = u_coc_scale * (u_inv_focus_mm - 1.0 / u);
-            alpha = clamp((u_ldot - l + u_layer_index + 0.5) / u_ldot, 0.0, 1.0);
+            alpha = clamp((u_ldot - l + u_back_layer) / u_ldot, 0.0, 1.0);
         }
     }
     out_colour = vec4(shade(base) * alpha, alpha);
@@ -247,6 +247,7 @@ uniform vec3 u_background_2;
 uniform float u_gain;    // scales the scene's light, not the backgrounds (display headroom)
 uniform int u_encode;               // 0 linear, 1 sRGB (IEC 61966-2-1 piecewise), 2 gamma
 uniform float u_gamma;
+uniform float u_dither;             // amplitude in 8-bit code values (0: plain rounding, 1: one code)
 layout(location = 0) out vec4 out_1;
 layout(location = 1) out vec4 out_2;
 
@@ -257,10 +258,28 @@ vec3 encode(vec3 x) {
     return mix(1.055 * pow(x, vec3(1.0 / 2.4)) - 0.055, x * 12.92, lessThanEqual(x, vec3(0.0031308)));
 }
 
+// Interleaved gradient noise (Jimenez 2014): a deterministic per-pixel value in [0, 1) whose
+// energy sits at high spatial frequencies, so the camera's blur (or the output's resampling)
+// averages it away. The same value for both backgrounds: the two photos of a layer differ only
+// where the background shows, so matting (eq 21) still cancels the pattern.
+float dither_offset() {
+    float n = fract(52.9829189 * fract(dot(gl_FragCoord.xy, vec2(0.06711056, 0.00583715))));
+    return u_dither * (n - 0.5) / 255.0;
+}
+
 void main() {
     vec4 p = texelFetch(u_premultiplied, ivec2(gl_FragCoord.xy), 0);
-    out_1 = vec4(encode(u_gain * p.rgb + (1.0 - p.a) * u_background_1), 1.0);
-    out_2 = vec4(encode(u_gain * p.rgb + (1.0 - p.a) * u_background_2), 1.0);
+    vec3 c1 = encode(u_gain * p.rgb + (1.0 - p.a) * u_background_1);
+    vec3 c2 = encode(u_gain * p.rgb + (1.0 - p.a) * u_background_2);
+    if (u_encode != 0 && u_dither > 0.0) {
+        // Rectangular dither of one code before the 8-bit target rounds: the mean of many pixels
+        // is the unquantised value, where plain rounding leaves flat bands (contour rings).
+        float d = dither_offset();
+        c1 = clamp(c1 + d, 0.0, 1.0);
+        c2 = clamp(c2 + d, 0.0, 1.0);
+    }
+    out_1 = vec4(c1, 1.0);
+    out_2 = vec4(c2, 1.0);
 }
 """
 
@@ -547,7 +566,7 @@ class LayerRenderer:
         p["u_mode"].value = mode
         p["u_front_mm"].value = float(near_mm)
         u = layer_uniforms or {}
-        for name in ("u_back_mm", "u_transitive_end_mm", "u_layer_index", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
+        for name in ("u_back_mm", "u_transitive_end_mm", "u_back_layer", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
             if name in p:
                 p[name].value = float(u.get(name, _BIG if "mm" in name and "inv" not in name else 1.0))
         fbo.use()
@@ -580,10 +599,11 @@ class LayerRenderer:
             self.ctx.copy_framebuffer(targets.resolved, targets.scene)
 
     def _composite(self, targets: _Targets, backgrounds, *, encode: bool, fbo=None, blend_add: bool = False,
-                   gain: float = 1.0):
+                   gain: float = 1.0, dither: float = 0.0):
         c = self.composite
         c["u_premultiplied"].value = 0
         c["u_gain"].value = float(gain)
+        c["u_dither"].value = float(dither)
         c["u_background_1"].value = backgrounds[0]
         c["u_background_2"].value = backgrounds[1]
         c["u_encode"].value = self._encode_mode if encode else 0
@@ -620,19 +640,25 @@ class LayerRenderer:
         f, a, uf = lens.focal_mm, lens.aperture_mm, lens.focus_mm
         return {
             "u_back_mm": min(layer.back_mm, _BIG), "u_transitive_end_mm": min(layer.transitive_end_mm, _BIG),
-            "u_layer_index": float(layer.index), "u_ldot": max(plan.output.ldot, 1e-9),
+            # Eq 6's back end l + 0.5 and dissolve l̇, or where scene-aware seams put them.
+            "u_back_layer": float(layer.index + 0.5 if layer.back_layer is None else layer.back_layer),
+            "u_ldot": max(plan.output.ldot if layer.dissolve_layers is None else layer.dissolve_layers, 1e-9),
             "u_coc_scale": a * f * uf / ((uf - f) * plan.sigma_mm), "u_inv_focus_mm": 1.0 / uf,
         }
 
     def render_layer(self, plan: LayerPlan, layer: Layer, backgrounds=((0.0, 0.0, 0.05), (0.0, 0.05, 0.0)), *,
-                     margin: float = 0.0, encode: bool = True, gain: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+                     margin: float = 0.0, encode: bool = True, gain: float = 1.0,
+                     dither: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """Eq 6 for ``layer`` against ``backgrounds`` (two linear RGB triples), from one geometry pass.
 
         Returns two H×W×3 images (``uint8`` encoded, or ``float32`` linear when ``encode=False``),
         of size :meth:`image_size` ``(margin)``. ``gain`` scales the scene's light but not the
         backgrounds: a scene brighter than the display's white is shown dimmer, and the compositor
-        divides the gain out again.
+        divides the gain out again. ``dither`` (8-bit code values, 0 off) adds the same
+        high-frequency pattern to both encoded images before they are rounded to 8 bits.
         """
+        if not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
+            raise InvalidParameterError(f"dither must be between 0 and 4 code values, got {dither!r}")
         uniforms = self.layer_uniforms(plan, layer)
         bgs = (_background(backgrounds[0], "backgrounds[0]"), _background(backgrounds[1], "backgrounds[1]")) \
             if len(backgrounds) == 2 else None
@@ -645,7 +671,7 @@ class LayerRenderer:
                                  layer_uniforms=uniforms)
         if not (math.isfinite(gain) and gain > 0):
             raise InvalidParameterError(f"gain must be a positive number, got {gain!r}")
-        self._composite(targets, bgs, encode=encode, gain=gain)
+        self._composite(targets, bgs, encode=encode, gain=gain, dither=dither)
         fbo = targets.composite_encoded if encode else targets.composite_linear
         dtype = "f1" if encode else "f4"
         images = self._read(fbo, 0, 3, dtype), self._read(fbo, 1, 3, dtype)
@@ -664,10 +690,13 @@ class LayerRenderer:
         self.restore_framebuffer()
         return rgb, (self.render_depth(margin=margin) if depth else None)
 
-    def render_depth(self, *, margin: float = 0.0) -> np.ndarray:
-        """Axial depth (mm, ``float32``, ``inf`` where no geometry), one sample per pixel centre."""
+    def render_depth(self, *, margin: float = 0.0, near_mm: float = 1.0) -> np.ndarray:
+        """Axial depth (mm, ``float32``, ``inf`` where no geometry), one sample per pixel centre;
+        geometry nearer than ``near_mm`` is clipped (a layer's front end: the depth of what the
+        layer shows)."""
         targets = self._targets_for(self.image_size(margin))
-        self._draw(mode=_MODE_DEPTH, near_mm=1.0, margin=margin, fbo=targets.depth, clear=(0.0, 0.0, 0.0, 0.0))
+        self._draw(mode=_MODE_DEPTH, near_mm=float(near_mm), margin=margin, fbo=targets.depth,
+                   clear=(0.0, 0.0, 0.0, 0.0))
         d = self._read(targets.depth, 0, 1, "f4")[:, :, 0]
         self.restore_framebuffer()
         return np.where(d > 0, d, np.float32(np.inf)).astype(np.float32)
@@ -714,18 +743,28 @@ def scene_depth_range_m(scene: Scene, lens: VirtualLens, output: OutputFormat, *
     Made from a depth render (what is *visible*, not the geometry's bounds). ``ctx`` defaults to a
     fresh headless context, released afterwards.
     """
+    return depth_range_m_of(scene_depth_map_mm(scene, lens, output, ctx=ctx), scene.name)
+
+
+def scene_depth_map_mm(scene: Scene, lens: VirtualLens, output: OutputFormat, *, ctx=None) -> np.ndarray:
+    """The pin-hole axial depth map (mm, ``inf`` where no geometry) at ``output``'s size."""
     from app.render.gl import create_headless_context
 
     own = ctx is None
     ctx = ctx or create_headless_context()
     try:
         with LayerRenderer(ctx, scene, output, lens, msaa=0) as renderer:
-            depth = renderer.render_depth()
+            return renderer.render_depth()
     finally:
         if own:
             ctx.release()
+
+
+def depth_range_m_of(depth: np.ndarray, scene_name: str = "scene") -> tuple[float, float]:
+    """(nearest, farthest) visible depth in metres of a depth map; farthest ``inf`` where the
+    background at infinity shows anywhere."""
     finite = depth[np.isfinite(depth)]
     if finite.size == 0:
-        raise SceneError(f"scene {scene.name}: no geometry is visible from its camera")
+        raise SceneError(f"scene {scene_name}: no geometry is visible from its camera")
     far = math.inf if finite.size < depth.size else float(finite.max()) / 1000.0
     return float(finite.min()) / 1000.0, far

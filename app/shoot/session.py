@@ -15,6 +15,7 @@ the next step (a motor move in progress is halted). A failure leaves the station
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import queue
@@ -32,9 +33,10 @@ from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAUL
 from app.compose.shot_compositor import ShotCompositor
 from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError, StationBusyError
 from app.optics.lens import OutputFormat, VirtualLens
-from app.optics.plan import LayerPlan, margin_output_px, plan_layers
 from app.io.images import write_image
+from app.optics.plan import LayerPlan, margin_output_px
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
+from app.shoot.fidelity import FidelityOptions
 
 if TYPE_CHECKING:
     from app.render.scene import Scene
@@ -56,6 +58,7 @@ class ShotRequest:
     layers_dir: Path | None = None           # write every photo, alpha map and partial result
     antimoire: bool = True
     max_headroom: float = 8.0                # at most this much dimmer than the scene, to fit the display's white
+    fidelity: FidelityOptions = field(default_factory=FidelityOptions)   # issue 12's measures (app.shoot.fidelity)
 
     def background_colours(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         try:
@@ -140,6 +143,8 @@ class ShotSession:
         self._started_device = 0.0
         self._started_wall = 0.0
         self.scene_gain = 1.0
+        self.highlight_layers: list[dict] = []
+        self._bracket_shutter_s = None
 
     # -- the state machine ------------------------------------------------------------------
     def run(self) -> ShotFinished:
@@ -183,8 +188,8 @@ class ShotSession:
         return create_headless_context(), True
 
     def _plan(self, ctx):
-        from app.render.layers import scene_depth_range_m
         from app.render.scene import Scene, load_scene
+        from app.shoot.fidelity import plan_for_shot
 
         self._enter("planning", 0)
         if self.station.calibration.source.startswith("nominal"):
@@ -196,17 +201,19 @@ class ShotSession:
         lens = request.lens
         if lens is None:
             raise InvalidParameterError("the shot request needs a lens (a look at a focus)")
-        near, far = request.near_m, request.far_m
-        if near is None or far is None:
-            scene_near, scene_far = scene_depth_range_m(scene, lens, request.output, ctx=ctx)
-            near = scene_near if near is None else near
-            far = scene_far if far is None else far
-        plan = plan_layers(lens, request.output, self.station.rig, near_m=near, far_m=far, antimoire=request.antimoire)
+        plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity)
         if not plan.feasible:
             raise InfeasibleError("this look cannot be made on this rig: " + "; ".join(plan.infeasible_reasons()))
         self.plan = plan
-        self._photo_count = len(plan.layers) * (4 if request.clean_plates else 2)
-        self.scene_gain = self._scene_gain(ctx, scene, lens, request)
+        self._photo_count = sum(not layer.digital for layer in plan.layers) * (4 if request.clean_plates else 2)
+        from app.shoot.highlights import base_shutter_s
+
+        # Highlight brackets replace the dimmed scene (app.shoot.highlights); they need the shot's
+        # exposure time, to lengthen it.
+        self._bracket_shutter_s = base_shutter_s(self.station.camera) if request.fidelity.highlight_brackets else None
+        if request.fidelity.highlight_brackets and self._bracket_shutter_s is None:
+            log.warning("highlight brackets off: the camera's exposure time is not known; the scene is dimmed instead")
+        self.scene_gain = 1.0 if self._bracket_shutter_s is not None else self._scene_gain(ctx, scene, lens, request)
         return scene, plan
 
     @staticmethod
@@ -239,11 +246,27 @@ class ShotSession:
             self._timed(None, "approach", lambda: station.focus.move_and_wait(first, cancel=self.cancel), phase="focusing")
 
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens)
+        from app.shoot.fidelity import digital_renderer as make_digital_renderer
+
+        digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens) \
+            if any(layer.digital for layer in plan.layers) else None
+        dither = 1.0 if request.fidelity.dither else 0.0
         try:
             for number, (layer, steps) in enumerate(zip(plan.layers, targets), start=1):
                 self._layer_number = number
-                images = self._timed(layer.index, "render", lambda: renderer.render_layer(
-                    plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain), phase="rendering")
+                if layer.digital:
+                    # Under a pixel of blur: the renderer's own layer is what the lens would make.
+                    from app.shoot.fidelity import digital_layer
+
+                    colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
+                        digital_renderer, plan, layer), phase="rendering")
+                    worker.put(layer, "digital", (colour, alpha))
+                    continue
+                brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
+                images = brackets.base if brackets is not None else self._timed(
+                    layer.index, "render", lambda: renderer.render_layer(
+                        plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither),
+                    phase="rendering")
                 self._timed(layer.index, "focus", lambda: station.focus.move_and_wait(steps, cancel=self.cancel),
                             phase="focusing")
                 # Plates first: their low-pass is then done while the shots are taken, and only the
@@ -252,14 +275,32 @@ class ShotSession:
                     if request.clean_plates else []
                 frames += [("shot_1", layout.canvas(images[0], backgrounds[0])),
                            ("shot_2", layout.canvas(images[1], backgrounds[1]))]
+                support = self._support(images, layer, layout, backgrounds)
+                highlight = None
+                if brackets is not None and brackets.highlight is not None:
+                    black = (0.0, 0.0, 0.0)    # no excess around the layer
+                    frames += [("highlight_1", layout.canvas(brackets.highlight[0], black)),
+                               ("highlight_2", layout.canvas(brackets.highlight[1], black))]
+                    highlight = (brackets.weight, brackets.exposure)
+                    self._photo_count += 2
                 for role, frame in frames:
                     self._timed(layer.index, f"show {role}", lambda: station.display.show(frame), phase="showing")
                     self._photo_number += 1
-                    photo = self._timed(layer.index, f"capture {role}", lambda: station.camera.capture(), phase="capturing")
-                    worker.put(layer, role, photo.pixels)
+                    if role.startswith("highlight"):
+                        from app.shoot.highlights import capture_with_exposure
+
+                        photo, used = self._timed(layer.index, f"capture {role}", lambda: capture_with_exposure(
+                            station.camera, self._bracket_shutter_s, brackets.exposure), phase="capturing")
+                        highlight = (brackets.excess_scale / used, used)
+                    else:
+                        photo = self._timed(layer.index, f"capture {role}", lambda: station.camera.capture(),
+                                            phase="capturing")
+                    worker.put(layer, role, photo.pixels, (highlight, support))
                     worker.raise_if_failed()
         finally:
             renderer.release()
+            if digital_renderer is not None:
+                digital_renderer.release()
         self._enter("compositing", len(plan.layers))
         wall = time.perf_counter()
         worker.finish()
@@ -269,6 +310,36 @@ class ShotSession:
         image = linear_to_srgb8(linear)
         record = self._record(plan, layout)
         return ShotFinished(image=image, linear=linear.astype(np.float32), record=record)
+
+    def _support(self, images, layer, layout, backgrounds):
+        """Where the layer can have content in the output frame (None where that is off)."""
+        if not self.request.fidelity.layer_support:
+            return None
+        from app.shoot.fidelity import layer_support_mask
+
+        pad = ((layout.render_size[0] - layout.render_output.width_px) // 2,
+               (layout.render_size[1] - layout.render_output.height_px) // 2)
+        fills = [linear_to_srgb8(np.asarray(b, np.float32)) for b in backgrounds]
+        return layer_support_mask(images, fills, display_px_per_output_px=layout.k, pad_px=pad,
+                                  output_size=(self.request.output.width_px, self.request.output.height_px),
+                                  blur_px=abs(layer.screen_blur_mm) / self.plan.rig.screen_pitch_mm / layout.k)
+
+    def _brackets(self, renderer, plan, layer, layout, backgrounds):
+        """The layer's frames with highlight brackets (None where brackets are off)."""
+        if self._bracket_shutter_s is None:
+            return None
+        from app.shoot.highlights import bracket_frames
+
+        over = self._timed(layer.index, "render", lambda: renderer.render_layer(
+            plan, layer, backgrounds, margin=layout.margin, encode=False), phase="rendering")
+        blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
+        brackets = bracket_frames(*over, blur_radius_px=blur_display_px,
+                                  max_exposure=self.request.fidelity.max_highlight_exposure,
+                                  dither=self.request.fidelity.dither)
+        if brackets.highlight is not None:
+            self.highlight_layers.append({"layer": layer.index, "excess_scale": round(brackets.excess_scale, 4),
+                                          "exposure": round(brackets.exposure, 4)})
+        return brackets
 
     # -- bookkeeping --------------------------------------------------------------------
     _layer_number = 0
@@ -319,6 +390,9 @@ class ShotSession:
             "plan": plan.to_json(),
             "backgrounds": list(self.request.backgrounds), "clean_plates": self.request.clean_plates,
             "scene_gain": self.scene_gain,
+            "fidelity": dataclasses.asdict(self.request.fidelity),
+            "highlight_layers": self.highlight_layers,
+            "digital_layers": [layer.index for layer in plan.layers if layer.digital],
             "station": station.describe(),
             "calibration_id": station.calibration.calibration_id,
             "display_layout": {"render_size": list(layout.render_size), "offset": list(layout.offset),
@@ -360,11 +434,11 @@ class _CompositorWorker:
         self.thread = threading.Thread(target=self._run, name="compositor", daemon=True)
         self.thread.start()
 
-    def put(self, layer, role: str, pixels: np.ndarray):
+    def put(self, layer, role: str, pixels, highlight=None):
         while True:
             self.raise_if_failed()
             try:
-                self.queue.put((layer, role, pixels), timeout=0.5)
+                self.queue.put((layer, role, pixels, highlight), timeout=0.5)
                 return
             except queue.Full:
                 continue
@@ -395,10 +469,15 @@ class _CompositorWorker:
                 item = self.queue.get()
                 if item is self._DONE:
                     return
-                layer, role, pixels = item
-                if layers_dir is not None:
-                    write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
-                done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale)
+                layer, role, pixels, extra = item
+                if role == "digital":
+                    done = self.compositor.add_layer(*pixels)
+                else:
+                    if layers_dir is not None:
+                        write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
+                    highlight, support = extra or (None, None)
+                    done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale, highlight=highlight,
+                                                     support=support)
                 if done is None:
                     continue
                 self._layers_done += 1
@@ -429,7 +508,7 @@ def _check_camera_sees_picture(compositor: ShotCompositor, output: OutputFormat)
 
 def estimate_shot_s(plan: LayerPlan, *, clean_plates: bool = True) -> float:
     """A first estimate of a shot's duration before it starts (the UI shows it)."""
-    photos = len(plan.layers) * (4 if clean_plates else 2)
+    photos = sum(not layer.digital for layer in plan.layers) * (4 if clean_plates else 2)
     return photos * DEFAULT_PHOTO_S + len(plan.layers) * DEFAULT_LAYER_OVERHEAD_S
 
 

@@ -22,6 +22,7 @@ import pytest
 from app.gallery.store import GalleryStore
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.shoot.events import ShotProgress
+from app.shoot.fidelity import FidelityOptions
 from app.shoot.session import ShotRequest
 
 OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
@@ -37,16 +38,21 @@ def scene():
     return load_scene("room-spheres")
 
 
+# Faults are injected at given photos: every layer photographed, no highlight frames (issue 12's
+# digital layers and brackets would change which photos a shot takes).
+PHOTOGRAPHED = FidelityOptions(digital_in_focus=False, highlight_brackets=False)
+
+
 def fault_request(scene) -> ShotRequest:
     """2 layers × (2 shots + 2 plates) = 8 photos."""
     return ShotRequest(scene=scene, lens=VirtualLens(50.0, 4.0, scene.focus_m, 23.7), output=OUTPUT,
-                       clean_plates=True)
+                       clean_plates=True, fidelity=PHOTOGRAPHED)
 
 
 def quick_request(scene) -> ShotRequest:
     """1 layer × 2 shots = 2 photos."""
     return ShotRequest(scene=scene, lens=VirtualLens(50.0, 16.0, scene.focus_m, 23.7), output=OUTPUT,
-                       clean_plates=False)
+                       clean_plates=False, fidelity=PHOTOGRAPHED)
 
 
 @pytest.fixture

@@ -16,6 +16,7 @@ from app.render.layers import LayerRenderer
 from app.render.reference import render_reference
 from app.render.scene import load_scene
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
+from app.shoot.fidelity import FidelityOptions
 from app.shoot.session import ShotRequest, ShotSession
 from app.shoot.station import open_virtual_station
 
@@ -68,18 +69,23 @@ def test_ideal_rig_agrees_with_the_thin_lens_reference(station, scene, gl_contex
     partials = [e for e in events if isinstance(e, PartialResult)]
     assert [p.layers_done for p in partials] == list(range(1, layers + 1))
     progress = [e for e in events if isinstance(e, ShotProgress)]
-    assert progress[-1].photo_number == progress[-1].photo_count == 4 * layers
+    # Four photos per photographed layer (two shots, two plates), two more per layer with
+    # highlight brackets, none for a digital one (issue 12).
+    record = result.record
+    photographed = layers - len(record["digital_layers"])
+    expected_photos = 4 * photographed + 2 * len(record["highlight_layers"])
+    assert progress[-1].photo_number == progress[-1].photo_count == expected_photos
     assert {p.phase for p in progress} >= {"planning", "rendering", "focusing", "showing", "capturing", "compositing"}
     assert isinstance(events[-1], ShotFinished)
-    record = result.record
-    assert record["photos"] == 4 * layers and len(record["plan"]["layers"]) == layers
+    assert record["photos"] == expected_photos and len(record["plan"]["layers"]) == layers
     assert record["device_time_s"] > 0 and record["calibration_id"] == station.calibration.calibration_id
     assert any(t["step"] == "capture shot_1" for t in record["timings"])
 
 
-def test_everything_sharp_look_reproduces_the_pinhole_image(station, scene, gl_context):
+def test_everything_sharp_look_photographed_reproduces_the_pinhole_image(station, scene, gl_context):
     lens = lens_for(scene, f_number=64.0)
-    session, result = shoot(station, scene, gl_context, lens=lens, output=OutputFormat(width_px=240, height_px=160))
+    session, result = shoot(station, scene, gl_context, lens=lens, output=OutputFormat(width_px=240, height_px=160),
+                            fidelity=FidelityOptions(digital_in_focus=False))
     assert len(session.plan.layers) == 1
     with LayerRenderer(gl_context, scene, OUTPUT, lens) as renderer:
         pinhole, _ = renderer.render_pinhole()
@@ -114,6 +120,21 @@ def test_the_aberrated_rig_shoots_with_and_without_plates(scene, gl_context, ref
             assert result.record["station"]["kind"] == "virtual (aberrated)"
             measured[plates] = psnr(result.linear, reference)
     assert measured[True] > 32.0 and measured[False] > 31.5
+
+
+def test_everything_sharp_look_composited_digitally_beats_the_photographed_one(station, scene, gl_context):
+    # Issue 12: a layer under a pixel of COC is composited from the renderer (each pixel blurred by
+    # its own COC), not photographed: closer to the thin lens than the photographed layer.
+    lens = lens_for(scene, f_number=64.0)
+    output = OutputFormat(width_px=240, height_px=160)
+    session, digital = shoot(station, scene, gl_context, lens=lens, output=output)
+    assert [layer.digital for layer in session.plan.layers] == [True]
+    assert digital.record["photos"] == 0 and digital.record["digital_layers"] == [session.plan.layers[0].index]
+    _, photographed = shoot(station, scene, gl_context, lens=lens, output=output,
+                            fidelity=FidelityOptions(digital_in_focus=False))
+    reference = render_reference(gl_context, scene, lens, output, samples=32)
+    # Measured 33.6 vs 27.7 dB.
+    assert psnr(digital.linear, reference) > psnr(photographed.linear, reference) + 4.0
 
 
 def test_same_seed_same_image_and_noise_differs_by_seed(scene, gl_context):

@@ -28,15 +28,15 @@ def plan_from_args(args):
     if getattr(args, "scene", None):
         from app.render.scene import load_scene, resolve_scene
 
+        from app import assembly
+        from app.shoot.fidelity import plan_for_scene
+
         scene = load_scene(resolve_scene(args.scene))
         lens = lens_from_args(args, default_focus_m=scene.focus_m)
-        near, far = args.near_m, args.far_m
-        if near is None or far is None:
-            from app.render.layers import scene_depth_range_m
-
-            scene_near, scene_far = scene_depth_range_m(scene, lens, output)
-            near = scene_near if near is None else near
-            far = scene_far if far is None else far
+        # As a shot plans it: depth range and scene-aware seams from the pin-hole depth map.
+        plan = plan_for_scene(scene, lens, output, rig, assembly.fidelity_options(config), near_m=args.near_m,
+                              far_m=args.far_m)
+        return plan, scene, config
     else:
         lens = lens_from_args(args)
         if args.near_m is None:

@@ -148,21 +148,29 @@ class VirtualCameraThroughGphoto2(Camera):
 
         self.station = station
         self.captures = 0
+        self.settings = CameraSettings()
         sensor = station.model.sensor
         self._inner = GphotoVirtualCamera(self._next_frame, frame_shape=(sensor.height_px, sensor.width_px, 3),
                                           quality=sensor.jpeg_quality, clock=station.clock)
 
+    def _shutter_s(self) -> float:
+        return self.settings.shutter_s or self.station.model.sensor.shutter_s
+
     def _next_frame(self) -> np.ndarray:
-        rgb, _ = self.station.photograph(capture_index=self.captures)
+        # The exposure time scales the signal, as on VirtualCamera (highlight brackets use it).
+        scale = self._shutter_s() / self.station.model.sensor.shutter_s
+        rgb, _ = self.station.photograph(capture_index=self.captures, exposure_scale=scale)
         return rgb
 
     def configure(self, settings: CameraSettings) -> None:
+        self.settings = settings
         self._inner.configure(settings)
 
     def capture(self, *, timeout_s: float = 20.0) -> CameraFrame:
         sensor = self.station.model.sensor
-        self.station.clock.sleep(sensor.shutter_lag_s + sensor.shutter_s)
+        self.station.clock.sleep(sensor.shutter_lag_s + self._shutter_s())
         frame = self._inner.capture(timeout_s=timeout_s)
+        frame.metadata["shutter_s"] = self._shutter_s()
         self.captures += 1
         self.station.clock.sleep(sensor.download_s(int(frame.metadata.get("file_bytes", frame.pixels.nbytes // 8))))
         return frame

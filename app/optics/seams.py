@@ -1,0 +1,129 @@
+"""Scene-aware seams between layers (beyond the paper; issue 12).
+
+Eq 4–6 put the seam between discrete layers ``l`` and ``l + 1`` at the continuous layer
+``b = l + 0.5`` and dissolve the range ``[b, b + l̇)`` into both layers. Content in that range is
+drawn twice (faded in the front layer, opaque in the back one): right for a wide surface that
+crosses the seam (the two blurred copies cross-fade), wrong for a thin or small object that merely
+lies there (its two blurred copies add up: too opaque; EQUATIONS.md §1).
+
+Here each seam is chosen from the pin-hole view of the scene, given as the continuous layer
+``l(u)`` (eq 4) of every visible pixel:
+
+1. the seam may move to any ``b'`` with ``|b' − b| ≤ tolerance`` (layers). A pixel at continuous
+   layer ``x`` is then drawn in a layer whose centre is at most ``0.5 + tolerance`` layers away,
+   i.e. its COC error is at most ``(0.5 + tolerance) σ`` (eq 6 alone: ``0.5 σ``, plus the
+   dissolve). The default tolerance, 0.25 layer, bounds it by ``0.75 σ``;
+2. a *surface crosses* ``b'`` where two 4-neighbouring pixels lie on either side of it with
+   continuous depth (their layers differ by less than :data:`CONTINUOUS_JUMP_LAYERS`): a floor,
+   a wall. A thin object in front of a far background does not cross: its pixels' neighbours are
+   far behind it;
+3. among the candidates (steps of :data:`STEP_LAYERS`) that no surface crosses, the seam goes
+   where the fewest pixels lie within :data:`GUARD_LAYERS` of it (a gap in the depth
+   histogram), then nearest to ``b``; it is a clean cut there (no dissolve: nothing is drawn
+   twice, and no surface needs a cross-fade);
+4. where a surface crosses every candidate (a floor or wall spanning the whole tolerance), the
+   seam stays at ``b`` with eq 6's dissolve ``[b, b + l̇)``, the cross-fade made for that case.
+
+Pure numpy; units are continuous layers (eq 4) throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.errors import InvalidParameterError
+
+STEP_LAYERS = 0.01
+GUARD_LAYERS = 0.02
+CONTINUOUS_JUMP_LAYERS = 0.5
+
+
+@dataclass(frozen=True)
+class Seam:
+    """The boundary behind discrete layer ``index`` (between it and ``index + 1``)."""
+
+    index: int
+    nominal: float           # index + 0.5 (eq 6)
+    position: float          # the chosen boundary, continuous layers
+    dissolve: float          # dissolve width behind it, layers (0: a clean cut)
+    crossing_pairs: int      # 4-neighbour pairs of continuous surface across the chosen boundary
+    pixels_near: int         # pixels within GUARD_LAYERS of it
+    reason: str
+
+    def to_json(self) -> dict:
+        return {"index": self.index, "nominal": self.nominal, "position": round(self.position, 4),
+                "dissolve": self.dissolve, "crossing_pairs": self.crossing_pairs, "pixels_near": self.pixels_near,
+                "reason": self.reason}
+
+
+def _crossing_counts(layer_map: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    """For each candidate boundary, the 4-neighbour pairs of continuous surface that straddle it."""
+    lows, highs = [], []
+    for a, b in ((layer_map[:, :-1], layer_map[:, 1:]), (layer_map[:-1, :], layer_map[1:, :])):
+        ok = np.isfinite(a) & np.isfinite(b) & (np.abs(a - b) < CONTINUOUS_JUMP_LAYERS)
+        lows.append(np.minimum(a, b)[ok])
+        highs.append(np.maximum(a, b)[ok])
+    low, high = np.sort(np.concatenate(lows)), np.sort(np.concatenate(highs))
+    # pair straddles c when low < c <= high: #(low < c) - #(high < c)
+    return (np.searchsorted(low, candidates, side="left") - np.searchsorted(high, candidates, side="left")).astype(int)
+
+
+def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: float) -> list[Seam]:
+    """Seams behind each of ``indices`` but the last (the farthest layer has none).
+
+    ``layer_map``: the continuous layer (eq 4) of every pin-hole pixel, H×W (``inf``/NaN where
+    no geometry: the background at infinity, which belongs to the farthest layer anyway).
+    """
+    layer_map = np.asarray(layer_map, np.float64)
+    if layer_map.ndim != 2 or layer_map.size == 0:
+        raise InvalidParameterError(f"the layer map must be a non-empty H×W array, got shape {layer_map.shape}")
+    if not 0.0 <= tolerance <= 0.5:
+        raise InvalidParameterError(f"seam tolerance must be 0..0.5 layers, got {tolerance!r}")
+    indices = list(indices)
+    values = np.sort(layer_map[np.isfinite(layer_map)])
+    seams = []
+    for index, following in zip(indices[:-1], indices[1:]):
+        nominal = index + 0.5
+        steps = int(round(tolerance / STEP_LAYERS))
+        offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
+        candidates = nominal + offsets
+        crossing = _crossing_counts(layer_map, candidates)
+        near = (np.searchsorted(values, candidates + GUARD_LAYERS, side="right")
+                - np.searchsorted(values, candidates - GUARD_LAYERS, side="left"))
+        gaps = np.flatnonzero(crossing == 0)
+        if gaps.size:
+            best = int(gaps[np.lexsort((np.abs(offsets[gaps]), near[gaps]))[0]])
+        else:
+            # A surface crosses every candidate: eq 6's own boundary, whose cross-fade is made for it.
+            best = steps
+        position, cross, pixels = float(candidates[best]), int(crossing[best]), int(near[best])
+        if abs(position - nominal) < 1e-9:
+            position = nominal
+        if cross == 0:
+            dissolve = 0.0
+            reason = ("no surface crosses it" if position == nominal else
+                      f"moved {position - nominal:+.2f} layer into a depth gap; no surface crosses it") + ": clean cut"
+        else:
+            dissolve = float(ldot)
+            reason = (f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
+                      "eq 6's boundary and dissolve kept")
+        seams.append(Seam(index=index, nominal=nominal, position=position, dissolve=dissolve, crossing_pairs=cross,
+                          pixels_near=pixels, reason=reason))
+    return seams
+
+
+def max_coc_error_layers(layer_map: np.ndarray, seams: list[Seam], indices) -> float:
+    """The largest distance (layers) between a pixel's continuous layer and the centre of the layer
+    it is drawn in with full opacity, given the seams (for the tests and the plan's record)."""
+    values = np.asarray(layer_map, np.float64)
+    values = values[np.isfinite(values)]
+    indices = list(indices)
+    bounds = np.array([s.position for s in seams])
+    which = np.searchsorted(bounds, values, side="right")      # layer k holds [b_{k-1}, b_k)
+    centres = np.array(indices, np.float64)[which]
+    return float(np.max(np.abs(values - centres))) if values.size else 0.0
+
+
+__all__ = ["Seam", "choose_seams", "max_coc_error_layers", "STEP_LAYERS", "GUARD_LAYERS"]

@@ -1,0 +1,249 @@
+"""Switches for the fidelity measures beyond the paper (issue 12), each off-able for comparison.
+
+- ``dither``: every layer is dithered by one 8-bit code before the display's quantisation (the
+  same pattern over both backgrounds, so matting cancels it), instead of plain rounding, which
+  leaves contour rings in smooth shading.
+- ``scene_seams``: layer boundaries moved into gaps of the scene's pin-hole depth histogram
+  (within ``seam_tolerance_layers`` of eq 4's ``l + 0.5``), and the eq 6 dissolve kept only at
+  seams that a surface actually crosses (:mod:`app.optics.seams`).
+- ``digital_in_focus``: layers whose COC radius is under ``digital_coc_px`` output pixels are not
+  photographed; their colour and coverage come straight from the renderer at output resolution
+  (what an ideal lens would make of them: no blur), so in-focus edges are as sharp as the
+  renderer's.
+- ``layer_support``: where the renderer drew nothing of a layer (beyond its blur's reach), its
+  matte is zero instead of the matting's error (camera quantisation and noise over two dark
+  backgrounds, ~1 % of alpha): with M layers that leak adds up M times, and it is what made more
+  layers (smaller σ) worse.
+- ``highlight_brackets``: a layer whose light exceeds the display's white is shown as a base
+  frame (clipped at white) and highlight frames (the excess scaled into range) photographed with
+  proportionally longer exposure, merged in linear light before matting; the scene gain is then 1
+  (:mod:`app.shoot.highlights`).
+
+Defaults are what measured best (see the issue-12 note).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.errors import InvalidParameterError
+
+
+@dataclass(frozen=True)
+class FidelityOptions:
+    dither: bool = True
+    scene_seams: bool = True
+    seam_tolerance_layers: float = 0.25
+    digital_in_focus: bool = True
+    digital_coc_px: float = 1.0
+    highlight_brackets: bool = True
+    max_highlight_exposure: float = 64.0
+    layer_support: bool = True
+
+    def __post_init__(self):
+        if not 0.0 <= self.seam_tolerance_layers <= 0.5:
+            raise InvalidParameterError(
+                f"seam_tolerance_layers must be between 0 and 0.5 layers, got {self.seam_tolerance_layers!r}")
+        if not 0.0 <= self.digital_coc_px <= 5.0:
+            raise InvalidParameterError(f"digital_coc_px must be between 0 and 5 px, got {self.digital_coc_px!r}")
+        if not 1.0 <= self.max_highlight_exposure <= 1024.0:
+            raise InvalidParameterError(
+                f"max_highlight_exposure must be 1..1024 times the shot's exposure, got {self.max_highlight_exposure!r}")
+
+    @classmethod
+    def off(cls) -> "FidelityOptions":
+        """Everything as the paper does it (for comparison)."""
+        return cls(dither=False, scene_seams=False, digital_in_focus=False, highlight_brackets=False, layer_support=False)
+
+    @classmethod
+    def from_config(cls, config) -> "FidelityOptions":
+        return cls(**{f.name: config.get("fidelity", f.name) for f in dataclasses.fields(cls)})
+
+    @classmethod
+    def from_overrides(cls, items) -> "FidelityOptions":
+        """``["dither=false", "digital_coc_px=0.5", …]`` over the defaults (benchmarks); ``"off"``
+        as the first item starts from :meth:`off`."""
+        items = list(items)
+        base = cls()
+        if items and items[0] == "off":
+            base, items = cls.off(), items[1:]
+        fields = {f.name: f.type for f in dataclasses.fields(cls)}
+        changes = {}
+        for item in items:
+            key, _, value = item.partition("=")
+            key = key.removeprefix("fidelity.")
+            if key not in fields:
+                raise InvalidParameterError(f"unknown fidelity option {key!r}; choose from {', '.join(fields)}")
+            kind = fields[key]
+            if kind in (bool, "bool"):
+                if value.lower() not in ("true", "false", "1", "0", "yes", "no"):
+                    raise InvalidParameterError(f"fidelity option {key} must be true or false, got {value!r}")
+                changes[key] = value.lower() in ("true", "1", "yes")
+            elif kind in (int, "int"):
+                changes[key] = int(value)
+            else:
+                changes[key] = float(value)
+        return dataclasses.replace(base, **changes)
+
+
+__all__ = ["FidelityOptions", "layer_support_mask"]
+
+
+# --------------------------------------------------------------------------- the shot's use of them
+
+def plan_for_shot(ctx, scene, lens, request, rig, options: FidelityOptions):
+    """The layer plan of a shot (:func:`plan_for_scene` with the request's settings)."""
+    return plan_for_scene(scene, lens, request.output, rig, options, near_m=request.near_m, far_m=request.far_m,
+                          antimoire=request.antimoire, ctx=ctx)
+
+
+def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m=None, far_m=None,
+                   antimoire: bool = True, ctx=None):
+    """The layer plan for a scene: the depth range from its pin-hole depth map (unless given),
+    scene-aware seams from the same map, layers under ``digital_coc_px`` marked digital."""
+    from app.optics.plan import plan_layers
+    from app.render.layers import depth_range_m_of, scene_depth_map_mm
+
+    depth = None
+    if near_m is None or far_m is None or options.scene_seams:
+        depth = scene_depth_map_mm(scene, lens, output, ctx=ctx)
+    if near_m is None or far_m is None:
+        scene_near, scene_far = depth_range_m_of(depth, scene.name)
+        near_m = scene_near if near_m is None else near_m
+        far_m = scene_far if far_m is None else far_m
+    return plan_layers(lens, output, rig, near_m=near_m, far_m=far_m, antimoire=antimoire,
+                       depth_mm=depth if options.scene_seams else None,
+                       seam_tolerance_layers=options.seam_tolerance_layers,
+                       digital_coc_px=options.digital_coc_px if options.digital_in_focus else 0.0)
+
+
+def disc_kernel(radius_px: float) -> np.ndarray:
+    """A normalised disc of ``radius_px`` (pixel coverage by 8×8 supersampling: an antialiased
+    edge), the thin lens's blur of a plane (eq 3)."""
+    r = abs(float(radius_px))
+    half = int(np.ceil(r + 0.5))
+    sub = (np.arange(8) + 0.5) / 8.0 - 0.5
+    offsets = np.arange(-half, half + 1)
+    xs = (offsets[:, None] + sub[None, :]).reshape(-1)
+    inside = (xs[:, None] ** 2 + xs[None, :] ** 2 <= r * r).astype(np.float64)
+    n = offsets.size
+    kernel = inside.reshape(n, 8, n, 8).mean(axis=(1, 3))
+    return (kernel / kernel.sum()).astype(np.float32)
+
+
+#: A digital layer is rendered at this many pixels per output pixel across (with 4× multisampling:
+#: 16 coverage samples per output pixel). An in-focus edge against a background brighter than white
+#: (room-spheres' window, 8-14×) shows any coverage error multiplied by that brightness: at one
+#: pixel (4 samples) the silhouettes of in-focus objects came out 8-12 codes off the reference.
+DIGITAL_SUPERSAMPLE = 2
+
+
+def digital_renderer(ctx, scene, output, lens):
+    """The renderer for a shot's digital layers (at :data:`DIGITAL_SUPERSAMPLE` × the output)."""
+    from app.optics.lens import OutputFormat
+    from app.render.layers import LayerRenderer
+
+    big = OutputFormat(width_px=output.width_px * DIGITAL_SUPERSAMPLE, height_px=output.height_px * DIGITAL_SUPERSAMPLE,
+                       sigma_px=output.sigma_px * DIGITAL_SUPERSAMPLE, ldot=output.ldot)
+    return LayerRenderer(ctx, scene, big, lens)
+
+
+def digital_layer(renderer, plan, layer) -> tuple[np.ndarray, np.ndarray]:
+    """A layer composited from the renderer (``digital``): its premultiplied scene-linear colour
+    and coverage at output resolution, from eq 6 over black and over white (``c_k = 0`` gives
+    ``α c_s``, the difference of the two gives ``1 − α``), each pixel blurred by its own COC radius
+    (eq 3 from the depth of what the layer shows there): the thin lens's own blur of the layer,
+    where a photographed layer gets its centre's blur everywhere."""
+    import cv2
+
+    over_black, over_white = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False)
+    depth = renderer.render_depth(near_mm=layer.front_mm)
+    factor = over_black.shape[1] // plan.output.width_px
+    if factor > 1:
+        # Rendered at ``factor``× the output's pixels (see DIGITAL_SUPERSAMPLE) and box-averaged:
+        # exact for eq 6's premultiplied pair, which is linear in coverage. Depth: the nearest of
+        # the block (an edge pixel takes the blur of the surface that covers part of it).
+        size = (plan.output.width_px, plan.output.height_px)
+        over_black, over_white = (cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+                                  for image in (over_black, over_white))
+        h, w = size[1], size[0]
+        depth = depth[:h * factor, :w * factor].reshape(h, factor, w, factor).min(axis=(1, 3))
+    alpha = np.clip(1.0 - (over_white - over_black).mean(axis=2), 0.0, 1.0).astype(np.float32)
+    colour = np.ascontiguousarray(over_black, np.float32)
+    # The depth map shows the first surface beyond the front end; only where that surface is the
+    # layer's own (before its transitive end) is it the depth of the layer's content.
+    own = np.isfinite(depth) & (depth < layer.transitive_end_mm)
+    return blur_by_own_coc(colour, alpha, np.where(own, coc_radius_px(plan, depth), np.nan))
+
+
+def coc_radius_px(plan, depth_mm: np.ndarray) -> np.ndarray:
+    """|COC| radius (output px, eq 3–4: ``l(u) σ``) of each depth; NaN where no geometry."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        finite = np.isfinite(depth_mm) & (depth_mm > 0)
+        radius = np.abs(plan.layer_of(np.where(finite, depth_mm, plan.lens.focus_mm))) * plan.output.sigma_px
+    return np.where(finite, radius, np.nan).astype(np.float32)
+
+
+#: Radii of the blur stack a digital layer is gathered from (output px, then linear in between).
+DIGITAL_BLUR_STEP_PX = 0.5
+
+
+def blur_by_own_coc(colour: np.ndarray, alpha: np.ndarray, radius_px: np.ndarray):
+    """Each pixel of a layer's premultiplied pair blurred by a disc of its own radius: a stack of
+    disc blurs every :data:`DIGITAL_BLUR_STEP_PX`, interpolated per pixel. Pixels without content
+    (NaN radius: nothing of the layer there) take the largest radius around them, so the edge of a
+    surface spreads by that surface's blur."""
+    import cv2
+
+    radius = np.asarray(radius_px, np.float32)
+    known = np.isfinite(radius)
+    if not known.any():
+        return colour, alpha
+    largest = float(np.nanmax(radius))
+    reach = max(1, int(np.ceil(largest)) + 1)
+    spread = cv2.dilate(np.where(known, radius, 0.0).astype(np.float32), np.ones((2 * reach + 1,) * 2, np.uint8))
+    radius = np.where(known, radius, spread)
+    top = int(np.ceil(largest / DIGITAL_BLUR_STEP_PX))
+    if top == 0:
+        return colour, alpha
+    pair = np.dstack([colour, alpha[..., None]])
+    stack = [pair]
+    for n in range(1, top + 1):
+        kernel = disc_kernel(n * DIGITAL_BLUR_STEP_PX)
+        stack.append(cv2.filter2D(pair, -1, kernel, borderType=cv2.BORDER_REPLICATE))
+    position = np.clip(radius / DIGITAL_BLUR_STEP_PX, 0.0, top)
+    lower = np.minimum(np.floor(position).astype(np.int32), top - 1)
+    t = (position - lower)[..., None]
+    out = np.zeros_like(pair)
+    for n in range(top):
+        pick = (lower == n)[..., None]
+        out = np.where(pick, (1.0 - t) * stack[n] + t * stack[n + 1], out)
+    return np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3])
+
+
+def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: float, pad_px: tuple[int, int],
+                       output_size: tuple[int, int], blur_px: float) -> np.ndarray:
+    """Output pixels a photographed layer can reach (H×W float32, 0 or 1): where either frame of
+    it (``images``, the two 8-bit frames as rendered, margin included) differs from its plain
+    background, brought to the output's pixels (``display_px_per_output_px``, the margin
+    ``pad_px`` in display px) and grown by the layer's blur ``blur_px`` (output px) plus 2 px."""
+    import cv2
+
+    drawn = np.zeros(images[0].shape[:2], np.uint8)
+    for image, fill in zip(images, backgrounds_srgb8):
+        drawn |= np.any(image != np.asarray(fill, np.uint8), axis=2).astype(np.uint8)
+    k = float(display_px_per_output_px)
+    h, w = drawn.shape
+    small = cv2.resize(drawn.astype(np.float32), (max(1, round(w / k)), max(1, round(h / k))),
+                       interpolation=cv2.INTER_AREA) > 0
+    reach = int(np.ceil(abs(blur_px) * 1.1)) + 2
+    grown = cv2.dilate(small.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1,) * 2))
+    x0, y0 = round(pad_px[0] / k), round(pad_px[1] / k)
+    width, height = output_size
+    support = np.zeros((height, width), np.float32)
+    crop = grown[y0:y0 + height, x0:x0 + width]
+    support[:crop.shape[0], :crop.shape[1]] = crop
+    return support

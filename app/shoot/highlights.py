@@ -1,0 +1,185 @@
+"""Highlights beyond the display's white (issue 12, item 4): bracketed frames instead of a dimmed
+scene.
+
+The display clips at its white (1.0, linear). Without brackets the whole scene is shown dimmer by
+the scene gain (at most 8×), which costs the shadows most of their 8-bit levels. With brackets the
+scene is shown at gain 1 and a layer whose light ``c`` (eq 6, linear, over either background)
+exceeds white becomes
+
+- a *base* frame ``min(c, 1)``, photographed as usual, and
+- a *highlight* frame ``max(c − 1, 0) / E`` with ``E`` the layer's peak excess (the frame uses
+  the display's whole range), photographed with ``T`` times the shot's exposure time, where ``T``
+  is as long as the camera allows without clipping the *blurred* highlight: a small light spread
+  by its bokeh disc is faint on the sensor, so ``T`` goes up to ``E`` (the excess recorded at its
+  own scale, far above the camera's noise and quantisation); a large bright area stays bright
+  after the blur, so ``T`` stays near 1 and the frame is scaled by ``E / T`` after capture.
+
+Merge, in the camera's linear light before matting (eq 19 holds for the sum because the lens's
+blur is linear): with ``g`` the camera's signal for the display's white and ``b`` the display's
+black level, ``base = g (b + (1 − b) x_b)`` and ``highlight = T g (b + (1 − b) x_h)``, so
+``base + (E / T)(highlight − T g b) = g (b + (1 − b)(x_b + E x_h))``: the photo of a display that
+could show ``x_b + E x_h`` — the layer's light, unclipped.
+
+Only layers with such light pay (two more photos: one highlight frame per background); the
+frames and their exposure are chosen here, numpy only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from app.compose.brackets import merge_highlight  # noqa: F401  (the merge, in the compositor's layer)
+from app.colour import linear_to_srgb
+from app.errors import InvalidParameterError
+
+#: Below this much light over white (linear) a layer is shown as it is (half an 8-bit code at white).
+EXCESS_THRESHOLD = 0.5 / 255.0
+#: The blurred highlight is exposed to at most this share of the camera's range (headroom for the
+#: blur estimate, the camera's vignetting and noise).
+CAMERA_HEADROOM = 0.7
+
+
+@dataclass(frozen=True)
+class Brackets:
+    base: tuple[np.ndarray, np.ndarray]         # uint8 frames over background 1 and 2
+    highlight: tuple[np.ndarray, np.ndarray] | None   # uint8 excess frames (black around); None: fits under white
+    excess_scale: float                         # E: display value 1 in a highlight frame = E over white
+    exposure: float                             # T: the highlight frames' exposure, multiples of the shot's
+
+    @property
+    def weight(self) -> float:
+        """The factor the highlight photo's linear light is scaled by: ``E / T``."""
+        return self.excess_scale / self.exposure
+
+
+def dither_pattern(height: int, width: int) -> np.ndarray:
+    """The renderer's per-pixel dither values in [0, 1) (interleaved gradient noise), H×W."""
+    y, x = np.mgrid[0:height, 0:width].astype(np.float64)
+    # gl_FragCoord counts rows from the bottom; the images here are top row first.
+    fy = (height - 1 - y) + 0.5
+    fx = x + 0.5
+    inner = np.mod(fx * 0.06711056 + fy * 0.00583715, 1.0)
+    return np.mod(52.9829189 * inner, 1.0).astype(np.float32)
+
+
+def encode8(linear: np.ndarray, dither: np.ndarray | None) -> np.ndarray:
+    """Linear light in [0, 1] → 8-bit sRGB for the display, with the renderer's dither."""
+    encoded = linear_to_srgb(linear) * np.float32(255.0)
+    if dither is not None:
+        encoded += dither[..., None] - np.float32(0.5)
+    return np.clip(np.rint(encoded), 0, 255).astype(np.uint8)
+
+
+def blurred_peak(frame_linear: np.ndarray, blur_radius_px: float) -> float:
+    """An estimate of the brightest value of ``frame_linear`` (H×W×3) after a disc blur of
+    ``blur_radius_px``: the maximum of a box mean over a square of the disc's area (exact for
+    anything much smaller or much larger than the disc; the exposure keeps headroom for the rest)."""
+    peak_map = frame_linear.max(axis=2).astype(np.float32)
+    r = abs(float(blur_radius_px))
+    if r < 0.5:
+        return float(peak_map.max())
+    side = max(1, int(math.floor(math.sqrt(math.pi) * r)))     # the square of the disc's area
+    return float(cv2.blur(peak_map, (side, side), borderType=cv2.BORDER_CONSTANT).max())
+
+
+def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: float, max_exposure: float,
+                   dither: bool) -> Brackets | None:
+    """The frames for a layer whose light over the two backgrounds is ``over_1``, ``over_2``
+    (linear float, H×W×3, at the display's resolution); ``highlight`` is ``None`` where it fits
+    under white (the base frames are then the layer as it is).
+
+    ``blur_radius_px``: the layer's blur on the display, display pixels (for the exposure);
+    ``max_exposure``: the longest highlight exposure, multiples of the shot's.
+    """
+    if over_1.shape != over_2.shape or over_1.ndim != 3:
+        raise InvalidParameterError(f"the two renders differ in shape: {over_1.shape} vs {over_2.shape}")
+    if not max_exposure >= 1.0:
+        raise InvalidParameterError(f"max_exposure must be at least 1, got {max_exposure!r}")
+    pattern = dither_pattern(*over_1.shape[:2]) if dither else None
+    peak = max(float(over_1.max()), float(over_2.max()))
+    if peak <= 1.0 + EXCESS_THRESHOLD:
+        return Brackets(base=(encode8(over_1, pattern), encode8(over_2, pattern)), highlight=None, excess_scale=0.0,
+                        exposure=1.0)
+    excess_scale = peak - 1.0
+    highlight = [np.maximum(over - 1.0, 0.0) * np.float32(1.0 / excess_scale) for over in (over_1, over_2)]
+    spread = max(blurred_peak(h, blur_radius_px) for h in highlight)
+    # The camera records about T × spread of what it records of the display's white: under the headroom.
+    exposure = float(np.clip(CAMERA_HEADROOM / max(spread, 1e-9), 1.0, max(1.0, min(excess_scale, max_exposure))))
+    base = tuple(encode8(np.minimum(over, 1.0), pattern) for over in (over_1, over_2))
+    frames = tuple(encode8(h, pattern) for h in highlight)
+    return Brackets(base=base, highlight=frames, excess_scale=excess_scale, exposure=exposure)
+
+
+def light_energies(shot_linear: np.ndarray, reference_linear: np.ndarray, pinhole_linear: np.ndarray,
+                   depth_mm: np.ndarray, lens, output, *, min_value: float = 0.8, margin_px: float = 2.0) -> list[dict]:
+    """Light in each isolated light source's bokeh disc, shot vs reference (the holiday test).
+
+    Light sources: connected regions of the pin-hole image at least ``min_value`` of the brightest
+    pixel. Each one's disc: centred on its centroid, radius its COC radius (eq 3, from its median
+    depth) plus ``margin_px``; sources whose discs overlap another's are left out (their light
+    would be shared). Energy: the sum of linear light over the disc.
+    """
+    from app.render.peers import coc_px_from_depth
+
+    brightness = pinhole_linear.max(axis=2)
+    bright = (brightness >= min_value * float(brightness.max())).astype(np.uint8)
+    count, labels, stats, centroids = cv2.connectedComponentsWithStats(bright, connectivity=8)
+    lights = []
+    for k in range(1, count):
+        member = labels == k
+        depth = float(np.median(depth_mm[member]))
+        if not math.isfinite(depth):
+            continue
+        radius = abs(float(coc_px_from_depth(np.array([[depth]], np.float32), lens, output)[0, 0])) + margin_px
+        lights.append((centroids[k], radius))
+    height, width = brightness.shape
+    ys, xs = np.mgrid[0:height, 0:width]
+    result = []
+    for i, (centre, radius) in enumerate(lights):
+        overlapping = any(j != i and math.dist(centre, other) < radius + other_r for j, (other, other_r) in enumerate(lights))
+        cx, cy = centre
+        inside_frame = radius <= cx <= width - 1 - radius and radius <= cy <= height - 1 - radius
+        if overlapping or not inside_frame:
+            continue
+        disc = (xs - cx) ** 2 + (ys - cy) ** 2 <= radius * radius
+        reference = float(reference_linear[disc].sum())
+        shot = float(shot_linear[disc].sum())
+        result.append({"centre": (float(cx), float(cy)), "radius_px": radius, "reference": reference, "shot": shot,
+                       "error": shot / reference - 1.0 if reference > 0 else math.nan})
+    return result
+
+
+def base_shutter_s(camera) -> float | None:
+    """The shot's exposure time: the camera's fixed setting, or the virtual camera's nominal one;
+    ``None`` where it is not known (brackets then fall back to the scene gain)."""
+    settings = getattr(camera, "settings", None)
+    if settings is not None and getattr(settings, "shutter_s", None):
+        return float(settings.shutter_s)
+    station = getattr(camera, "station", None)
+    model = getattr(station, "model", None)
+    sensor = getattr(model, "sensor", None)
+    return float(sensor.shutter_s) if sensor is not None else None
+
+
+def capture_with_exposure(camera, base_s: float, factor: float):
+    """One capture at ``factor`` times the shot's exposure time, the camera set back after it;
+    returns ``(frame, the factor actually used)`` (a real camera picks the nearest time it offers)."""
+    import dataclasses
+
+    from app.hardware.camera.base import CameraSettings
+
+    settings = getattr(camera, "settings", None) or CameraSettings()
+    camera.configure(dataclasses.replace(settings, shutter_s=base_s * factor))
+    try:
+        frame = camera.capture()
+    finally:
+        camera.configure(settings)
+    taken = float(frame.metadata.get("shutter_s", base_s * factor))
+    return frame, taken / base_s
+
+
+__all__ = ["base_shutter_s", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]

@@ -1,0 +1,92 @@
+"""Scene-aware seams (issue 12, item 1) on synthetic layer maps with known answers: a thin object
+just behind the default seam, a continuous floor across it, a depth gap within the tolerance, the
+COC-error bound, and the plan built from a depth map."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.errors import InvalidParameterError
+from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
+from app.optics.seams import GUARD_LAYERS, choose_seams, max_coc_error_layers
+
+LDOT = 0.25
+
+
+def thin_bars_over_background(bar_layer=0.55, background_layer=2.0, shape=(60, 80)):
+    """Vertical bars one pixel wide at ``bar_layer`` in front of a far background."""
+    layer_map = np.full(shape, background_layer)
+    layer_map[:, 10::12] = bar_layer
+    return layer_map
+
+
+def test_a_thin_object_behind_the_seam_gets_a_clean_cut_off_it():
+    seams = choose_seams(thin_bars_over_background(0.55), [0, 1, 2], ldot=LDOT, tolerance=0.25)
+    first = seams[0]
+    # Eq 6 would dissolve the bars into layers 0 and 1 (0.55 is in [0.5, 0.75)): drawn twice.
+    assert first.dissolve == 0.0 and first.crossing_pairs == 0
+    assert abs(first.position - 0.55) > GUARD_LAYERS            # not through the bars
+    assert abs(first.position - 0.5) <= 0.25
+    assert "clean cut" in first.reason
+
+
+def test_a_floor_crossing_the_seam_keeps_the_dissolve():
+    rows = np.linspace(-1.0, 2.0, 90)[:, None] * np.ones((1, 40))   # continuous in depth
+    seams = choose_seams(rows, [-1, 0, 1, 2], ldot=LDOT, tolerance=0.25)
+    for seam in seams:
+        assert seam.dissolve == LDOT and seam.crossing_pairs > 0
+        # Uniform density: no candidate is better than eq 6's own boundary.
+        assert seam.position == pytest.approx(seam.nominal, abs=0.011)
+
+
+def test_the_seam_moves_into_a_depth_gap_within_the_tolerance():
+    # A continuous surface from layer 0.0 to 0.62, then a depth jump to one from 1.2 to 1.4: at
+    # 0.5 the first surface crosses; in the gap (0.62, 1.2) nothing does (the jump is an edge).
+    top = np.linspace(0.0, 0.62, 30)[:, None] * np.ones((1, 20))
+    bottom = np.linspace(1.2, 1.4, 30)[:, None] * np.ones((1, 20))
+    layer_map = np.vstack([top, bottom])
+    wide = choose_seams(layer_map, [0, 1], ldot=LDOT, tolerance=0.25)[0]
+    assert 0.62 + GUARD_LAYERS <= wide.position <= 0.75 and wide.dissolve == 0.0
+    # With no tolerance the seam stays where eq 6 puts it, dissolve and all.
+    fixed = choose_seams(layer_map, [0, 1], ldot=LDOT, tolerance=0.0)[0]
+    assert fixed.position == 0.5 and fixed.dissolve == LDOT
+
+
+@pytest.mark.parametrize("tolerance", [0.0, 0.1, 0.25, 0.5])
+def test_the_coc_error_stays_within_the_stated_bound(tolerance):
+    rng = np.random.default_rng(3)
+    layer_map = rng.uniform(-2.5, 3.49, size=(50, 50))
+    layer_map[rng.uniform(size=layer_map.shape) < 0.3] = 0.62    # clutter near a seam
+    indices = [-2, -1, 0, 1, 2, 3]
+    seams = choose_seams(layer_map, indices, ldot=LDOT, tolerance=tolerance)
+    assert max_coc_error_layers(layer_map, seams, indices) <= 0.5 + tolerance + 1e-9
+
+
+def test_bad_inputs_are_named():
+    with pytest.raises(InvalidParameterError, match="tolerance"):
+        choose_seams(np.zeros((4, 4)), [0, 1], ldot=LDOT, tolerance=0.7)
+    with pytest.raises(InvalidParameterError, match="H×W"):
+        choose_seams(np.zeros(4), [0, 1], ldot=LDOT, tolerance=0.2)
+
+
+def test_the_plan_takes_its_boundaries_from_the_depth_map():
+    lens = VirtualLens(50.0, 1.8, 1.45, 23.7)
+    output = OutputFormat(160, 120, sigma_px=1.0, ldot=LDOT)
+    eq6 = plan_layers(lens, output, Rig(), near_m=1.2, far_m=3.0)
+    optics = dict(focal_mm=lens.focal_mm, aperture_mm=lens.aperture_mm, focus_mm=lens.focus_mm, sigma_mm=eq6.sigma_mm)
+    # Thin bars at continuous layer 0.51, right at eq 6's seam, before a wall at layer 2.0.
+    layer_map = thin_bars_over_background(0.51, 2.0, (120, 160))
+    depth = distance_of_layer_mm(layer_map, **optics)
+    aware = plan_layers(lens, output, Rig(), near_m=1.2, far_m=3.0, depth_mm=depth)
+    by_index = {layer.index: layer for layer in aware.layers}
+    seam = by_index[0]
+    assert seam.dissolve_layers == 0.0 and abs(seam.back_layer - 0.51) > GUARD_LAYERS
+    assert seam.back_mm == pytest.approx(float(distance_of_layer_mm(seam.back_layer, **optics)))
+    assert seam.transitive_end_mm == seam.back_mm
+    assert by_index[1].front_mm == seam.back_mm                     # no gap, no overlap
+    as_json = aware.to_json()["layers"]
+    assert any("clean cut" in (layer["seam"] or "") for layer in as_json)
+    # Without a depth map: eq 6 exactly.
+    plain = {layer.index: layer for layer in eq6.layers}[0]
+    assert plain.back_layer == 0.5 and plain.dissolve_layers == LDOT

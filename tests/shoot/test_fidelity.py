@@ -1,0 +1,134 @@
+"""Issue 12's seams and digital layers on synthetic cases with known answers.
+
+- Thin bars straddling eq 6's default seam (in its transitive range) in front of a far wall: an
+  ideal layered render (the renderer's exact layers, a disc blur per layer, eq 22 blending; no
+  camera) against the thin-lens accumulation reference, with eq 6's seams and with scene-aware
+  ones. Eq 6 draws the bars twice (too opaque); the clean cut does not.
+- The digital layer's per-pixel blur against a plain disc blur (constant radius) and against
+  eq 3 for a plane at a known depth.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from app.compose.blending import IncrementalCompositor
+from app.colour import linear_to_srgb8
+from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
+from app.render.layers import LayerRenderer, scene_depth_map_mm
+from app.render.reference import render_reference
+from app.render.scene import Material, Scene, quad_part
+from app.shoot.fidelity import (DIGITAL_SUPERSAMPLE, FidelityOptions, blur_by_own_coc, digital_layer, digital_renderer,
+                                disc_kernel, plan_for_scene)
+
+LENS = VirtualLens(50.0, 1.8, 1.45, 23.7)
+OUTPUT = OutputFormat(160, 120, sigma_px=2.0, ldot=0.25)
+
+
+def psnr8(a, b):
+    d = linear_to_srgb8(a).astype(float) - linear_to_srgb8(b).astype(float)
+    return 10 * math.log10(255 ** 2 / np.mean(d ** 2))
+
+
+def bars_scene(bar_layer: float, wall_layer: float, sigma_mm: float):
+    optics = dict(focal_mm=LENS.focal_mm, aperture_mm=LENS.aperture_mm, focus_mm=LENS.focus_mm, sigma_mm=sigma_mm)
+    bar_m = float(distance_of_layer_mm(bar_layer, **optics)) / 1000.0
+    wall_m = float(distance_of_layer_mm(wall_layer, **optics)) / 1000.0
+    bar = Material(base_colour=(0.9, 0.85, 0.8, 1.0), unlit=True)
+    wall = Material(base_colour=(0.05, 0.08, 0.12, 1.0), unlit=True)
+    parts = [quad_part((x, 0.0, -bar_m), 0.002, 0.5, material=bar) for x in np.linspace(-0.12, 0.12, 7)]
+    parts.append(quad_part((0.0, 0.0, -wall_m), 20.0, 20.0, material=wall))
+    return Scene.from_meshes(parts, name="thin bars")
+
+
+def ideal_layered(ctx, scene, plan):
+    """Exact layers (premultiplied pair from eq 6 over black and white), each blurred by a disc of
+    its centre's COC, blended front to back (eq 22): the layered method without a camera."""
+    output = plan.output
+    blend = IncrementalCompositor(output.height_px, output.width_px)
+    with LayerRenderer(ctx, scene, output, LENS) as renderer:
+        for layer in plan.layers:
+            black, white = renderer.render_layer(plan, layer, ((0, 0, 0), (1, 1, 1)), encode=False)
+            alpha = 1.0 - (white - black).mean(axis=2)
+            if abs(layer.coc_px) >= 0.5:
+                kernel = disc_kernel(layer.coc_px)
+                black = cv2.filter2D(black, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+                alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+            blend.add(black.astype(np.float32), alpha.astype(np.float32))
+    return blend.image()
+
+
+SEAM_OUTPUT = OutputFormat(240, 160, sigma_px=1.0, ldot=0.25)   # σ 1 px: blur steps fine enough to see the seam
+
+
+def test_thin_bars_at_a_default_seam_come_out_right_with_scene_aware_seams(gl_context):
+    eq6 = plan_layers(LENS, SEAM_OUTPUT, Rig(), near_m=1.0)
+    # Bars one pixel wide in layer 2's transitive range [2.5, 2.75) (drawn in layers 2 and 3 by
+    # eq 6), before a wall at layer 4.2.
+    scene = bars_scene(2.56, 4.2, eq6.sigma_mm)
+    reference = render_reference(gl_context, scene, LENS, SEAM_OUTPUT, samples=128)
+    plain = plan_for_scene(scene, LENS, SEAM_OUTPUT, Rig(), FidelityOptions(scene_seams=False), near_m=1.0,
+                           far_m=math.inf, ctx=gl_context)
+    aware = plan_for_scene(scene, LENS, SEAM_OUTPUT, Rig(), FidelityOptions(), near_m=1.0, far_m=math.inf,
+                           ctx=gl_context)
+    seam = next(layer for layer in aware.layers if layer.index == 2)
+    assert seam.dissolve_layers == 0.0 and "clean cut" in seam.seam_reason
+    before = psnr8(ideal_layered(gl_context, scene, plain), reference)
+    after = psnr8(ideal_layered(gl_context, scene, aware), reference)
+    # Measured 30.6 -> 37.8 dB.
+    assert after > before + 4.0, (before, after)
+
+
+def test_blur_by_own_coc_is_a_disc_blur_where_the_radius_is_constant():
+    rng = np.random.default_rng(1)
+    colour = rng.uniform(size=(40, 50, 3)).astype(np.float32)
+    alpha = np.ones((40, 50), np.float32)
+    for radius in (0.5, 1.5):
+        blurred, blurred_alpha = blur_by_own_coc(colour, alpha, np.full((40, 50), radius, np.float32))
+        expected = cv2.filter2D(colour, -1, disc_kernel(radius), borderType=cv2.BORDER_REPLICATE)
+        assert np.allclose(blurred, expected, atol=1e-5)
+        assert np.allclose(blurred_alpha, 1.0, atol=1e-5)
+    # Half-way radii interpolate between the two neighbouring discs.
+    mid, _ = blur_by_own_coc(colour, alpha, np.full((40, 50), 0.75, np.float32))
+    a = cv2.filter2D(colour, -1, disc_kernel(0.5), borderType=cv2.BORDER_REPLICATE)
+    b = cv2.filter2D(colour, -1, disc_kernel(1.0), borderType=cv2.BORDER_REPLICATE)
+    assert np.allclose(mid, 0.5 * (a + b), atol=1e-5)
+
+
+def test_disc_kernel_is_normalised_with_the_disc_s_area():
+    for radius in (2.0, 4.3, 7.5):
+        k = disc_kernel(radius)
+        assert k.sum() == pytest.approx(1.0, abs=1e-6)
+        # An inside pixel weighs 1 / (the disc's area in pixels).
+        assert 1.0 / k.max() == pytest.approx(math.pi * radius ** 2, rel=0.03)
+
+
+def test_a_digital_layer_of_a_plane_has_its_colour_coverage_and_blur(gl_context):
+    plan = plan_layers(LENS, OUTPUT, Rig(), near_m=1.2, far_m=4.0, digital_coc_px=1.0)
+    layer = next(layer for layer in plan.layers if layer.index == 0)
+    assert layer.digital
+    # A half-plane edge at x = 0 exactly at the focus distance: no blur, a straight sharp edge.
+    colour_in = (0.6, 0.3, 0.1)
+    plane = quad_part((-5.0, 0.0, -LENS.focus_m), 5.0, 5.0, material=Material(base_colour=(*colour_in, 1), unlit=True))
+    scene = Scene.from_meshes([plane], name="edge")
+    with digital_renderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        colour, alpha = digital_layer(renderer, plan, layer)
+    assert colour.shape == (OUTPUT.height_px, OUTPUT.width_px, 3)
+    left, right = slice(0, OUTPUT.width_px // 2 - 2), slice(OUTPUT.width_px // 2 + 2, None)
+    assert np.allclose(alpha[:, left], 1.0, atol=1e-4) and np.allclose(alpha[:, right], 0.0, atol=1e-4)
+    assert np.allclose(colour[:, left], colour_in, atol=1e-4)
+    # The edge column is split exactly in half (the edge runs through its pixel boundary... at the
+    # centre of the 2x-supersampled pair): coverage 0 or 1 on either side of x = W/2.
+    assert DIGITAL_SUPERSAMPLE >= 1
+    assert alpha[:, OUTPUT.width_px // 2 - 1].mean() == pytest.approx(1.0, abs=0.02)
+    assert alpha[:, OUTPUT.width_px // 2].mean() == pytest.approx(0.0, abs=0.02)
+
+
+def test_the_configuration_s_defaults_are_the_options_defaults():
+    from app.config import defaults
+
+    assert FidelityOptions(**defaults()["fidelity"]) == FidelityOptions()

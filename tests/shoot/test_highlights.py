@@ -1,0 +1,114 @@
+"""Highlights beyond the display's white (issue 12, item 4): the frames and their merge against
+arithmetic done here, and a whole shot of a light of known energy (a small emissive square 20×
+the display's white, out of focus, on black) on the ideal virtual rig.
+
+Independent truths: the display model's light (``DisplayModel.radiance``) for the merge; for the
+shot, the light's energy is its radiance × its pin-hole area (a thin lens conserves it: the blur
+only spreads it), measured from the renderer's own pin-hole image."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.compose.brackets import merge_highlight
+from app.hardware.virtual.display import DisplayModel
+from app.optics import OutputFormat, Rig, VirtualLens
+from app.render.layers import LayerRenderer, pixel_focal_length_px
+from app.render.scene import Material, Scene, quad_part
+from app.shoot.fidelity import FidelityOptions
+from app.shoot.highlights import CAMERA_HEADROOM, bracket_frames, light_energies
+from app.shoot.session import ShotRequest, ShotSession
+from app.shoot.station import open_virtual_station
+
+
+def test_a_layer_under_white_gets_no_brackets():
+    over = np.full((8, 8, 3), 0.5, np.float32)
+    brackets = bracket_frames(over, over, blur_radius_px=3.0, max_exposure=64.0, dither=False)
+    assert brackets.highlight is None and brackets.base[0].shape == (8, 8, 3)
+
+
+def test_frames_split_the_light_and_the_merge_restores_it():
+    light = np.zeros((64, 64, 3), np.float32)
+    light[30:34, 30:34] = 12.0                      # small: its blur spreads it over ~300 px
+    background = np.full((64, 64, 3), 0.1, np.float32)
+    over = np.where(light > 0, light, background)
+    brackets = bracket_frames(over, over, blur_radius_px=10.0, max_exposure=64.0, dither=False)
+    assert brackets.excess_scale == pytest.approx(11.0)
+    # Small light, large blur: the exposure goes up to the excess itself (correspondingly longer).
+    assert brackets.exposure == pytest.approx(11.0)
+    display = DisplayModel()
+    black = display.black_level
+    gain = 0.85
+    # What the camera records, linear, without blur (the merge is linear, so blur commutes).
+    base = gain * display.radiance(brackets.base[0])
+    high = brackets.exposure * gain * display.radiance(brackets.highlight[0])
+    merged = merge_highlight(base, high, weight=brackets.weight, exposure=brackets.exposure, black_camera=gain * black)
+    expected = gain * (black + (1 - black) * over)
+    assert np.allclose(merged, expected, rtol=0.02, atol=2e-3)
+
+
+def test_a_large_bright_area_keeps_the_exposure_under_the_camera_s_range():
+    over = np.full((64, 64, 3), 6.0, np.float32)
+    brackets = bracket_frames(over, over, blur_radius_px=2.0, max_exposure=64.0, dither=False)
+    # The blurred highlight frame is as bright as the frame: T stays where the camera does not clip.
+    assert brackets.exposure == pytest.approx(1.0)
+    assert brackets.exposure * 1.0 <= max(1.0, CAMERA_HEADROOM / 1.0)
+
+
+def test_bad_arguments_are_named():
+    over = np.zeros((4, 4, 3), np.float32)
+    with pytest.raises(Exception, match="max_exposure"):
+        bracket_frames(over, over, blur_radius_px=1.0, max_exposure=0.5, dither=False)
+    with pytest.raises(Exception, match="shape"):
+        bracket_frames(over, over[:2], blur_radius_px=1.0, max_exposure=4.0, dither=False)
+
+
+LENS = VirtualLens(50.0, 1.8, 1.45, 23.7)
+OUTPUT = OutputFormat(240, 160, sigma_px=2.0)
+SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+RADIANCE = 20.0
+WALL = 0.02
+
+
+def light_scene(radiance=RADIANCE):
+    # A 2 cm emissive square at 2.2 m (behind focus: a disc of a few px) and a dim wall far behind
+    # (content under white too; dim, so that the wall light the square hides, which differs between
+    # a pin-hole and a thin lens by a few per cent of it, is negligible next to the light's).
+    bulb = Material(base_colour=(0, 0, 0, 1), emissive=(radiance,) * 3, unlit=True)
+    wall = Material(base_colour=(WALL,) * 3 + (1,), unlit=True)
+    return Scene.from_meshes([quad_part((0.05, 0.0, -2.2), 0.01, 0.01, material=bulb),
+                              quad_part((0.0, 0.0, -6.0), 20.0, 20.0, material=wall)], name="light")
+
+
+def shot_energy(gl_context, radiance, brackets):
+    """(light in the shot's disc / the light's known energy, the shot's record)."""
+    scene = light_scene(radiance)
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        pinhole, depth = renderer.render_pinhole()
+    # Known energy over the wall it hides: (radiance − wall) × its projected area (side × focal
+    # length in px / depth), three channels; the pin-hole image agrees to its 4× multisampled edge
+    # coverage of a 5 px square (±1/8 px per edge).
+    side_px = 0.02 * pixel_focal_length_px(LENS, OUTPUT) / 2.2
+    known = 3 * (radiance - WALL) * side_px ** 2
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=(600, 400)) as station:
+        request = ShotRequest(scene=scene, lens=LENS, output=OUTPUT, fidelity=FidelityOptions(highlight_brackets=brackets))
+        result = ShotSession(station, request, gl_context=gl_context).run()
+    found = light_energies(result.linear - WALL, pinhole - WALL, pinhole, depth, LENS, OUTPUT, margin_px=8.0)
+    assert len(found) == 1
+    assert found[0]["reference"] == pytest.approx(known, rel=0.06)
+    return found[0]["shot"] / known, result.record
+
+
+def test_a_light_of_known_energy_keeps_it_in_the_blur(gl_context):
+    dimmed, dimmed_record = shot_energy(gl_context, RADIANCE, brackets=False)
+    bracketed, bracketed_record = shot_energy(gl_context, RADIANCE, brackets=True)
+    under_white, _ = shot_energy(gl_context, 0.9, brackets=True)
+    # Dimmed to fit (gain 1/8), the light clips at 8× white: more than half its energy is lost.
+    assert dimmed < 0.5 and dimmed_record["scene_gain"] == pytest.approx(1 / 8)
+    # Bracketed: scene gain 1, two more photos, and the light keeps its energy as well as a light
+    # that fits under white does through the same rig (both lose the same few per cent on this
+    # small rig, measured 7 %, brackets or not: a loss of the layered pipeline itself).
+    assert bracketed_record["scene_gain"] == 1.0 and bracketed_record["photos"] == dimmed_record["photos"] + 2
+    assert bracketed == pytest.approx(under_white, rel=0.02)
+    assert bracketed > 0.9
