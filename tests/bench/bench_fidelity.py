@@ -164,10 +164,15 @@ def highlight_table(bench, fid: Fidelity, look) -> None:
 
     t = fid.truth("holiday", look)
     shot, session, wall, s = fid.shot("holiday", look)
-    energies = light_energies(shot.linear, t["reference"].image, t["pinhole"], t["depth"], t["lens"], fid.output)
+    # The disc: the light's COC plus the layers' blur quantisation (σ/2) and 4 px for the
+    # antialiasing, the camera's and the resampling's spread.
+    margin = 0.5 * fid.output.sigma_px + 4.0
+    energies = light_energies(shot.linear, t["reference"].image, t["pinhole"], t["depth"], t["lens"], fid.output,
+                              margin_px=margin)
     rows = [[i, f"({e['centre'][0]:.0f}, {e['centre'][1]:.0f})", f"{e['radius_px']:.1f}", f"{e['reference']:.4g}",
              f"{e['shot']:.4g}", f"{100 * e['error']:+.1f} %"] for i, e in enumerate(energies)]
-    bench.text(f"Holiday lights ({look[0]}): light in each isolated light's bokeh disc (COC + 2 px), shot vs reference "
+    bench.text(f"Holiday lights ({look[0]}): light in each isolated light's bokeh disc (COC + {margin:.1f} px), shot vs "
+               "reference "
                f"(scene gain {shot.record['scene_gain']:.3g}, {shot.record['photos']} photos, highlight layers "
                f"{shot.record.get('highlight_layers', [])}, device {shot.record['device_time_s']:.1f} s):")
     bench.table(["light", "centre px", "disc radius px", "reference", "shot", "error"], rows)

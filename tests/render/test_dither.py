@@ -8,7 +8,6 @@ box average over 4×4 display pixels stands for the camera's blur; matting is eq
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from app.colour import linear_to_srgb8
 from app.compose.matting import matte

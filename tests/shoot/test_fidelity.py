@@ -19,7 +19,7 @@ import pytest
 from app.compose.blending import IncrementalCompositor
 from app.colour import linear_to_srgb8
 from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
-from app.render.layers import LayerRenderer, scene_depth_map_mm
+from app.render.layers import LayerRenderer
 from app.render.reference import render_reference
 from app.render.scene import Material, Scene, quad_part
 from app.shoot.fidelity import (DIGITAL_SUPERSAMPLE, FidelityOptions, blur_by_own_coc, digital_layer, digital_renderer,

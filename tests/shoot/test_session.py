@@ -105,7 +105,10 @@ def test_without_clean_plates_the_picture_holds_its_own_bound(station, scene, gl
     """The operator setting ``shot.clean_plates = false``: half the photos, backgrounds predicted
     from the calibration (measured 30.88 dB against the reference; bound 0.5 dB under)."""
     session, result = shoot(station, scene, gl_context, clean_plates=False)
-    assert result.record["photos"] == 2 * len(session.plan.layers) and result.record["clean_plates"] is False
+    record = result.record
+    photographed = len(session.plan.layers) - len(record["digital_layers"])   # issue 12: digital layers, brackets
+    assert record["photos"] == 2 * photographed + 2 * len(record["highlight_layers"])
+    assert record["clean_plates"] is False
     assert psnr(result.linear, reference) > 30.4
 
 

@@ -96,6 +96,10 @@ def settings_file(tmp_path, monkeypatch):
 def kiosk_config(operator_pin_hash):
     return (configuration.load([])
             .with_overrides("shot", width_px=160, height_px=106)
+            # At this size the in-focus layer holds most of the picture and would be composited
+            # digitally, without a photo (issue 12); these tests need the photos (camera faults,
+            # kept photos and alpha maps).
+            .with_overrides("fidelity", digital_in_focus=False)
             .with_overrides("kiosk", operator_pin_hash=operator_pin_hash, idle_return_s=30.0))
 
 
