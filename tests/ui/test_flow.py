@@ -97,6 +97,8 @@ def test_whole_visitor_flow_saves_and_exports(qtbot, kiosk, store, stick, gl_con
     qtbot.waitUntil(lambda: result_screen.export.isVisible(), timeout=5_000)
     press(qtbot, kiosk, "export")
     qtbot.waitUntil(lambda: "remove the stick" in result_screen.export_text.text(), timeout=10_000)
+    # The worker reports "done" before it has ended; the buttons are enabled again only then.
+    qtbot.waitUntil(lambda: not controller.export_running, timeout=10_000)
     copied = list((stick / "BokehBooth").glob("*.png"))
     assert [sha256(p) for p in copied] == [entry.image_sha256]
     assert store.get(entry.id).exported
