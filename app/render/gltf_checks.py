@@ -144,10 +144,12 @@ def _object(fields: dict | None = None, *, required=(), extensions: dict | None 
 
 
 _NAMED = {"name": _string}
+_TEXTURE_TRANSFORM = _object({"offset": _list_of(_number, 2), "rotation": _number, "scale": _list_of(_number, 2),
+                              "texCoord": _index})
 _TEXTURE_INFO = _object({**_NAMED, "index": _index, "texCoord": _index, "scale": _number, "strength": _number},
-                        required=("index",))
+                        required=("index",), extensions={"KHR_texture_transform": _TEXTURE_TRANSFORM})
 _SCENE_EXTRAS = _object({"background_linear": _list_of(_number, 3), "ambient_linear": _list_of(_number, 3),
-                         "exposure": _number, "focus_m": _number, "display_name": _string})
+                         "exposure": _number, "focus_m": _number, "display_name": _string, "environment": _string})
 _LIGHT = _object({**_NAMED, "type": _string, "color": _list_of(_number, 3), "intensity": _number, "range": _number,
                   "spot": _object({"innerConeAngle": _number, "outerConeAngle": _number})}, required=("type",))
 
@@ -312,13 +314,14 @@ def scene_budget(document: dict, where: str, *, image_size, max_vertices: int, m
     if len(materials) > MAX_DRAW_CALLS:
         fail(f"{len(materials)} materials in use, more than the limit {MAX_DRAW_CALLS} (one draw call each)")
 
-    # Textures the renderer uploads: base colour and emissive of the materials in use. A loader
-    # that reads more of a material's textures (PBR: metallicRoughness, normal, occlusion) must
-    # count them here too, or they escape the texture budget.
+    # Textures the renderer uploads: every texture of the materials in use (base colour, emissive,
+    # metallic-roughness, normal, occlusion: app/render/shading.py reads them all).
     images: set[int] = set()
     for index in materials - {None}:
         m = item("materials", index, "a primitive's material")
-        for info in ((m.get("pbrMetallicRoughness") or {}).get("baseColorTexture"), m.get("emissiveTexture")):
+        pbr = m.get("pbrMetallicRoughness") or {}
+        for info in (pbr.get("baseColorTexture"), pbr.get("metallicRoughnessTexture"), m.get("emissiveTexture"),
+                     m.get("normalTexture"), m.get("occlusionTexture")):
             if info is not None:
                 texture = item("textures", info["index"], f"materials[{index}]")
                 if "source" in texture:

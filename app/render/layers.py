@@ -49,6 +49,7 @@ from app.errors import InvalidParameterError, SceneError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.plan import Layer, LayerPlan
 from app.optics.thin_lens import image_distance_mm
+from app.render import shading
 from app.render.scene import MAX_LIGHTS, Scene, Texture
 
 _BIG = 3.0e38          # stands for infinity in shader uniforms
@@ -107,9 +108,13 @@ uniform mat4 u_proj;
 in vec3 in_position;
 in vec3 in_normal;
 in vec2 in_uv;
+in vec2 in_uv1;
+in vec4 in_tangent;
 out vec3 v_world;
 out vec3 v_normal;
 out vec2 v_uv;
+out vec2 v_uv1;
+out vec4 v_tangent;
 out float v_depth_m;
 void main() {
     vec4 eye = u_view * vec4(in_position, 1.0);
@@ -117,6 +122,8 @@ void main() {
     v_world = in_position;
     v_normal = in_normal;
     v_uv = in_uv;
+    v_uv1 = in_uv1;
+    v_tangent = in_tangent;
     gl_Position = u_proj * eye;
 }
 """
@@ -133,89 +140,22 @@ uniform float u_ldot;
 uniform float u_coc_scale;          // A f u_f / ((u_f - f) sigma): l(u) = scale (1/u_f - 1/u), eq 3-4
 uniform float u_inv_focus_mm;
 uniform float u_far_m;              // linear depth buffer: gl_FragDepth = depth / far
+uniform float u_alpha_cutoff;       // < 0: opaque
 
 uniform vec3 u_eye;
-uniform vec4 u_base;
-uniform vec3 u_emissive;
-uniform float u_metallic;
-uniform float u_roughness;
-uniform bool u_unlit;
-uniform bool u_has_base_texture;
-uniform bool u_has_emissive_texture;
-uniform float u_alpha_cutoff;       // < 0: opaque
-uniform sampler2D u_base_texture;
-uniform sampler2D u_emissive_texture;
-uniform bvec2 u_base_mirror;
-uniform bvec2 u_emissive_mirror;
-
-uniform vec3 u_ambient;
-uniform int u_light_count;
-uniform vec4 u_light_position_kind[MAX_LIGHTS];   // xyz position (m), w: 0 point, 1 directional, 2 spot
-uniform vec4 u_light_direction_range[MAX_LIGHTS]; // xyz direction of travel, w range (m, 0 = none)
-uniform vec4 u_light_radiance[MAX_LIGHTS];        // rgb: colour x intensity x exposure
-uniform vec4 u_light_cone[MAX_LIGHTS];            // x scale, y offset (KHR_lights_punctual spot)
-
+%(shading)s
 in vec3 v_world;
 in vec3 v_normal;
 in vec2 v_uv;
+in vec2 v_uv1;
+in vec4 v_tangent;
 in float v_depth_m;
 out vec4 out_colour;
-
-// Mirrored repeat: fold the coordinate, keep the unfolded derivatives for the mip level.
-vec4 sample_texture(sampler2D t, bvec2 mirror, vec2 uv) {
-    vec2 folded = 1.0 - abs(mod(uv, 2.0) - 1.0);
-    vec2 st = vec2(mirror.x ? folded.x : uv.x, mirror.y ? folded.y : uv.y);
-    return textureGrad(t, st, dFdx(uv), dFdy(uv));
-}
-
-vec3 shade(vec4 base) {
-    vec3 emissive = u_emissive;
-    if (u_has_emissive_texture) emissive *= sample_texture(u_emissive_texture, u_emissive_mirror, v_uv).rgb;
-    if (u_unlit) return base.rgb + emissive;
-    vec3 n = normalize(v_normal);
-    vec3 to_eye = normalize(u_eye - v_world);
-    if (dot(n, to_eye) < 0.0) n = -n;
-    vec3 diffuse = base.rgb * (1.0 - u_metallic);
-    vec3 f0 = mix(vec3(0.04), base.rgb, u_metallic);
-    float r4 = max(pow(u_roughness, 4.0), 1e-6);
-    float shininess = clamp(2.0 / r4 - 2.0, 1.0, 2048.0);
-    vec3 c = emissive + diffuse * u_ambient;
-    for (int i = 0; i < u_light_count; ++i) {
-        vec3 to_light;
-        float attenuation = 1.0;
-        int kind = int(u_light_position_kind[i].w + 0.5);
-        if (kind == 1) {
-            to_light = -u_light_direction_range[i].xyz;
-        } else {
-            vec3 d = u_light_position_kind[i].xyz - v_world;
-            float dist2 = max(dot(d, d), 1e-8);
-            to_light = d * inversesqrt(dist2);
-            attenuation = 1.0 / dist2;
-            float range = u_light_direction_range[i].w;
-            if (range > 0.0) {
-                float q = dist2 / (range * range);
-                attenuation *= pow(clamp(1.0 - q * q, 0.0, 1.0), 2.0);
-            }
-            if (kind == 2) {
-                float cd = dot(u_light_direction_range[i].xyz, -to_light);
-                float s = clamp(cd * u_light_cone[i].x + u_light_cone[i].y, 0.0, 1.0);
-                attenuation *= s * s;
-            }
-        }
-        float ndotl = max(dot(n, to_light), 0.0);
-        if (ndotl <= 0.0) continue;
-        vec3 h = normalize(to_light + to_eye);
-        float spec = (shininess + 8.0) / 8.0 * pow(max(dot(n, h), 0.0), shininess);
-        c += u_light_radiance[i].rgb * attenuation * ndotl * (diffuse + f0 * spec);
-    }
-    return c;
-}
 
 void main() {
     float u = v_depth_m * 1000.0;
     if (u < u_front_mm) discard;            // eq 6: nearer than the front end: clipped
-    vec4 base = u_base;
-    if (u_has_base_texture) base *= sample_texture(u_base_texture, u_base_mirror, v_uv);
+    vec4 base = material_base(v_uv, v_uv1);
     if (u_alpha_cutoff >= 0.0 && base.a < u_alpha_cutoff) discard;
     gl_FragDepth = clamp(v_depth_m / u_far_m, 0.0, 1.0);
     if (u_mode == 2) { out_colour = vec4(u, 0.0, 0.0, 1.0); return; }
@@ -227,7 +167,7 @@ void main() {
             alpha = clamp((u_ldot - l + u_layer_index + 0.5) / u_ldot, 0.0, 1.0);
         }
     }
-    out_colour = vec4(shade(base) * alpha, alpha);
+    out_colour = vec4(shade(base, v_normal, v_tangent, v_world, u_eye, v_uv, v_uv1) * alpha, alpha);
 }
 """
 
@@ -380,14 +320,15 @@ class LayerRenderer:
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         self.far_m = float(np.linalg.norm(corners - scene.camera.position, axis=1).max()) * 1.01 + 1.0
 
-        self.program = ctx.program(vertex_shader=_SCENE_VERTEX,
-                                   fragment_shader=_SCENE_FRAGMENT % {"max_lights": MAX_LIGHTS})
+        self.program = ctx.program(vertex_shader=_SCENE_VERTEX, fragment_shader=_SCENE_FRAGMENT % {
+            "max_lights": MAX_LIGHTS, "shading": shading.SHADING_GLSL})
         self.composite = ctx.program(vertex_shader=_FULLSCREEN_VERTEX, fragment_shader=_COMPOSITE_FRAGMENT)
         self.fullscreen = ctx.vertex_array(self.composite, [])
         self._objects += [self.program, self.composite, self.fullscreen]
         self._white = ctx.texture((1, 1), 4, bytes([255, 255, 255, 255]))
         self._objects.append(self._white)
-        self._gpu_textures: dict[int, object] = {}
+        self._gpu_textures: dict[tuple[int, bool], object] = {}
+        self._environment_textures()
         self._draws = []
         # One draw per material, not per part: a scene that places one mesh with 10 000 nodes is
         # 10 000 parts of one material (the loader shares a Material among its users), and a draw
@@ -395,34 +336,64 @@ class LayerRenderer:
         batches: dict[int, list] = {}
         for part in scene.parts:
             batches.setdefault(id(part.material), []).append(part)
+        names = ("in_position", "in_normal", "in_uv", "in_uv1", "in_tangent")
+        # An attribute the compiler optimised away is skipped in the layout (moderngl's "x" pad).
+        layout = " ".join(f if name in self.program else f"{f[0]}x4" for f, name in
+                          zip(("3f", "3f", "2f", "2f", "4f"), names))
         for parts in batches.values():
             interleaved, indices, base = [], [], 0
             for part in parts:
-                uvs = part.uvs if part.uvs is not None else np.zeros((len(part.positions), 2), np.float32)
-                interleaved.append(np.hstack([part.positions, part.normals, uvs]).astype(np.float32))
+                n = len(part.positions)
+                zeros2 = np.zeros((n, 2), np.float32)
+                columns = [part.positions, part.normals, zeros2 if part.uvs is None else part.uvs,
+                           zeros2 if part.uvs1 is None else part.uvs1,
+                           np.zeros((n, 4), np.float32) if part.tangents is None else part.tangents]
+                interleaved.append(np.hstack(columns).astype(np.float32))
                 indices.append(np.asarray(part.indices, dtype=np.uint32) + np.uint32(base))
-                base += len(part.positions)
+                base += n
             vbo = ctx.buffer(np.concatenate(interleaved).tobytes())
             ibo = ctx.buffer(np.ascontiguousarray(np.concatenate(indices), dtype=np.uint32).tobytes())
-            vao = ctx.vertex_array(self.program, [(vbo, "3f 3f 2f", "in_position", "in_normal", "in_uv")],
+            vao = ctx.vertex_array(self.program, [(vbo, layout, *[name for name in names if name in self.program])],
                                    index_buffer=ibo, index_element_size=4)
             self._objects += [vao, vbo, ibo]
             m = parts[0].material
-            self._draws.append((vao, m, self._texture(m.base_texture), self._texture(m.emissive_texture)))
+            textures = {slot: self._texture(t, srgb=slot in ("base", "emissive")) for slot, t in m.textures().items()}
+            self._draws.append((vao, m, textures))
         self._set_lights()
 
     # ------------------------------------------------------------------ resources
-    def _texture(self, texture: Texture | None):
-        """The GL texture of ``texture`` (uploaded once), decoded from sRGB to linear light on the
-        CPU with :func:`app.colour.srgb_to_linear` (exact; llvmpipe's own ``GL_SRGB8``
-        decode is off by up to 2 %), as float32 (float16 above 4 Mpx), filtered in linear light."""
+    def _environment_textures(self) -> None:
+        """The prefiltered studio environment and the split-sum table (:mod:`app.render.shading`)."""
+        env = shading.prefiltered_environment(self.scene.environment)
+        lut = shading.brdf_lut()
+        irradiance = env["irradiance"]
+        grey = np.repeat(irradiance[..., None], 3, axis=2)
+        self._env_irradiance = self.ctx.texture(irradiance.shape[::-1], 3, grey.astype(np.float32).tobytes(), dtype="f4")
+        levels, h, w = env["specular"].shape
+        specular = np.repeat(env["specular"][..., None], 3, axis=3)
+        self._env_specular = self.ctx.texture_array((w, h, levels), 3, specular.astype(np.float32).tobytes(), dtype="f4")
+        self._brdf_lut = self.ctx.texture(lut.shape[:2][::-1], 2, lut.astype(np.float32).tobytes(), dtype="f4")
+        for tex in (self._env_irradiance, self._env_specular):
+            tex.repeat_x, tex.repeat_y = True, False        # equirect: wraps around, clamps at the poles
+            tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self._brdf_lut.repeat_x = self._brdf_lut.repeat_y = False
+        self._brdf_lut.filter = (moderngl.LINEAR, moderngl.LINEAR)
+        self._objects += [self._env_irradiance, self._env_specular, self._brdf_lut]
+
+    def _texture(self, texture: Texture | None, *, srgb: bool = True):
+        """The GL texture of ``texture`` (uploaded once per image and colour space): colour
+        textures (``srgb``) decoded from sRGB to linear light on the CPU with
+        :func:`app.colour.srgb_to_linear` (exact; llvmpipe's own ``GL_SRGB8`` decode is off
+        by up to 2 %), data textures (metallic-roughness, normal, occlusion) taken as they are; as
+        float32 (float16 above 4 Mpx), filtered in linear light."""
         if texture is None:
             return None
-        key = id(texture)
+        key = (id(texture.rgba8), texture.wrap_s, texture.wrap_t, texture.nearest, srgb)
         if key not in self._gpu_textures:
             h, w = texture.rgba8.shape[:2]
             linear = np.empty((h, w, 4), np.float32)
-            linear[:, :, :3] = srgb_to_linear(texture.rgba8[:, :, :3])
+            linear[:, :, :3] = (srgb_to_linear(texture.rgba8[:, :, :3]) if srgb
+                                else texture.rgba8[:, :, :3] / np.float32(255.0))
             linear[:, :, 3] = texture.rgba8[:, :, 3] / np.float32(255.0)
             dtype = "f4" if w * h <= 4 * 1024 * 1024 else "f2"
             tex = self.ctx.texture((w, h), 4, linear.astype(dtype).tobytes(), dtype=dtype)
@@ -462,8 +433,11 @@ class LayerRenderer:
         if "u_ambient" in p:
             p["u_ambient"].value = tuple(float(v) for v in self.scene.ambient)
         p["u_far_m"].value = self.far_m
-        p["u_base_texture"].value = 0
-        p["u_emissive_texture"].value = 1
+        for name, unit in shading.TEXTURE_UNITS.items():
+            if name in p:
+                p[name].value = unit
+        if "u_env_levels" in p:
+            p["u_env_levels"].value = float(len(shading.SPECULAR_ROUGHNESS_LEVELS))
 
     def _targets_for(self, size: tuple[int, int]) -> _Targets:
         if size not in self._targets:
@@ -556,20 +530,11 @@ class LayerRenderer:
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.enable(moderngl.DEPTH_TEST)
         ctx.depth_func = "<"
-        for vao, m, base_tex, emissive_tex in self._draws:
-            p["u_base"].value = tuple(float(v) for v in m.base_colour)
-            p["u_emissive"].value = tuple(float(v) for v in m.emissive)
-            p["u_metallic"].value = float(m.metallic)
-            p["u_roughness"].value = float(m.roughness)
-            p["u_unlit"].value = bool(m.unlit)
-            p["u_alpha_cutoff"].value = -1.0 if m.alpha_cutoff is None else float(m.alpha_cutoff)
-            p["u_has_base_texture"].value = base_tex is not None
-            p["u_has_emissive_texture"].value = emissive_tex is not None
-            for name, t in (("u_base_mirror", m.base_texture), ("u_emissive_mirror", m.emissive_texture)):
-                if name in p:
-                    p[name].value = (t is not None and t.wrap_s == "mirror", t is not None and t.wrap_t == "mirror")
-            (base_tex or self._white).use(0)
-            (emissive_tex or self._white).use(1)
+        self._env_irradiance.use(shading.TEXTURE_UNITS["u_env_irradiance"])
+        self._env_specular.use(shading.TEXTURE_UNITS["u_env_specular"])
+        self._brdf_lut.use(shading.TEXTURE_UNITS["u_brdf_lut"])
+        for vao, m, textures in self._draws:
+            shading.bind_material(p, m, textures, self._white)
             vao.render()
         ctx.disable(moderngl.DEPTH_TEST)
 

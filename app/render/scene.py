@@ -14,30 +14,37 @@ Conventions (fixed here for the whole render package):
 - glTF UV ``(0, 0)`` is the image's top-left corner; images are stored top row first, so UVs are
   used as they are.
 
-Shading (implemented in :mod:`app.render.layers`, stated here because the scene data carries it):
+Shading: glTF's metallic-roughness model (appendix B), lights in ``KHR_lights_punctual``'s
+physical units and an image-based ambient, all in :mod:`app.render.shading` (one source for the
+layer renderer, the reference and the peers). What the scene data carries for it:
 
-- ``unlit`` (``KHR_materials_unlit``): ``c = base`` (factor × texture, linear) ``+ emissive``.
-- lit: ``c = emissive + base_diffuse × ambient + Σ_lights E_i [base_diffuse max(n·l, 0)
-  + F0 (s + 8)/8 (n·h)^s max(n·l, 0)]`` (Lambert plus normalised Blinn-Phong), with
-  ``base_diffuse = base (1 − metallic)``, ``F0 = mix(0.04, base, metallic)`` and the Blinn-Phong
-  exponent ``s = 2 / roughness⁴ − 2`` (clamped to [1, 2048]).
-- Light units (``KHR_lights_punctual``): the illuminance ``E`` a light gives (lux for directional
-  lights; ``intensity / d²`` for point and spot lights, whose intensity is in candela, ``d`` in
-  metres, times the spec's range window ``clamp(1 − (d/range)⁴, 0, 1)²`` and the spot cone
-  factor) maps to linear radiance so that **1 lux on a white Lambertian surface at normal incidence
-  gives linear 1.0** (the reference white), i.e. a fixed exposure of π against the BRDF's 1/π.
-  The scene's ``extras.exposure`` (default 1) multiplies every light's intensity.
-- ``ambient`` is ``extras.ambient_linear`` of the scene, or the background colour when absent (the
-  open sky lights the scene diffusely).
+- Material: base colour factor × texture (sRGB), metallic and roughness factors × the
+  metallic-roughness texture (linear; B metal, G roughness), the normal texture (tangent space,
+  ``scale``), the occlusion texture (R, ``strength``; indirect light only), emissive factor ×
+  texture (sRGB) × ``KHR_materials_emissive_strength``, ``KHR_materials_unlit``. Every texture
+  reference may carry ``KHR_texture_transform`` (offset, rotation, scale, texCoord) and use
+  ``TEXCOORD_0`` or ``TEXCOORD_1``. Tangents: the file's ``TANGENT`` attribute, or per-vertex
+  tangents from the UV gradients (Lengyel's method; the spec asks for MikkTSpace, which gives the
+  same frame on smooth, consistently mapped meshes) where a normal texture needs them.
+- ``alphaMode``: OPAQUE, or MASK (fragments with alpha below ``alphaCutoff`` are discarded).
+  BLEND is refused with the material's name: a layer holds one surface per pixel, so a
+  semi-transparent surface cannot be matted correctly (export it with alpha clip instead).
+- The scene's ``extras.exposure`` (default 1) multiplies every light's intensity.
+- ``ambient`` (the brightness of the studio environment's indirect light, linear RGB: what a
+  white matte surface in it shows) is ``extras.ambient_linear``, else the background colour when
+  ``extras.background_linear`` is given (the open sky lights the scene), else
+  :data:`DEFAULT_AMBIENT_LINEAR` (a file from another tool: its unlit sides are not black).
+  ``extras.environment`` names the environment: ``studio`` (default) or ``uniform`` (tests).
 - Faces are never culled and normals face the viewer (every material is treated as double-sided:
-  the layer passes need the first surface hit, whichever way it faces). ``alphaMode`` MASK and
-  BLEND both discard fragments with alpha below the cutoff (BLEND at 0.5): a layer has one
-  surface per pixel.
+  the layer passes need the first surface hit, whichever way it faces).
 
 Scene-level ``extras`` (on the glTF scene object): ``background_linear: [r, g, b]`` — the colour
 of the background at infinity (what shows where no geometry is; default black);
 ``focus_m`` — the recommended focus distance (metres, along the view axis); ``display_name``;
-optional ``ambient_linear`` and ``exposure`` as above.
+optional ``ambient_linear``, ``exposure`` and ``environment`` as above.
+
+A scene without a camera gets one that frames its bounds (:func:`framing_camera`) and
+:attr:`Scene.camera_from_file` is then false.
 
 Anything malformed, unsupported or absurd raises :class:`app.errors.SceneError` naming the problem.
 Before anything is decoded, :mod:`app.render.gltf_checks` checks the JSON's shapes against the glTF
@@ -62,7 +69,12 @@ from app.render import gltf_checks
 
 BUNDLED_SCENES_DIR = Path(__file__).resolve().parents[2] / "assets" / "scenes"
 
-SUPPORTED_EXTENSIONS = frozenset({"KHR_materials_unlit", "KHR_lights_punctual", "KHR_materials_emissive_strength"})
+SUPPORTED_EXTENSIONS = frozenset({"KHR_materials_unlit", "KHR_lights_punctual", "KHR_materials_emissive_strength",
+                                  "KHR_texture_transform"})
+DEFAULT_AMBIENT_LINEAR = (0.25, 0.25, 0.25)
+# The lens a camera is framed for when a file has none: the bundled looks' 50 mm on a 23.7 mm
+# sensor, 3:2 (horizontal field 26.6°), with 10 % room around the bounds.
+FRAMING_FOCAL_MM, FRAMING_SENSOR_MM, FRAMING_ASPECT, FRAMING_ROOM = 50.0, 23.7, 1.5, 1.1
 
 # Limits that keep an absurd file from exhausting memory or time (llvmpipe renders on 2 cores).
 MAX_FILE_BYTES = 256 * 1024 * 1024
@@ -97,6 +109,9 @@ class Texture:
     wrap_s: str = "repeat"
     wrap_t: str = "repeat"
     nearest: bool = False
+    # How the material reads it: which UV set, and KHR_texture_transform as a 3×3 on (u, v, 1).
+    tex_coord: int = 0
+    uv_transform: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
     def __post_init__(self):
         a = self.rgba8
@@ -106,6 +121,10 @@ class Texture:
         for w in (self.wrap_s, self.wrap_t):
             if w not in ("repeat", "clamp", "mirror"):
                 raise SceneError(f"texture wrap mode must be repeat, clamp or mirror, got {w!r}")
+        if self.tex_coord not in (0, 1):
+            raise SceneError(f"a texture reads TEXCOORD_0 or TEXCOORD_1, got TEXCOORD_{self.tex_coord}")
+        if len(self.uv_transform) != 9 or not all(math.isfinite(v) for v in self.uv_transform):
+            raise SceneError(f"a texture's UV transform must be 9 finite numbers, got {self.uv_transform!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,12 +140,24 @@ class Material:
     roughness: float = 1.0
     unlit: bool = False
     alpha_cutoff: float | None = None     # None: opaque; else discard where alpha < cutoff
+    metallic_roughness_texture: Texture | None = None     # linear: B metallic, G roughness
+    normal_texture: Texture | None = None                 # linear, tangent space
+    normal_scale: float = 1.0
+    occlusion_texture: Texture | None = None              # linear, R
+    occlusion_strength: float = 1.0
+
+    def textures(self) -> dict[str, Texture | None]:
+        """Every texture slot (:data:`app.render.shading.TEXTURE_SLOTS` order) and what it holds."""
+        return {"base": self.base_texture, "emissive": self.emissive_texture,
+                "metallic_roughness": self.metallic_roughness_texture, "normal": self.normal_texture,
+                "occlusion": self.occlusion_texture}
 
 
 @dataclass(frozen=True, eq=False)
 class MeshPart:
     """One glTF primitive in world space: float32 positions (m) and unit normals N×3, optional
-    UVs N×2, uint32 triangle indices M×3, and its material."""
+    UVs N×2 (``uvs``: TEXCOORD_0, ``uvs1``: TEXCOORD_1), optional world-space tangents N×4
+    (xyz unit, w ±1: the bitangent's handedness), uint32 triangle indices M×3, and its material."""
 
     positions: np.ndarray
     normals: np.ndarray
@@ -134,6 +165,8 @@ class MeshPart:
     material: Material = field(default_factory=Material)
     uvs: np.ndarray | None = None
     name: str = ""
+    uvs1: np.ndarray | None = None
+    tangents: np.ndarray | None = None
 
     def __post_init__(self):
         p, n, i = self.positions, self.normals, self.indices
@@ -143,9 +176,15 @@ class MeshPart:
             raise SceneError(f"mesh part {self.name!r}: indices must be M×3, got {i.shape}")
         if self.uvs is not None and self.uvs.shape != (p.shape[0], 2):
             raise SceneError(f"mesh part {self.name!r}: uvs must be N×2 = ({p.shape[0]}, 2), got {self.uvs.shape}")
+        if self.uvs1 is not None and self.uvs1.shape != (p.shape[0], 2):
+            raise SceneError(f"mesh part {self.name!r}: uvs1 must be N×2 = ({p.shape[0]}, 2), got {self.uvs1.shape}")
+        if self.tangents is not None and self.tangents.shape != (p.shape[0], 4):
+            raise SceneError(f"mesh part {self.name!r}: tangents must be N×4 = ({p.shape[0]}, 4), "
+                             f"got {self.tangents.shape}")
         if i.size and (int(i.max()) >= p.shape[0]):
             raise SceneError(f"mesh part {self.name!r}: index {int(i.max())} out of range for {p.shape[0]} vertices")
-        for what, a in (("positions", p), ("normals", n), ("uvs", self.uvs)):
+        for what, a in (("positions", p), ("normals", n), ("uvs", self.uvs), ("uvs1", self.uvs1),
+                        ("tangents", self.tangents)):
             if a is not None and not np.isfinite(a).all():
                 raise SceneError(f"mesh part {self.name!r}: {what} contain NaN or infinity")
 
@@ -222,21 +261,25 @@ class Scene:
     display_name: str = ""
     name: str = ""
     source: Path | None = None
+    environment: str = "studio"
+    camera_from_file: bool = True
 
     def __post_init__(self):
         if not self.parts or sum(p.triangle_count for p in self.parts) == 0:
             raise SceneError(f"scene {self.name or self.source}: no geometry (no triangles)")
         if len(self.background_linear) != 3 or not all(math.isfinite(v) and v >= 0 for v in self.background_linear):
             raise SceneError(f"background_linear must be three finite non-negative numbers, got {self.background_linear!r}")
+        if self.environment not in ("studio", "uniform"):
+            raise SceneError(f"environment must be studio or uniform, got {self.environment!r}")
 
     @classmethod
     def from_meshes(cls, parts, *, camera: CameraPose | None = None, lights=(), background_linear=(0.0, 0.0, 0.0),
-                    ambient_linear=None, focus_m=None, name: str = "in-memory") -> "Scene":
+                    ambient_linear=None, focus_m=None, name: str = "in-memory", environment: str = "studio") -> "Scene":
         """A scene built in memory (tests, generators); camera defaults to the origin looking down −Z."""
         return cls(parts=tuple(parts), camera=camera or CameraPose(), lights=tuple(lights),
                    background_linear=tuple(float(v) for v in background_linear),
                    ambient_linear=None if ambient_linear is None else tuple(float(v) for v in ambient_linear),
-                   focus_m=focus_m, display_name=name, name=name)
+                   focus_m=focus_m, display_name=name, name=name, environment=environment)
 
     @property
     def ambient(self) -> tuple[float, float, float]:
@@ -285,6 +328,49 @@ def quad_part(centre, half_width, half_height, *, material: Material | None = No
     return MeshPart(np.asarray(corners, np.float32), np.tile(normal.astype(np.float32), (4, 1)),
                     np.array([[0, 3, 2], [0, 2, 1]], np.uint32), material or Material(),
                     np.asarray(uvs, np.float32), name)
+
+
+def framing_camera(lo, hi, *, focal_mm: float = FRAMING_FOCAL_MM, sensor_width_mm: float = FRAMING_SENSOR_MM,
+                   aspect: float = FRAMING_ASPECT, room: float = FRAMING_ROOM,
+                   elevation_rad: float = math.radians(15.0)) -> CameraPose:
+    """A camera for a scene that has none: in front of the bounds ``lo``..``hi`` (m) on the +Z
+    side (glTF's front view, +Y up), raised by ``elevation_rad`` and looking at their centre, just
+    far enough that the bounds' sphere fits the lens's narrower field with ``room`` to spare (so
+    every corner of the bounds is in the picture)."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    centre = (lo + hi) / 2.0
+    radius = max(float(np.linalg.norm(hi - lo)) / 2.0, 1e-3)
+    half_fov = math.atan(sensor_width_mm / (2.0 * focal_mm) / aspect)       # vertical: the narrower
+    distance = room * radius / math.sin(half_fov)
+    direction = np.array([0.0, math.sin(elevation_rad), math.cos(elevation_rad)])
+    return CameraPose.looking_at(centre + distance * direction, centre)
+
+
+def vertex_tangents(positions, normals, uvs, indices) -> np.ndarray:
+    """Per-vertex tangents (N×4: xyz unit, w the bitangent's handedness) from the UV gradients of
+    the triangles around each vertex (Lengyel 2001), orthogonalised against the normal. Where the
+    UVs are degenerate the tangent is any unit vector perpendicular to the normal."""
+    p = np.asarray(positions, np.float64)
+    n = np.asarray(normals, np.float64)
+    uv = np.asarray(uvs, np.float64)
+    tri = np.asarray(indices, np.int64).reshape(-1, 3)
+    e1, e2 = p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]]
+    d1, d2 = uv[tri[:, 1]] - uv[tri[:, 0]], uv[tri[:, 2]] - uv[tri[:, 0]]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    r = np.where(np.abs(det) > 1e-20, 1.0 / np.where(np.abs(det) > 1e-20, det, 1.0), 0.0)[:, None]
+    sdir = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) * r
+    tdir = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) * r
+    t_acc, b_acc = np.zeros_like(p), np.zeros_like(p)
+    for k in range(3):
+        np.add.at(t_acc, tri[:, k], sdir)
+        np.add.at(b_acc, tri[:, k], tdir)
+    t = t_acc - n * np.sum(n * t_acc, axis=1, keepdims=True)
+    length = np.linalg.norm(t, axis=1, keepdims=True)
+    fallback = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    fallback /= np.maximum(np.linalg.norm(fallback, axis=1, keepdims=True), 1e-12)
+    t = np.where(length > 1e-12, t / np.maximum(length, 1e-12), fallback)
+    w = np.where(np.sum(np.cross(n, t) * b_acc, axis=1) < 0.0, -1.0, 1.0)
+    return np.column_stack([t, w]).astype(np.float32)
 
 
 # ------------------------------------------------------------------------------------ bundled names
@@ -398,6 +484,7 @@ class _GltfReader:
         self.budget = gltf_checks.scene_budget(self.gltf, self.where, image_size=self._image_size,
                                                max_vertices=MAX_VERTICES, max_triangles=MAX_TRIANGLES,
                                                max_node_depth=MAX_NODE_DEPTH)
+        self._images: dict[int, np.ndarray] = {}
 
     # -- helpers
     def _fail(self, message: str):
@@ -465,22 +552,30 @@ class _GltfReader:
 
         if not parts:
             self._fail("no geometry: the scene has no mesh with triangles")
+        camera_from_file = camera is not None
         if camera is None:
-            if not self._list("cameras"):
-                self._fail("no camera: the scene needs a glTF camera for the virtual camera's pose")
-            self._fail("no camera: cameras[0] is not placed by any node of the scene")
+            # No camera placed (a model exported without one): frame its bounds from the front.
+            lo = np.min([q.positions.min(axis=0) for q in parts], axis=0)
+            hi = np.max([q.positions.max(axis=0) for q in parts], axis=0)
+            camera = framing_camera(lo, hi)
         if len(lights) > MAX_LIGHTS:
             self._fail(f"{len(lights)} lights, more than the limit {MAX_LIGHTS}")
         extras = gscene.extras if isinstance(gscene.extras, dict) else {}
+        environment = extras.get("environment", "studio")
+        if environment not in ("studio", "uniform"):
+            self._fail(f"extras.environment must be 'studio' or 'uniform', got {environment!r}")
+        if extras.get("ambient_linear") is not None:
+            ambient = self._colour(extras["ambient_linear"], 3, "extras.ambient_linear")
+        else:
+            ambient = None if "background_linear" in extras else DEFAULT_AMBIENT_LINEAR
         return Scene(
             parts=tuple(parts), camera=camera, lights=tuple(lights),
             background_linear=self._colour(extras.get("background_linear", (0.0, 0.0, 0.0)), 3, "extras.background_linear"),
-            ambient_linear=(None if extras.get("ambient_linear") is None
-                            else self._colour(extras["ambient_linear"], 3, "extras.ambient_linear")),
+            ambient_linear=ambient,
             exposure=self._non_negative(extras.get("exposure", 1.0), "extras.exposure"),
             focus_m=(None if extras.get("focus_m") is None else self._positive(extras["focus_m"], "extras.focus_m")),
             display_name=str(extras.get("display_name") or gscene.name or self.path.stem),
-            name=self.path.stem, source=self.path)
+            name=self.path.stem, source=self.path, environment=environment, camera_from_file=camera_from_file)
 
     # -- numbers
     def _colour(self, value, n: int, what: str) -> tuple:
@@ -723,24 +818,58 @@ class _GltfReader:
                 n = n.astype(np.float64) @ normal_matrix.T
                 length = np.linalg.norm(n, axis=1, keepdims=True)
                 normals = np.where(length > 0, n / np.where(length > 0, length, 1.0), 0.0)
-            uvs = None
-            if getattr(attrs, "TEXCOORD_0", None) is not None:
-                uv = self._accessor(attrs.TEXCOORD_0, f"{where} TEXCOORD_0", max_count=n_vertices)
-                if uv.shape != (n_vertices, 2):
-                    self._fail(f"{where}: TEXCOORD_0 must be VEC2 with one per vertex")
-                if not np.isfinite(uv).all():
-                    self._fail(f"{where}: TEXCOORD_0 contains NaN or infinity")
-                uvs = uv.astype(np.float32)
+            uv_sets = []
+            for attribute in ("TEXCOORD_0", "TEXCOORD_1"):
+                uv_sets.append(None)
+                if getattr(attrs, attribute, None) is not None:
+                    uv = self._accessor(getattr(attrs, attribute), f"{where} {attribute}", max_count=n_vertices)
+                    if uv.shape != (n_vertices, 2):
+                        self._fail(f"{where}: {attribute} must be VEC2 with one per vertex")
+                    if not np.isfinite(uv).all():
+                        self._fail(f"{where}: {attribute} contains NaN or infinity")
+                    uv_sets[-1] = uv.astype(np.float32)
+            uvs, uvs1 = uv_sets
             material = self._material(prim.material) if prim.material is not None else Material()
+            for slot, texture in material.textures().items():
+                if texture is not None and uv_sets[texture.tex_coord] is None:
+                    self._fail(f"{where}: material {material.name!r} reads its {slot} texture from "
+                               f"TEXCOORD_{texture.tex_coord}, which the primitive does not have")
             if len(triangles) == 0:
                 continue
             name = f"{mesh.name or 'mesh'}[{k}]"
             if normals is None:
-                parts.append(flat_part(p_world, triangles, material=material, uvs=uvs, name=name))
+                part = flat_part(p_world, triangles, material=material, uvs=uvs, name=name)
+                if uvs1 is not None:
+                    part = MeshPart(part.positions, part.normals, part.indices, material, part.uvs, name,
+                                    uvs1=uvs1[triangles.reshape(-1)].reshape(-1, 2))
             else:
-                parts.append(MeshPart(p_world.astype(np.float32), normals.astype(np.float32),
-                                      triangles.astype(np.uint32), material, uvs, name))
+                part = MeshPart(p_world.astype(np.float32), normals.astype(np.float32),
+                                triangles.astype(np.uint32), material, uvs, name, uvs1=uvs1)
+            if material.normal_texture is not None:
+                part = self._with_tangents(part, attrs, world, where, n_vertices, normals is None, triangles)
+            parts.append(part)
         return parts
+
+    def _with_tangents(self, part: MeshPart, attrs, world, where: str, n_vertices: int, flat: bool,
+                       triangles) -> MeshPart:
+        """The part with world-space tangents: the file's TANGENT, else made from the normal
+        texture's UV set."""
+        tangents = None
+        if getattr(attrs, "TANGENT", None) is not None:
+            t = self._accessor(attrs.TANGENT, f"{where} TANGENT", max_count=n_vertices)
+            if t.shape != (n_vertices, 4) or not np.isfinite(t).all():
+                self._fail(f"{where}: TANGENT must be finite VEC4 with one per vertex")
+            xyz = t[:, :3].astype(np.float64) @ world[:3, :3].T
+            xyz /= np.maximum(np.linalg.norm(xyz, axis=1, keepdims=True), 1e-12)
+            handedness = np.where(t[:, 3] < 0, -1.0, 1.0) * (1.0 if np.linalg.det(world[:3, :3]) >= 0 else -1.0)
+            tangents = np.column_stack([xyz, handedness]).astype(np.float32)
+            if flat:
+                tangents = tangents[triangles.reshape(-1)]
+        else:
+            uv = part.uvs1 if part.material.normal_texture.tex_coord == 1 else part.uvs
+            tangents = vertex_tangents(part.positions, part.normals, uv, part.indices)
+        return MeshPart(part.positions, part.normals, part.indices, part.material, part.uvs, part.name,
+                        uvs1=part.uvs1, tangents=tangents)
 
     # -- materials and textures
     def _material(self, index) -> Material:
@@ -764,13 +893,16 @@ class _GltfReader:
         mode = m.alphaMode or "OPAQUE"
         if mode not in ("OPAQUE", "MASK", "BLEND"):
             self._fail(f"materials[{index}]: alphaMode {mode!r} is not OPAQUE, MASK or BLEND")
-        cutoff = None if mode == "OPAQUE" else (
-            self._non_negative(m.alphaCutoff if m.alphaCutoff is not None else 0.5, f"materials[{index}] alphaCutoff")
-            if mode == "MASK" else 0.5)
+        if mode == "BLEND":
+            self._fail(f"material {m.name or index!r} uses alphaMode BLEND (semi-transparent), which the layer "
+                       f"shots cannot show (one surface per pixel): export it as OPAQUE or alpha clip (MASK)")
+        cutoff = None if mode == "OPAQUE" else self._non_negative(
+            m.alphaCutoff if m.alphaCutoff is not None else 0.5, f"materials[{index}] alphaCutoff")
         metallic = self._non_negative(pbr.metallicFactor if pbr and pbr.metallicFactor is not None else 1.0,
                                       f"materials[{index}] metallicFactor")
         roughness = self._non_negative(pbr.roughnessFactor if pbr and pbr.roughnessFactor is not None else 1.0,
                                        f"materials[{index}] roughnessFactor")
+        normal_info, occlusion_info = m.normalTexture, m.occlusionTexture
         return Material(
             name=m.name or f"material {index}",
             base_colour=base,
@@ -778,13 +910,56 @@ class _GltfReader:
             emissive=tuple(v * strength for v in emissive),
             emissive_texture=self._texture(m.emissiveTexture, f"materials[{index}] emissiveTexture"),
             metallic=min(metallic, 1.0), roughness=min(roughness, 1.0),
-            unlit="KHR_materials_unlit" in ext, alpha_cutoff=cutoff)
+            unlit="KHR_materials_unlit" in ext, alpha_cutoff=cutoff,
+            metallic_roughness_texture=(self._texture(pbr.metallicRoughnessTexture,
+                                                      f"materials[{index}] metallicRoughnessTexture") if pbr else None),
+            normal_texture=self._texture(normal_info, f"materials[{index}] normalTexture"),
+            normal_scale=self._finite(getattr(normal_info, "scale", None), 1.0, f"materials[{index}] normalTexture.scale"),
+            occlusion_texture=self._texture(occlusion_info, f"materials[{index}] occlusionTexture"),
+            occlusion_strength=min(1.0, self._non_negative(
+                1.0 if getattr(occlusion_info, "strength", None) is None else occlusion_info.strength,
+                f"materials[{index}] occlusionTexture.strength")))
+
+    def _finite(self, value, default: float, what: str) -> float:
+        if value is None:
+            return default
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            self._fail(f"{what} must be a number, got {value!r}")
+        if not math.isfinite(v):
+            self._fail(f"{what} must be finite, got {value!r}")
+        return v
+
+    def _uv_transform(self, info, what: str) -> tuple[int, tuple[float, ...]]:
+        """The UV set and ``KHR_texture_transform`` matrix of a texture reference."""
+        from app.render.shading import uv_transform_matrix
+
+        tex_coord = info.texCoord or 0
+        ext = (getattr(info, "extensions", None) or {}).get("KHR_texture_transform")
+        if ext is None:
+            return tex_coord, Texture.__dataclass_fields__["uv_transform"].default
+        if not isinstance(ext, dict):
+            self._fail(f"{what}: KHR_texture_transform must be an object")
+        try:
+            offset = tuple(float(v) for v in ext.get("offset", (0.0, 0.0)))
+            scale = tuple(float(v) for v in ext.get("scale", (1.0, 1.0)))
+            rotation = float(ext.get("rotation", 0.0))
+        except (TypeError, ValueError):
+            self._fail(f"{what}: KHR_texture_transform offset/rotation/scale must be numbers, got {ext!r}")
+        if len(offset) != 2 or len(scale) != 2 or not all(math.isfinite(v) for v in (*offset, *scale, rotation)):
+            self._fail(f"{what}: KHR_texture_transform needs a finite 2-vector offset and scale, got {ext!r}")
+        if ext.get("texCoord") is not None:
+            tex_coord = ext["texCoord"]
+        matrix = uv_transform_matrix(offset, rotation, scale)
+        return tex_coord, tuple(float(v) for v in matrix.ravel())
 
     def _texture(self, info, what: str) -> Texture | None:
         if info is None:
             return None
-        if (info.texCoord or 0) != 0:
-            self._fail(f"{what} uses TEXCOORD_{info.texCoord}: only TEXCOORD_0 is supported")
+        tex_coord, uv_transform = self._uv_transform(info, what)
+        if tex_coord not in (0, 1):
+            self._fail(f"{what} uses TEXCOORD_{tex_coord!r}: only TEXCOORD_0 and TEXCOORD_1 are supported")
         tex = self._item("textures", info.index, what)
         if tex.source is None:
             self._fail(f"{what}: textures[{info.index}] has no image source")
@@ -797,9 +972,11 @@ class _GltfReader:
             if wrap_s is None or wrap_t is None:
                 self._fail(f"{what}: sampler wrap mode {s.wrapS!r}/{s.wrapT!r} is not a glTF wrap mode")
             nearest = s.magFilter == 9728
-        key = (tex.source, wrap_s, wrap_t, nearest)
+        key = (tex.source, wrap_s, wrap_t, nearest, tex_coord, uv_transform)
         if key not in self._textures:
-            self._textures[key] = Texture(self._image(tex.source, what), wrap_s, wrap_t, nearest)
+            if tex.source not in self._images:       # one decoded array per image, however it is read
+                self._images[tex.source] = self._image(tex.source, what)
+            self._textures[key] = Texture(self._images[tex.source], wrap_s, wrap_t, nearest, tex_coord, uv_transform)
         return self._textures[key]
 
     def _encoded(self, index: int, what: str) -> bytes:

@@ -1,5 +1,5 @@
 """The layer renderer against eq 6 on synthetic planes at known depths, the camera geometry, the
-shading model's documented light units, margins and the display encoding.
+margins and the display encoding (the shading itself: tests/render/test_shading.py).
 
 Independent truths: eq 5 (``distance_of_layer_mm``) places planes at chosen continuous layers;
 the expected colours come from eq 6 evaluated here in float64; the projection from the thin-lens
@@ -225,28 +225,6 @@ def test_margin_widens_the_view_at_the_same_pixel_size(gl_context, plan):
     assert np.abs(crop - base).max() < 1e-6
     with pytest.raises(InvalidParameterError):
         margin_padding_px(OUTPUT, -0.1)
-
-
-def test_lit_surface_follows_the_documented_light_units(gl_context):
-    """1 lux at normal incidence on a white Lambertian surface gives linear 1.0; point lights
-    fall off as intensity / d^2 (candela, metres)."""
-    base, ambient = 0.6, (0.05, 0.05, 0.05)
-    material = Material(base_colour=(base, base, base, 1.0), roughness=1.0, metallic=0.0)
-    plane = quad_part((0, 0, -2.0), 5.0, 5.0, material=material)
-    # Roughness 1 gives the Blinn-Phong exponent 1 (clamped): specular F0 (1 + 8)/8 (n.h).
-    specular = 0.04 * 9.0 / 8.0
-    sun = Scene.from_meshes([plane], lights=[Light("directional", intensity=0.5, direction=(0, 0, -1))],
-                            ambient_linear=ambient, name="sun")
-    bulb = Scene.from_meshes([plane], lights=[Light("point", intensity=2.0, position=(0, 0, -1.0))],
-                             ambient_linear=(0, 0, 0), name="bulb")
-    with LayerRenderer(gl_context, sun, OUTPUT, LENS, msaa=0) as r:
-        lit, _ = r.render_pinhole(depth=False)
-    centre = lit[59:61, 79:81].mean(axis=(0, 1))
-    np.testing.assert_allclose(centre, 0.5 * (base + specular) + base * 0.05, rtol=1e-3)
-    with LayerRenderer(gl_context, bulb, OUTPUT, LENS, msaa=0) as r:
-        lit, _ = r.render_pinhole(depth=False)
-    centre = lit[59:61, 79:81].mean(axis=(0, 1))
-    np.testing.assert_allclose(centre, 2.0 / 1.0 ** 2 * (base + specular), rtol=2e-3)
 
 
 def test_emissive_and_unlit_show_their_colour_exactly(gl_context):

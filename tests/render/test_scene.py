@@ -169,7 +169,6 @@ def _broken(kind: str):
 
 
 @pytest.mark.parametrize("kind, message", [
-    ("no camera", "no camera"),
     ("no geometry", "no geometry"),
     ("unsupported extension", "KHR_draco_mesh_compression"),
     ("gigantic count", "more than 3000000 vertices"),          # counted before anything is read
@@ -273,3 +272,60 @@ def test_bundled_scenes_load_with_modest_triangle_counts(bundled):
         assert scene.focus_m is not None and scene.display_name, name
     fence = load_scene(bundled["fence"])
     assert any(p.material.base_texture is not None and p.material.unlit for p in fence.parts)   # textured backdrop
+
+
+def test_blender_style_export_carries_every_material_feature(tmp_path):
+    from tests.render.blender_style import blender_style_glb
+
+    scene = load_scene(write(tmp_path, blender_style_glb(), "export.glb"))
+    ball = next(p for p in scene.parts if p.name.startswith("mesh") and p.material.name == "Everything")
+    m = ball.material
+    assert m.base_texture is not None and m.metallic_roughness_texture is not None
+    assert m.normal_texture is not None and m.normal_scale == pytest.approx(0.8)
+    assert m.occlusion_texture.tex_coord == 1 and m.occlusion_strength == pytest.approx(0.9)
+    assert m.emissive == pytest.approx((2.0, 1.2, 0.4))                      # × emissiveStrength
+    matrix = np.asarray(m.base_texture.uv_transform).reshape(3, 3)
+    c, s_ = math.cos(0.3), math.sin(0.3)
+    np.testing.assert_allclose(matrix, [[2 * c, 2 * s_, 0.25], [-2 * s_, 2 * c, 0.0], [0, 0, 1]], atol=1e-12)
+    # Made tangents: unit, perpendicular to the normals, following +u of the UV map.
+    t = ball.tangents
+    assert t is not None and t.shape == (len(ball.positions), 4)
+    np.testing.assert_allclose(np.linalg.norm(t[:, :3], axis=1), 1.0, atol=1e-5)
+    assert np.abs(np.sum(t[:, :3] * ball.normals, axis=1)).max() < 1e-4
+    assert ball.uvs1 is not None
+    leaf = next(p for p in scene.parts if p.material.name == "Leaf")
+    assert leaf.material.alpha_cutoff == 0.5
+    kinds = sorted(light.kind for light in scene.lights)
+    assert kinds == ["directional", "point"] and scene.camera_from_file
+    assert scene.ambient == pytest.approx((0.25, 0.25, 0.25))               # no extras: the default studio level
+
+
+def test_blend_is_refused_naming_the_material(tmp_path):
+    from tests.render.blender_style import blender_style_glb
+
+    with pytest.raises(SceneError, match="'Leaf' uses alphaMode BLEND"):
+        load_scene(write(tmp_path, blender_style_glb(blend=True), "blend.glb"))
+
+
+def test_a_scene_without_camera_is_framed_from_the_front(tmp_path, gl_context):
+    from app.render.layers import LayerRenderer
+    from tests.render.blender_style import blender_style_glb
+
+    scene = load_scene(write(tmp_path, blender_style_glb(camera=False), "no-camera.glb"))
+    assert not scene.camera_from_file
+    lo, hi = scene.bounds_m()
+    centre = (lo + hi) / 2
+    pose = scene.camera
+    forward = -pose.world_from_camera[:, 2]
+    np.testing.assert_allclose(forward @ (centre - pose.position) / np.linalg.norm(centre - pose.position), 1.0)
+    assert pose.position[2] > hi[2] and pose.position[1] > centre[1]          # in front, a little above
+    # Every corner of the bounds projects inside a 50 mm / 23.7 mm 3:2 frame (camera coordinates).
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    cam = (corners - pose.position) @ pose.world_from_camera
+    tan_x = 23.7 / 2 / 50.0
+    assert (cam[:, 2] < 0).all()
+    assert (np.abs(cam[:, 0] / -cam[:, 2]) < tan_x).all() and (np.abs(cam[:, 1] / -cam[:, 2]) < tan_x / 1.5).all()
+    lens, output = VirtualLens(50.0, 1.8, 3.0, 23.7), OutputFormat(150, 100)
+    with LayerRenderer(gl_context, scene, output, lens, msaa=0) as r:
+        depth = r.render_depth()
+    assert np.isfinite(depth[50, 75])                                        # the subject is in the middle
