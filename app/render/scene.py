@@ -574,7 +574,7 @@ class _GltfReader:
             ambient_linear=ambient,
             exposure=self._non_negative(extras.get("exposure", 1.0), "extras.exposure"),
             focus_m=(None if extras.get("focus_m") is None else self._positive(extras["focus_m"], "extras.focus_m")),
-            display_name=str(extras.get("display_name") or gscene.name or self.path.stem),
+            display_name=str(extras.get("display_name") or _own_name(gscene.name) or _title(self.path.stem)),
             name=self.path.stem, source=self.path, environment=environment, camera_from_file=camera_from_file)
 
     # -- numbers
@@ -1033,6 +1033,16 @@ class _GltfReader:
         except Exception as e:  # Pillow raises several kinds on a corrupt image
             raise SceneError(f"{self.where}: images[{index}] cannot be decoded ({type(e).__name__}: {e})") from e
         return np.ascontiguousarray(rgba)
+
+
+def _own_name(name) -> str:
+    """A glTF scene's name unless it is an exporter's default (Blender calls every scene "Scene")."""
+    text = str(name or "").strip()
+    return "" if text.lower() in ("scene", "root", "") else text
+
+
+def _title(stem: str) -> str:
+    return " ".join(stem.replace("_", " ").replace("-", " ").split()).capitalize() or stem
 
 
 def _split_glb(data: bytes, where: str) -> tuple[str, bytes | None]:
