@@ -118,6 +118,7 @@ class KioskController(QObject):
     shot_saved = Signal(object)                 # GalleryEntry (also when it finished in the background)
     shot_failed = Signal(object)                # ShotFailed
     gallery_changed = Signal()
+    scenes_changed = Signal()                   # the visitor's scene list changed (import, hide, …)
     sticks_changed = Signal(list)
     export_running_changed = Signal(bool)
     export_progress = Signal(object)
@@ -128,7 +129,8 @@ class KioskController(QObject):
     quit_requested = Signal()
 
     def __init__(self, config, station, store, *, looks: dict[str, Look] | None = None,
-                 scenes: list[SceneInfo] | None = None, sticks_provider: Callable[[], list] | None = None,
+                 scenes: list[SceneInfo] | None = None, library=None,
+                 sticks_provider: Callable[[], list] | None = None,
                  settings_path: Path | None = None, diagnostics_dir: Path | None = None,
                  pin_clock: Callable[[], float] = time.monotonic, start_workers: bool = True,
                  parent: QObject | None = None):
@@ -139,7 +141,13 @@ class KioskController(QObject):
         self.station = station
         self.store = store
         self.looks = looks if looks is not None else load_looks()
-        self.scenes = scenes if scenes is not None else bundled_scenes()
+        # The scene list (bundled and imported, app.scenes.library): the visitor's scenes come from
+        # it unless ``scenes`` is given; the operator's Scenes tab changes it.
+        from app.ui.scene_admin import SceneAdmin, scene_infos
+
+        self.scene_admin = SceneAdmin(self, library)
+        self.scenes = scenes if scenes is not None else (scene_infos(library) if library is not None
+                                                         else bundled_scenes())
         self.settings_path = settings_path
         self.diagnostics_dir = diagnostics_dir
         self.development = bool(config.get("kiosk", "development"))
@@ -243,6 +251,7 @@ class KioskController(QObject):
             self._log_handler.listeners.remove(self._forward_log_line)
         self._idle_timer.stop()
         self._failsafe_timer.stop()
+        self.scene_admin.stop()
         workers = [w for w in (self._shot, self._export, self._calibration, self._preview_worker, self._stick_watcher)
                    if w is not None]
         for worker in workers + self._old_workers:

@@ -105,7 +105,9 @@ def run_kiosk(config, *, development: bool = False, usb_folder: str | None = Non
     station = assembly.open_station(config, virtual_preset=virtual_rig, realtime=realtime)
     window = controller = waker = None
     try:
-        controller = KioskController(config, station, store,
+        from app.scenes.library import SceneLibrary
+
+        controller = KioskController(config, station, store, library=SceneLibrary(data / "scenes"),
                                      sticks_provider=sticks_provider(usb_folder),
                                      diagnostics_dir=data / "diagnostics")
         window = KioskWindow(controller, development=development,

@@ -168,6 +168,10 @@ class OperatorScreen(Screen):
         self.tabs.addTab(self._logs_tab(), "Logs")
         self.tabs.addTab(self._last_shot_tab(), "Last shot")
         self.tabs.addTab(self._calibration_tab(), "Calibration")
+        from app.ui.screens.operator_scenes import ScenesTab
+
+        self.scenes_tab = ScenesTab(controller, metrics)
+        self.tabs.addTab(self.scenes_tab, "Scenes")
         row = QHBoxLayout()
         row.addWidget(button("Log out", controller.operator_logout, "primary", name="logout"))
         row.addStretch(1)
@@ -185,6 +189,7 @@ class OperatorScreen(Screen):
         self.refresh_logs()
         self.refresh_last_shot()
         self.refresh_calibration()
+        self.scenes_tab.refresh()
         self.refresh_timer.start()
 
     def on_leave(self) -> None:

@@ -118,8 +118,20 @@ class SceneScreen(Screen):
         super().__init__(controller, metrics, parent)
         layout = self.page_layout("Choose a scene")
         layout.addWidget(label("Which world would you like to photograph?", "subtitle"))
-        grid_host = QWidget()
-        grid = QGridLayout(grid_host)
+        self.grid_host = QWidget()
+        self.tiles = {}
+        self._build_tiles()
+        self.scroll = touch_scroll_area(self.grid_host)
+        layout.addWidget(self.scroll, 1)
+        row = QHBoxLayout()
+        row.addWidget(button("Back", controller.back, name="back"))
+        row.addStretch(1)
+        layout.addLayout(row)
+        controller.scenes_changed.connect(self._rebuild)
+
+    def _build_tiles(self) -> None:
+        controller, metrics = self.controller, self.metrics
+        grid = QGridLayout(self.grid_host)
         grid.setSpacing(metrics.gap_px * 2)
         columns = 3 if len(controller.scenes) > 4 or len(controller.scenes) == 3 else 2
         tile_w = (metrics.screen_width_px - metrics.gap_px * 10) // columns
@@ -132,11 +144,14 @@ class SceneScreen(Screen):
             grid.addWidget(tile, index // columns, index % columns)
             self.tiles[scene.name] = tile
         grid.setRowStretch(grid.rowCount(), 1)
-        layout.addWidget(touch_scroll_area(grid_host), 1)
-        row = QHBoxLayout()
-        row.addWidget(button("Back", controller.back, name="back"))
-        row.addStretch(1)
-        layout.addLayout(row)
+
+    def _rebuild(self) -> None:
+        """The scene list changed (an import, a hidden or removed scene): new tiles, at once."""
+        old_host = self.grid_host
+        self.grid_host = QWidget()
+        self._build_tiles()
+        self.scroll.setWidget(self.grid_host)       # the scroll area deletes the old content
+        del old_host
 
 
 def look_example_path(look: Look) -> Path | None:
