@@ -25,10 +25,12 @@ $(STAMP): pyproject.toml Makefile
 	$(PY) -m pip install --quiet -e '.[test,bundle]'
 	$(PY) -m scripts.make_scenes --out assets/scenes
 	$(PY) -m scripts.make_look_examples
+	$(PY) -m scripts.make_scene_pictures
 	@touch $(STAMP)
 
 scenes: setup
 	$(PY) -m scripts.make_scenes --out assets/scenes
+	$(PY) -m scripts.make_scene_pictures
 
 # The product's main job on the virtual rig: the kiosk where there is a screen, else a picture.
 run: setup

@@ -347,9 +347,10 @@ def framing_camera(lo, hi, *, focal_mm: float = FRAMING_FOCAL_MM, sensor_width_m
 
 
 def vertex_tangents(positions, normals, uvs, indices) -> np.ndarray:
-    """Per-vertex tangents (N×4: xyz unit, w the bitangent's handedness) from the UV gradients of
-    the triangles around each vertex (Lengyel 2001), orthogonalised against the normal. Where the
-    UVs are degenerate the tangent is any unit vector perpendicular to the normal."""
+    """Per-vertex tangents (N×4: xyz unit along +u, w the handedness: the bitangent
+    ``cross(n, t) w`` points towards −v, the image's top) from the UV gradients of the triangles
+    around each vertex (Lengyel 2001), orthogonalised against the normal. Where the UVs are
+    degenerate the tangent is any unit vector perpendicular to the normal."""
     p = np.asarray(positions, np.float64)
     n = np.asarray(normals, np.float64)
     uv = np.asarray(uvs, np.float64)
@@ -369,7 +370,9 @@ def vertex_tangents(positions, normals, uvs, indices) -> np.ndarray:
     fallback = np.cross(n, np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
     fallback /= np.maximum(np.linalg.norm(fallback, axis=1, keepdims=True), 1e-12)
     t = np.where(length > 1e-12, t / np.maximum(length, 1e-12), fallback)
-    w = np.where(np.sum(np.cross(n, t) * b_acc, axis=1) < 0.0, -1.0, 1.0)
+    # glTF's normal textures have +Y towards the top of the image (decreasing v, as glTF's v runs
+    # down the image): the bitangent points against the UV gradient of v.
+    w = np.where(np.sum(np.cross(n, t) * b_acc, axis=1) > 0.0, -1.0, 1.0)
     return np.column_stack([t, w]).astype(np.float32)
 
 

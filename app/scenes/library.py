@@ -64,6 +64,7 @@ class LibraryEntry:
     hidden: bool = False
     bundled: bool = False
     info: dict = field(default_factory=dict, repr=False)     # scene.json of an imported scene
+    picture: Path | None = None     # a picture the station made of it (scripts/make_scene_pictures.py)
 
 
 class SceneLibrary:
@@ -88,8 +89,10 @@ class SceneLibrary:
         for path in sorted(self.bundled_dir.glob("*.glb")):
             name = path.stem
             thumb = path.with_suffix(".png")
+            picture = self.bundled_dir / "pictures" / f"{name}.jpg"
             out.append(LibraryEntry(name, overrides["names"].get(name) or _bundled_display_name(path), path,
-                                    thumb if thumb.is_file() else None, name in overrides["hidden"], True))
+                                    thumb if thumb.is_file() else None, name in overrides["hidden"], True,
+                                    picture=picture if picture.is_file() else None))
         imported = []
         for folder in sorted(self.root.iterdir()) if self.root.is_dir() else []:
             entry = self._imported(folder)

@@ -58,6 +58,7 @@ class SceneInfo:
     display_name: str
     thumbnail: Path | None
     scene: object = field(repr=False)       # the loaded app.render.scene.Scene
+    picture: Path | None = None             # a picture the station made of it (the attract loop)
 
     @property
     def recommended_focus_m(self) -> float | None:
@@ -76,8 +77,9 @@ def bundled_scenes() -> list[SceneInfo]:
             log.error("bundled scene %s cannot be used: %s", name, e)
             continue
         thumb = BUNDLED_SCENES_DIR / f"{name}.png"
+        picture = BUNDLED_SCENES_DIR / "pictures" / f"{name}.jpg"
         scenes.append(SceneInfo(name, scene.display_name or name.replace("-", " ").capitalize(),
-                                thumb if thumb.is_file() else None, scene))
+                                thumb if thumb.is_file() else None, scene, picture if picture.is_file() else None))
     return scenes
 
 

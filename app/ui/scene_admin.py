@@ -34,7 +34,7 @@ def scene_infos(library) -> list:
             log.error("scene %s cannot be used: %s", entry.name, e)
             continue
         infos.append(SceneInfo(entry.name, entry.display_name or scene.display_name or entry.name,
-                               entry.thumbnail, scene))
+                               entry.thumbnail, scene, entry.picture))
     return infos
 
 

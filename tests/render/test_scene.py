@@ -274,6 +274,22 @@ def test_bundled_scenes_load_with_modest_triangle_counts(bundled):
     assert any(p.material.base_texture is not None and p.material.unlit for p in fence.parts)   # textured backdrop
 
 
+def test_the_scenes_worth_a_photo_use_pbr_textures_and_deep_focus_ranges(gl_context, bundled):
+    """Still life, night street and bust: glTF PBR textures (normal, metallic-roughness, emissive
+    strength, alpha-masked leaves) and a depth range on both sides of the focus (the lens matters)."""
+    materials = {name: [p.material for p in load_scene(bundled[name]).parts] for name in ("still-life", "night-street", "bust")}
+    assert any(m.normal_texture is not None and m.metallic_roughness_texture is not None for m in materials["still-life"])
+    assert any(m.metallic == 1.0 and m.metallic_roughness_texture is not None for m in materials["still-life"])
+    assert any(m.emissive_texture is not None and max(m.emissive) > 1.0 for m in materials["night-street"])
+    assert any(m.alpha_cutoff is not None and m.base_texture is not None for m in materials["bust"])
+    output = OutputFormat(300, 200)
+    for name in materials:
+        scene = load_scene(bundled[name])
+        lens = VirtualLens(50.0, 1.8, scene.focus_m, 23.7)
+        near, far = scene_depth_range_m(scene, lens, output, ctx=gl_context)
+        assert near < 0.8 * scene.focus_m and far > 2.5 * scene.focus_m, (name, near, scene.focus_m, far)
+
+
 def test_blender_style_export_carries_every_material_feature(tmp_path):
     from tests.render.blender_style import blender_style_glb
 

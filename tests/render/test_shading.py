@@ -191,6 +191,15 @@ def test_normal_texture_tilts_the_shading_normal(gl_context):
     np.testing.assert_allclose(centre, expected, rtol=0.01)
     assert centre[0] < 0.9 * _plane_render(gl_context, Material(base_colour=(0.8, 0.8, 0.8, 1), roughness=1.0),
                                            lights=[light])[60, 80, 0]
+    # glTF's convention: the texture's +Y points to the top of the image, here world +y (v runs down).
+    up = np.round((np.array([0.0, math.sin(tilt), math.cos(tilt)]) * 0.5 + 0.5) * 255).astype(np.uint8)
+    from_above = Light("directional", intensity=1.0, direction=(0, -math.sin(tilt), -math.cos(tilt)))
+    tilted = _plane_render(gl_context, Material(base_colour=(0.8, 0.8, 0.8, 1), roughness=1.0,
+                                                normal_texture=_flat_texture(up)), lights=[from_above])
+    facing = shading.direct_light(np.array([0, math.sin(tilt), math.cos(tilt)]), z,
+                                  np.array([0, math.sin(tilt), math.cos(tilt)]), 1.0,
+                                  base=np.full(3, 0.8), metallic=0.0, roughness=1.0)
+    np.testing.assert_allclose(tilted[60, 80], facing, rtol=0.02)
     flat = _plane_render(gl_context, Material(base_colour=(0.8, 0.8, 0.8, 1), roughness=1.0, normal_scale=0.0,
                                               normal_texture=_flat_texture((255, 0, 128))), lights=[light])
     np.testing.assert_allclose(flat[60, 80], shading.direct_light(

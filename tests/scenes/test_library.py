@@ -32,7 +32,7 @@ from tests.render.blender_style import blender_style_glb
 def stick(tmp_path):
     folder = tmp_path / "stick"
     (folder / "museum").mkdir(parents=True)
-    (folder / "museum" / "Still Life.glb").write_bytes(blender_style_glb(focus_m=2.0))
+    (folder / "museum" / "Apples.glb").write_bytes(blender_style_glb(focus_m=2.0))
     (folder / "glass.glb").write_bytes(blender_style_glb(blend=True))
     (folder / "notes.txt").write_text("not a scene")
     return folder
@@ -49,11 +49,11 @@ def listing(lib: SceneLibrary) -> list[str]:
 
 def test_the_stick_lists_its_scene_files(stick):
     assert sorted(p.relative_to(stick).as_posix() for p in scene_files_on(stick)) == \
-        ["glass.glb", "museum/Still Life.glb"]            # notes.txt is not a scene
+        ["glass.glb", "museum/Apples.glb"]            # notes.txt is not a scene
 
 
 def test_inspection_reports_validation_depth_focus_and_a_thumbnail(stick):
-    good = inspect_scene(stick / "museum" / "Still Life.glb")
+    good = inspect_scene(stick / "museum" / "Apples.glb")
     assert good.ok and good.focus_from_file and good.focus_m == pytest.approx(2.0)
     assert 1.0 < good.near_m < 2.0 and good.far_m == float("inf")     # the floor runs to the horizon
     assert good.triangles == 2308 and good.draw_calls == 3 and good.textures == 6
@@ -75,18 +75,18 @@ def test_suggested_focus_is_the_middle_of_the_picture():
 
 
 def test_a_good_file_is_imported_atomically_and_listed(stick, library):
-    entry = library.add(stick / "museum" / "Still Life.glb")
-    assert entry.name == "still-life" and not entry.bundled and not entry.hidden
-    assert entry.path.read_bytes() == (stick / "museum" / "Still Life.glb").read_bytes()
+    entry = library.add(stick / "museum" / "Apples.glb")
+    assert entry.name == "apples" and not entry.bundled and not entry.hidden
+    assert entry.path.read_bytes() == (stick / "museum" / "Apples.glb").read_bytes()
     assert entry.thumbnail is not None and entry.thumbnail.stat().st_size > 1000
     assert entry.info["focus_m"] == pytest.approx(2.0) and entry.info["sha256"]
-    assert "still-life" in [e.name for e in library.visitor_entries()]
-    assert listing(library) == ["still-life"]                       # no temporary folder left
+    assert "apples" in [e.name for e in library.visitor_entries()]
+    assert listing(library) == ["apples"]                       # no temporary folder left
     # The stick can go: the scene lives in the data partition now.
-    (stick / "museum" / "Still Life.glb").unlink()
+    (stick / "museum" / "Apples.glb").unlink()
     from app.render.scene import load_scene
 
-    assert load_scene(library.find("still-life").path).triangle_count == 2308
+    assert load_scene(library.find("apples").path).triangle_count == 2308
 
 
 def test_a_refused_file_never_reaches_the_list(stick, library):
@@ -113,13 +113,13 @@ def test_a_stick_pulled_mid_copy_leaves_the_list_as_it_was(stick, library, monke
         return real_read(fd, n)
 
     monkeypatch.setattr(library_module.os, "read", pulled_after_two_chunks)
-    with pytest.raises(StorageError, match="went away while Still Life.glb was copied"):
-        library.add(stick / "museum" / "Still Life.glb")
-    assert listing(library) == [] and "still-life" not in [e.name for e in library.entries()]
+    with pytest.raises(StorageError, match="went away while Apples.glb was copied"):
+        library.add(stick / "museum" / "Apples.glb")
+    assert listing(library) == [] and "apples" not in [e.name for e in library.entries()]
 
 
 def test_a_file_that_shrinks_while_copied_is_not_imported(stick, library, monkeypatch):
-    source = stick / "museum" / "Still Life.glb"
+    source = stick / "museum" / "Apples.glb"
     real_read = os.read
     calls = []
 
@@ -147,38 +147,38 @@ def test_a_full_disk_leaves_no_partial_scene(stick, library, monkeypatch):
 
     monkeypatch.setattr(atomic, "_os_write", full_disk)
     with pytest.raises(StorageError, match="disk is full"):
-        library.add(stick / "museum" / "Still Life.glb")
+        library.add(stick / "museum" / "Apples.glb")
     assert listing(library) == []
 
 
 def test_duplicate_names_are_refused(stick, library):
-    library.add(stick / "museum" / "Still Life.glb")
-    with pytest.raises(SceneError, match="'still-life' is already in the list"):
-        library.add(stick / "museum" / "Still Life.glb")
+    library.add(stick / "museum" / "Apples.glb")
+    with pytest.raises(SceneError, match="'apples' is already in the list"):
+        library.add(stick / "museum" / "Apples.glb")
     with pytest.raises(SceneError, match="'fence' is already in the list"):      # a bundled scene's name
-        library.add(stick / "museum" / "Still Life.glb", name="Fence")
-    second = library.add(stick / "museum" / "Still Life.glb", name="still life 2")
-    assert second.name == "still-life-2"
+        library.add(stick / "museum" / "Apples.glb", name="Fence")
+    second = library.add(stick / "museum" / "Apples.glb", name="apples 2")
+    assert second.name == "apples-2"
 
 
 def test_rename_hide_show_and_remove(stick, library):
-    library.add(stick / "museum" / "Still Life.glb", display_name="Apples")
-    assert library.find("still-life").display_name == "Apples"
-    assert library.rename("still-life", "  Apples   and pears ").display_name == "Apples and pears"
-    library.set_hidden("still-life", True)
+    library.add(stick / "museum" / "Apples.glb", display_name="Apples")
+    assert library.find("apples").display_name == "Apples"
+    assert library.rename("apples", "  Apples   and pears ").display_name == "Apples and pears"
+    library.set_hidden("apples", True)
     library.set_hidden("room-spheres", True)                         # a bundled test pattern, hidden
     visible = [e.name for e in library.visitor_entries()]
-    assert "still-life" not in visible and "room-spheres" not in visible and "fence" in visible
+    assert "apples" not in visible and "room-spheres" not in visible and "fence" in visible
     assert library.rename("fence", "The fence").display_name == "The fence"
     library.set_hidden("room-spheres", False)
     assert "room-spheres" in [e.name for e in library.visitor_entries()]
     with pytest.raises(SceneError, match="bundled scene: it can be hidden, not removed"):
         library.remove("fence")
-    library.remove("still-life")
-    assert "still-life" not in [e.name for e in library.entries()]
+    library.remove("apples")
+    assert "apples" not in [e.name for e in library.entries()]
     assert listing(library) == ["bundled.json"]
-    with pytest.raises(SceneError, match="no scene named 'still-life'"):
-        library.remove("still-life")
+    with pytest.raises(SceneError, match="no scene named 'apples'"):
+        library.remove("apples")
 
 
 def test_crash_leftovers_are_cleared_and_incomplete_folders_never_listed(library):
@@ -219,8 +219,8 @@ def test_a_gltf_with_external_files_is_copied_whole(tmp_path, library):
 
 def test_the_command_line(stick, tmp_path, capsys):
     root = str(tmp_path / "lib")
-    assert cli_main(["scenes", "--library", root, "add", str(stick / "museum" / "Still Life.glb"),
-                     "--display-name", "Still life"]) == 0
+    assert cli_main(["scenes", "--library", root, "add", str(stick / "museum" / "Apples.glb"),
+                     "--display-name", "Bowl of apples"]) == 0
     assert cli_main(["scenes", "--library", root, "add", str(stick / "glass.glb")]) == 1
     err = capsys.readouterr().err
     assert "glass.glb refused" in err and "BLEND" in err
@@ -228,15 +228,15 @@ def test_the_command_line(stick, tmp_path, capsys):
     capsys.readouterr()
     assert cli_main(["scenes", "--library", root, "list", "--visitor"]) == 0
     out = capsys.readouterr().out
-    assert "still-life" in out and "Still life" in out and "holiday" not in out
+    assert "apples" in out and "Bowl of apples" in out and "holiday" not in out
     assert cli_main(["scenes", "--library", root, "inspect", str(stick / "glass.glb")]) == 1
     assert "refused" in capsys.readouterr().out
-    assert cli_main(["scenes", "--library", root, "remove", "still-life"]) == 0
+    assert cli_main(["scenes", "--library", root, "remove", "apples"]) == 0
     capsys.readouterr()
     assert cli_main(["scenes", "--library", root, "list"]) == 0
-    assert "still-life" not in capsys.readouterr().out
+    assert "apples" not in capsys.readouterr().out
 
 
 def test_slugs():
-    assert slug("Still Life (v2).glb") == "still-life-v2-glb"
+    assert slug("Still Life (v2).glb") == "apples-v2-glb"
     assert slug("  ") == "" and len(slug("x" * 100)) == 40

@@ -59,7 +59,7 @@ def test_import_from_a_stick_updates_the_visitor_list(qtbot, curator_kiosk, stic
     assert tab.findChildren(QPushButton, "scene-hide-fence")            # the bundled scenes are listed
 
     stick.mkdir()
-    (stick / "Still Life.glb").write_bytes(blender_style_glb(focus_m=2.0))
+    (stick / "Apples.glb").write_bytes(blender_style_glb(focus_m=2.0))
     (stick / "glass.glb").write_bytes(blender_style_glb(blend=True))
     controller.refresh_sticks()
     qtbot.waitUntil(lambda: bool([w for w in tab.findChildren(QPushButton, "scenes-stick-0") if w.isVisible()]),
@@ -69,28 +69,28 @@ def test_import_from_a_stick_updates_the_visitor_list(qtbot, curator_kiosk, stic
                     timeout=TIMEOUT_MS)
     texts = [w.text() for w in tab.stick_host.findChildren(QLabel)]
     assert any("glass.glb: refused:" in t and "BLEND" in t for t in texts)
-    assert any("Still Life.glb: ok:" in t and "focus 2.00 m (from the file)" in t for t in texts)
+    assert any("Apples.glb: ok:" in t and "focus 2.00 m (from the file)" in t for t in texts)
     thumbs = [w for w in tab.stick_host.findChildren(QLabel) if w.pixmap() is not None and not w.pixmap().isNull()]
     assert len(thumbs) == 1                                             # the good file's thumbnail
     assert len([w for w in tab.stick_host.findChildren(QPushButton) if w.objectName().startswith("scenes-import")]) == 1
 
     import_button = [w for w in tab.stick_host.findChildren(QPushButton) if w.objectName().startswith("scenes-import")][0]
     tap(qtbot, tab.stick_host, import_button.objectName())
-    qtbot.waitUntil(lambda: "still-life" in [s.name for s in controller.scenes], timeout=TIMEOUT_MS)
+    qtbot.waitUntil(lambda: "apples" in [s.name for s in controller.scenes], timeout=TIMEOUT_MS)
     assert "imported" in tab.status.text()
     # The visitor's scene screen has the new tile, with the product's thumbnail.
     visitor = window.screens[State.SCENE]
-    assert "still-life" in visitor.tiles
-    tap(qtbot, tab, "scene-hide-still-life")
-    assert "still-life" not in [s.name for s in controller.scenes] and "still-life" not in visitor.tiles
-    tap(qtbot, tab, "scene-hide-still-life")                          # "Show"
-    assert "still-life" in visitor.tiles
-    tab.name_edits["still-life"].setText("Apples")
-    tap(qtbot, tab, "scene-rename-still-life")
-    assert [s.display_name for s in controller.scenes if s.name == "still-life"] == ["Apples"]
-    tap(qtbot, tab, "scene-remove-still-life")
-    assert "still-life" in visitor.tiles                                # the first tap only asks
-    tap(qtbot, tab, "scene-remove-still-life")
-    assert "still-life" not in visitor.tiles and [s.name for s in controller.scenes] == before
+    assert "apples" in visitor.tiles
+    tap(qtbot, tab, "scene-hide-apples")
+    assert "apples" not in [s.name for s in controller.scenes] and "apples" not in visitor.tiles
+    tap(qtbot, tab, "scene-hide-apples")                          # "Show"
+    assert "apples" in visitor.tiles
+    tab.name_edits["apples"].setText("Apples")
+    tap(qtbot, tab, "scene-rename-apples")
+    assert [s.display_name for s in controller.scenes if s.name == "apples"] == ["Apples"]
+    tap(qtbot, tab, "scene-remove-apples")
+    assert "apples" in visitor.tiles                                # the first tap only asks
+    tap(qtbot, tab, "scene-remove-apples")
+    assert "apples" not in visitor.tiles and [s.name for s in controller.scenes] == before
     tap(qtbot, tab, "scenes-eject")
     assert controller.scene_admin.stick is None

@@ -88,7 +88,8 @@ class AttractScreen(Screen):
             self.reload()
 
     def reload(self) -> None:
-        """The newest finished pictures; the scenes' thumbnails while the gallery is empty."""
+        """The newest finished pictures; while the gallery is empty, the pictures the station made
+        of its scenes at setup (scripts/make_scene_pictures.py), else the scenes' thumbnails."""
         slides = []
         store = self.controller.store
         for entry in self.controller.gallery_entries()[:ATTRACT_PICTURES]:
@@ -96,6 +97,8 @@ class AttractScreen(Screen):
                 slides.append((store.thumbnail(entry.id, 1024), "A picture made here"))
             except (BokehBoothError, OSError) as e:  # a damaged entry must not stop the loop
                 log.warning("attract loop skips %s: %s", entry.id, e)
+        if not slides:
+            slides = [(s.picture, s.display_name) for s in self.controller.scenes if s.picture]
         if not slides:
             slides = [(s.thumbnail, s.display_name) for s in self.controller.scenes if s.thumbnail]
         self._slides = slides
