@@ -76,7 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     station = open_virtual_station("ideal", sensor_px=(1504, 1000))
     store = GalleryStore(work / "gallery", budget_bytes=None, reserve_bytes=None)
     media = FolderMedia(stick, label="USB STICK")
+    from app.scenes.library import SceneLibrary
+
     controller = KioskController(config, station, store, sticks_provider=lambda: [media],
+                                 library=SceneLibrary(work / "scenes"),
                                  settings_path=settings, diagnostics_dir=work / "diagnostics")
     screen = app.primaryScreen()
     metrics = Metrics.for_screen(screen)
@@ -167,7 +170,24 @@ def main(argv: list[str] | None = None) -> int:
                                       "13-operator-last-shot", "14-operator-calibration")):
             operator.tabs.setCurrentIndex(index)
             grab(name)
+        # The curator's scenes: a Blender-style export and a refused file on the stick, inspected,
+        # one imported; then it is in the visitor's list.
+        from tests.render.blender_style import blender_style_glb
+
+        (stick / "Sculpture garden.glb").write_bytes(blender_style_glb(focus_m=2.0))
+        (stick / "glass vitrine.glb").write_bytes(blender_style_glb(blend=True))
+        operator.tabs.setCurrentWidget(operator.scenes_tab)
+        controller.scene_admin.inspect_stick(media)
+        settle(lambda: len(controller.scene_admin.reports) == 2 and not controller.scene_admin.busy)
+        grab("16-operator-scenes-stick")
+        good = next(r for r in controller.scene_admin.reports if r.ok)
+        controller.scene_admin.import_file(good.path)
+        settle(lambda: any(s.name == "sculpture-garden" for s in controller.scenes) and not controller.scene_admin.busy)
+        grab("17-operator-scenes-imported")
         controller.operator_logout()
+        controller.start_visit()
+        grab("18-scene-list-with-import")
+        controller.go_home()
         station.camera.fail_at_capture = station.camera.captures + 3
         controller.start_visit()
         controller.choose_scene("room-spheres")
