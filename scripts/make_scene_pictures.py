@@ -12,7 +12,7 @@ from pathlib import Path
 
 import cv2
 
-from app.gallery.atomic import write_bytes_atomic
+from app.io.atomic import write_bytes_atomic
 from app.optics import OutputFormat
 from app.optics.presets import load_looks
 from app.render.gl import create_headless_context

@@ -20,7 +20,7 @@ Scenes a visitor would take home, with glTF PBR materials and procedural texture
 normal and metallic-roughness maps, emissive strength, alpha-masked leaves, texture transforms):
 
 - ``still-life``: glaze, brass, apples and a bottle on an oak table at 0.9 m, fairy lights on the
-  wall behind (2.8–3 m), an apple close to the lens at the frame's edge.
+  wall behind (2.8–3 m), a jug close to the lens at the frame's edge.
 - ``night-street``: wet asphalt, house fronts with lit windows and street lamps to 75 m, a sign in
   focus at 4 m, a railing beside the lens.
 - ``bust``: a marble bust at 1.75 m before foliage (3–6.5 m) with bright sky through the leaves,
@@ -566,8 +566,8 @@ def asphalt_textures(size: int = 512):
 
 
 def still_life() -> GltfBuilder:
-    """A still life on a wooden table at 0.9 m, a string of fairy lights on the wall behind
-    (2.6–3 m: bokeh balls), an apple close to the lens at the frame's edge (partial occlusion)."""
+    """A still life on a wooden table at 0.9 m, strings of fairy lights on the wall behind
+    (2.8–3 m: bokeh balls), a jug close to the lens at the frame's edge (partial occlusion)."""
     b = GltfBuilder()
     b.camera(translation=(0.0, 0.26, 0.0), rotation=quaternion_about((1, 0, 0), -0.05))
     wood_base, wood_normal, wood_mr = wood_textures()
@@ -593,7 +593,10 @@ def still_life() -> GltfBuilder:
     apple = b.material(texture=b.image_png(_u8(apple_tex)), roughness=0.35, name="apple")
     for x, z, r in ((-0.19, -1.05, 0.034), (-0.14, -1.02, 0.032), (0.17, -0.85, 0.03)):
         _add(b, sphere, apple, name="apple", translation=(x, 0.02 + r * 0.95, z), scale=(r, r * 0.92, r))
-    _add(b, sphere, apple, name="near apple", translation=(0.14, 0.06, -0.45), scale=(0.04, 0.037, 0.04))
+    # A jug close to the lens at the frame's right edge: strongly blurred, partly hiding the vase.
+    jug_glaze = b.material(base=(0.45, 0.22, 0.1, 1), roughness=0.3, name="jug")
+    jug = lathe([(0.0, 0.0), (0.045, 0.0), (0.06, 0.08), (0.055, 0.2), (0.04, 0.28), (0.045, 0.3)], 48)
+    _add(b, jug, jug_glaze, name="near jug", translation=(0.1, 0.02, -0.5))
     bottle_glass = b.material(base=(0.02, 0.12, 0.05, 1), roughness=0.08, name="bottle")
     bottle = lathe([(0.0, 0.0), (0.035, 0.0), (0.037, 0.01), (0.037, 0.2), (0.03, 0.24), (0.013, 0.28),
                     (0.013, 0.33), (0.015, 0.335)], 48)
@@ -696,7 +699,7 @@ def bust_before_foliage() -> GltfBuilder:
         axis = (rng.uniform(-0.4, 0.4), rng.uniform(-0.3, 0.3), 1.0)
         _add(b, card, leaves[k % 4], name="leaf", translation=(x, y, -depth),
              rotation=quaternion_about(axis, rng.uniform(0, 2 * math.pi)), scale=(0.9, 0.9, 0.9))
-    for x, y, angle in ((-0.28, 1.62, 0.6), (0.3, 1.2, -0.9), (-0.25, 1.18, 2.4)):
+    for x, y, angle in ((-0.17, 1.55, 0.6), (0.18, 1.36, -0.9), (-0.16, 1.33, 2.4)):
         _add(b, card, leaves[1], name="near leaf", translation=(x, y, -0.6),
              rotation=quaternion_about((0, 0, 1), angle))
     sky = np.clip(0.6 + 0.4 * smooth_noise((256, 512), seed=95, octaves=((4, 1.0), (16, 0.5))), 0, 1)

@@ -30,7 +30,7 @@ from __future__ import annotations
 import logging
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import wraps
 from pathlib import Path
 from typing import Callable
@@ -44,6 +44,7 @@ from app.optics.presets import Look
 from app.shoot.events import ShotFailed
 from app.ui import focus_preview
 from app.ui.flow import ALWAYS, BACK, TRANSITIONS, Failure, KioskFlow, State  # noqa: F401 (re-exported)
+from app.ui.scene_admin import SceneAdmin, SceneInfo, scene_infos
 from app.ui.pin import PinGate, PinOutcome, PinResult, hash_pin, store_pin_hash
 from app.ui.workers import ExportWorker, PreviewWorker, ShotWorker, StickWatcher
 
@@ -52,17 +53,6 @@ log = logging.getLogger(__name__)
 FAILSAFE_RETURN_S = 12.0
 
 
-@dataclass(frozen=True)
-class SceneInfo:
-    name: str
-    display_name: str
-    thumbnail: Path | None
-    scene: object = field(repr=False)       # the loaded app.render.scene.Scene
-    picture: Path | None = None             # a picture the station made of it (the attract loop)
-
-    @property
-    def recommended_focus_m(self) -> float | None:
-        return getattr(self.scene, "focus_m", None)
 
 
 def bundled_scenes() -> list[SceneInfo]:
@@ -145,8 +135,6 @@ class KioskController(QObject):
         self.looks = looks if looks is not None else load_looks()
         # The scene list (bundled and imported, app.scenes.library): the visitor's scenes come from
         # it unless ``scenes`` is given; the operator's Scenes tab changes it.
-        from app.ui.scene_admin import SceneAdmin, scene_infos
-
         self.scene_admin = SceneAdmin(self, library)
         self.scenes = scenes if scenes is not None else (scene_infos(library) if library is not None
                                                          else bundled_scenes())

@@ -10,6 +10,7 @@ visitor's list until the library has the scene whole (:class:`app.scenes.library
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from PySide6.QtCore import QObject, Signal, Slot
@@ -20,11 +21,23 @@ from app.ui.workers import _Threaded
 log = logging.getLogger(__name__)
 
 
+@dataclass(frozen=True)
+class SceneInfo:
+    name: str
+    display_name: str
+    thumbnail: Path | None
+    scene: object = field(repr=False)       # the loaded app.render.scene.Scene
+    picture: Path | None = None             # a picture the station made of it (the attract loop)
+
+    @property
+    def recommended_focus_m(self) -> float | None:
+        return getattr(self.scene, "focus_m", None)
+
+
 def scene_infos(library) -> list:
     """The visitor's scenes (:class:`app.ui.controller.SceneInfo`), loaded, hidden ones left out;
     a scene that no longer loads is logged and skipped."""
     from app.render.scene import load_scene
-    from app.ui.controller import SceneInfo
 
     infos = []
     for entry in library.visitor_entries():

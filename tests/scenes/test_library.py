@@ -238,5 +238,5 @@ def test_the_command_line(stick, tmp_path, capsys):
 
 
 def test_slugs():
-    assert slug("Still Life (v2).glb") == "apples-v2-glb"
+    assert slug("Still Life (v2).glb") == "still-life-v2-glb"
     assert slug("  ") == "" and len(slug("x" * 100)) == 40
