@@ -596,7 +596,7 @@ def still_life() -> GltfBuilder:
     # A jug close to the lens at the frame's right edge: strongly blurred, partly hiding the vase.
     jug_glaze = b.material(base=(0.45, 0.22, 0.1, 1), roughness=0.3, name="jug")
     jug = lathe([(0.0, 0.0), (0.045, 0.0), (0.06, 0.08), (0.055, 0.2), (0.04, 0.28), (0.045, 0.3)], 48)
-    _add(b, jug, jug_glaze, name="near jug", translation=(0.1, 0.02, -0.5))
+    _add(b, jug, jug_glaze, name="near jug", translation=(0.13, 0.02, -0.5), scale=(0.7, 0.7, 0.7))
     bottle_glass = b.material(base=(0.02, 0.12, 0.05, 1), roughness=0.08, name="bottle")
     bottle = lathe([(0.0, 0.0), (0.035, 0.0), (0.037, 0.01), (0.037, 0.2), (0.03, 0.24), (0.013, 0.28),
                     (0.013, 0.33), (0.015, 0.335)], 48)
@@ -673,7 +673,7 @@ def bust_before_foliage() -> GltfBuilder:
     sphere = uv_sphere(1.0, 32, 16)
     z0 = -1.75
     turn = quaternion_about((0, 1, 0), 0.45)             # a three-quarter view
-    features = [("head", (0.0, 0.0, 0.0), (0.085, 0.115, 0.1)), ("brow", (0.0, 0.03, 0.07), (0.07, 0.025, 0.04)),
+    features = [("head", (0.0, 0.0, 0.0), (0.085, 0.115, 0.1)), ("brow", (0.0, 0.03, 0.062), (0.062, 0.016, 0.03)),
                 ("nose", (0.0, -0.005, 0.095), (0.016, 0.035, 0.025)), ("chin", (0.0, -0.085, 0.06), (0.04, 0.03, 0.035)),
                 ("cheek", (-0.035, -0.03, 0.06), (0.025, 0.025, 0.025)), ("cheek", (0.035, -0.03, 0.06), (0.025, 0.025, 0.025)),
                 ("lips", (0.0, -0.055, 0.085), (0.025, 0.01, 0.012)), ("hair", (0.0, 0.05, -0.015), (0.09, 0.09, 0.1)),
