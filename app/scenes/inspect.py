@@ -88,7 +88,7 @@ def inspect_scene(path: Path | str, *, ctx=None) -> SceneReport:
     try:
         scene = load_scene(path)
     except BokehBoothError as e:
-        return SceneReport(path, False, str(e), file_bytes=size)
+        return SceneReport(path, False, _without_file_name(str(e), path), file_bytes=size)
     textures = {id(t.rgba8) for p in scene.parts for t in p.material.textures().values() if t is not None}
     own = ctx is None
     try:
@@ -105,7 +105,7 @@ def inspect_scene(path: Path | str, *, ctx=None) -> SceneReport:
             if own and ctx is not None:
                 ctx.release()
     except BokehBoothError as e:
-        return SceneReport(path, False, str(e), file_bytes=size)
+        return SceneReport(path, False, _without_file_name(str(e), path), file_bytes=size)
     finite = depth[np.isfinite(depth)]
     if finite.size == 0:
         return SceneReport(path, False, f"{path.name}: no geometry is visible from the scene's camera", file_bytes=size)
@@ -118,3 +118,8 @@ def inspect_scene(path: Path | str, *, ctx=None) -> SceneReport:
         focus_m=float(focus_m), focus_from_file=scene.focus_m is not None, camera_from_file=scene.camera_from_file,
         thumbnail_png=buf.getvalue())
 
+
+def _without_file_name(message: str, path: Path) -> str:
+    """The loader's message without its leading ``<file name>: `` (the report is shown beside the name)."""
+    prefix = f"{path.name}: "
+    return message[len(prefix):] if message.startswith(prefix) else message

@@ -83,14 +83,14 @@ class SceneLibrary:
 
     # ------------------------------------------------------------------ reading
     def entries(self, *, include_hidden: bool = True) -> list[LibraryEntry]:
-        """Bundled scenes first (their file order), then imported ones by display name."""
+        """The curator's imported scenes first (by display name), then the bundled ones (file order)."""
         overrides = self._bundled_overrides()
-        out = []
+        bundled = []
         for path in sorted(self.bundled_dir.glob("*.glb")):
             name = path.stem
             thumb = path.with_suffix(".png")
             picture = self.bundled_dir / "pictures" / f"{name}.jpg"
-            out.append(LibraryEntry(name, overrides["names"].get(name) or _bundled_display_name(path), path,
+            bundled.append(LibraryEntry(name, overrides["names"].get(name) or _bundled_display_name(path), path,
                                     thumb if thumb.is_file() else None, name in overrides["hidden"], True,
                                     picture=picture if picture.is_file() else None))
         imported = []
@@ -98,7 +98,7 @@ class SceneLibrary:
             entry = self._imported(folder)
             if entry is not None:
                 imported.append(entry)
-        out += sorted(imported, key=lambda e: e.display_name.lower())
+        out = sorted(imported, key=lambda e: e.display_name.lower()) + bundled
         return [e for e in out if include_hidden or not e.hidden]
 
     def visitor_entries(self) -> list[LibraryEntry]:
