@@ -532,8 +532,9 @@ def leaf_texture(size: int = 128, *, seed: int = 0) -> np.ndarray:
     return out
 
 
-def facade_textures(width: int = 512, height: int = 512, *, seed: int):
-    """A house front at night: base colour (render, window frames) and emissive (lit windows)."""
+def facade_textures(width: int = 256, height: int = 256, *, seed: int):
+    """A house front at night: base colour (render, window frames) and emissive (lit windows).
+    256 px: 18 fronts × 2 textures stay well inside the scene budget's decoded pixels."""
     rng = np.random.default_rng(seed)
     y, x = np.mgrid[0:height, 0:width] / np.array([height, width])[:, None, None]
     n = smooth_noise((height, width), seed=60 + seed, octaves=((8, 1.0), (32, 0.5)))
