@@ -833,10 +833,6 @@ class _GltfReader:
                     uv_sets[-1] = uv.astype(np.float32)
             uvs, uvs1 = uv_sets
             material = self._material(prim.material) if prim.material is not None else Material()
-            for slot, texture in material.textures().items():
-                if texture is not None and uv_sets[texture.tex_coord] is None:
-                    self._fail(f"{where}: material {material.name!r} reads its {slot} texture from "
-                               f"TEXCOORD_{texture.tex_coord}, which the primitive does not have")
             if len(triangles) == 0:
                 continue
             name = f"{mesh.name or 'mesh'}[{k}]"
@@ -870,6 +866,8 @@ class _GltfReader:
                 tangents = tangents[triangles.reshape(-1)]
         else:
             uv = part.uvs1 if part.material.normal_texture.tex_coord == 1 else part.uvs
+            if uv is None:       # no UVs to orient a normal texture by: it is ignored (as the texture
+                return part      # reads its one texel 0, like every texture of a primitive without UVs)
             tangents = vertex_tangents(part.positions, part.normals, uv, part.indices)
         return MeshPart(part.positions, part.normals, part.indices, part.material, part.uvs, part.name,
                         uvs1=part.uvs1, tangents=tangents)

@@ -35,7 +35,7 @@ class SceneReport:
     display_name: str = ""
     file_bytes: int = 0
     triangles: int = 0
-    draw_calls: int = 0
+    draw_calls: int = 0                        # one per material in use (the renderer batches by material)
     textures: int = 0
     lights: int = 0
     near_m: float | None = None
@@ -113,7 +113,7 @@ def inspect_scene(path: Path | str, *, ctx=None) -> SceneReport:
     Image.fromarray(linear_to_srgb8(rgb)).save(buf, format="PNG")
     return SceneReport(
         path, True, "ok", display_name=scene.display_name, file_bytes=size, triangles=scene.triangle_count,
-        draw_calls=len(scene.parts), textures=len(textures), lights=len(scene.lights),
+        draw_calls=len({id(p.material) for p in scene.parts}), textures=len(textures), lights=len(scene.lights),
         near_m=float(finite.min()) / 1000.0, far_m=math.inf if finite.size < depth.size else float(finite.max()) / 1000.0,
         focus_m=float(focus_m), focus_from_file=scene.focus_m is not None, camera_from_file=scene.camera_from_file,
         thumbnail_png=buf.getvalue())
