@@ -30,7 +30,7 @@ from __future__ import annotations
 import logging
 import shutil
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import wraps
 from pathlib import Path
 from typing import Callable
@@ -44,6 +44,7 @@ from app.optics.presets import Look
 from app.shoot.events import ShotFailed
 from app.ui import focus_preview
 from app.ui.flow import ALWAYS, BACK, TRANSITIONS, Failure, KioskFlow, State  # noqa: F401 (re-exported)
+from app.ui.scene_admin import SceneAdmin, SceneInfo, scene_infos
 from app.ui.pin import PinGate, PinOutcome, PinResult, hash_pin, store_pin_hash
 from app.ui.workers import ExportWorker, PreviewWorker, ShotWorker, StickWatcher
 
@@ -52,16 +53,6 @@ log = logging.getLogger(__name__)
 FAILSAFE_RETURN_S = 12.0
 
 
-@dataclass(frozen=True)
-class SceneInfo:
-    name: str
-    display_name: str
-    thumbnail: Path | None
-    scene: object = field(repr=False)       # the loaded app.render.scene.Scene
-
-    @property
-    def recommended_focus_m(self) -> float | None:
-        return getattr(self.scene, "focus_m", None)
 
 
 def bundled_scenes() -> list[SceneInfo]:
@@ -76,8 +67,9 @@ def bundled_scenes() -> list[SceneInfo]:
             log.error("bundled scene %s cannot be used: %s", name, e)
             continue
         thumb = BUNDLED_SCENES_DIR / f"{name}.png"
+        picture = BUNDLED_SCENES_DIR / "pictures" / f"{name}.jpg"
         scenes.append(SceneInfo(name, scene.display_name or name.replace("-", " ").capitalize(),
-                                thumb if thumb.is_file() else None, scene))
+                                thumb if thumb.is_file() else None, scene, picture if picture.is_file() else None))
     return scenes
 
 
@@ -118,6 +110,7 @@ class KioskController(QObject):
     shot_saved = Signal(object)                 # GalleryEntry (also when it finished in the background)
     shot_failed = Signal(object)                # ShotFailed
     gallery_changed = Signal()
+    scenes_changed = Signal()                   # the visitor's scene list changed (import, hide, …)
     sticks_changed = Signal(list)
     export_running_changed = Signal(bool)
     export_progress = Signal(object)
@@ -129,7 +122,8 @@ class KioskController(QObject):
     idle_returned = Signal()                    # back to ATTRACT because nobody touched the screen
 
     def __init__(self, config, station, store, *, looks: dict[str, Look] | None = None,
-                 scenes: list[SceneInfo] | None = None, sticks_provider: Callable[[], list] | None = None,
+                 scenes: list[SceneInfo] | None = None, library=None,
+                 sticks_provider: Callable[[], list] | None = None,
                  settings_path: Path | None = None, diagnostics_dir: Path | None = None,
                  pin_clock: Callable[[], float] = time.monotonic, start_workers: bool = True,
                  counters=None, parent: QObject | None = None):
@@ -140,7 +134,11 @@ class KioskController(QObject):
         self.station = station
         self.store = store
         self.looks = looks if looks is not None else load_looks()
-        self.scenes = scenes if scenes is not None else bundled_scenes()
+        # The scene list (bundled and imported, app.scenes.library): the visitor's scenes come from
+        # it unless ``scenes`` is given; the operator's Scenes tab changes it.
+        self.scene_admin = SceneAdmin(self, library)
+        self.scenes = scenes if scenes is not None else (scene_infos(library) if library is not None
+                                                         else bundled_scenes())
         self.settings_path = settings_path
         self.diagnostics_dir = diagnostics_dir
         self.development = bool(config.get("kiosk", "development"))
@@ -251,6 +249,7 @@ class KioskController(QObject):
             self._log_handler.listeners.remove(self._forward_log_line)
         self._idle_timer.stop()
         self._failsafe_timer.stop()
+        self.scene_admin.stop()
         workers = [w for w in (self._shot, self._export, self._calibration, self._preview_worker, self._stick_watcher)
                    if w is not None]
         for worker in workers + self._old_workers:
@@ -646,6 +645,32 @@ class KioskController(QObject):
         if worker is not None:
             worker.join(5.0)
             worker.deleteLater()
+
+    # The Scenes tab's job (app.ui.scene_admin): its callbacks go through the flow like the others.
+    @Slot(str)
+    @routed("scenes_progress")
+    def _on_scenes_progress(self, text: str) -> None:
+        self.scene_admin.handle_progress(text)
+
+    @Slot(object)
+    @routed("scenes_inspected")
+    def _on_scenes_inspected(self, reports) -> None:
+        self.scene_admin.handle_inspected(reports)
+
+    @Slot(object)
+    @routed("scenes_imported")
+    def _on_scenes_imported(self, entry) -> None:
+        self.scene_admin.handle_imported(entry)
+
+    @Slot(object)
+    @routed("scenes_failed")
+    def _on_scenes_failed(self, error) -> None:
+        self.scene_admin.handle_failed(error)
+
+    @Slot()
+    @routed("scenes_ended")
+    def _on_scenes_ended(self) -> None:
+        self.scene_admin.handle_ended()
 
     # ------------------------------------------------------------------------- operator
     @routed("request_operator")

@@ -80,6 +80,7 @@ CALLBACKS = frozenset({
     "sticks_changed",
     "export_progress", "export_done", "export_failed", "export_ended",
     "calibration_progress", "calibration_done", "calibration_failed", "calibration_ended",
+    "scenes_progress", "scenes_inspected", "scenes_imported", "scenes_failed", "scenes_ended",
 })
 EVENTS = ACTIONS | CALLBACKS
 

@@ -267,7 +267,10 @@ class PictureTile(LayoutButton):
         self.picture.setMinimumSize(size)
         layout.addWidget(self.picture, 1)
         if caption:
-            text = label(caption, None, align=Qt.AlignmentFlag.AlignCenter, context=context)
+            text = label("", None, align=Qt.AlignmentFlag.AlignCenter)
+            # Through set_text even without a context: a caption that is data (a curator's scene
+            # name, shown as it is) is then marked as such, not mistaken for a forgotten UI text.
+            i18n.set_text(text, caption, context=context)
             text.setAttribute(Qt.WidgetAttribute.WA_TransparentForMouseEvents)
             layout.addWidget(text)
 

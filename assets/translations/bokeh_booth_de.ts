@@ -402,5 +402,17 @@
         <source>Fence and crate</source>
         <translation>Zaun und Kiste</translation>
     </message>
+    <message>
+        <source>Still life with fairy lights</source>
+        <translation>Stillleben mit Lichterkette</translation>
+    </message>
+    <message>
+        <source>A street at night</source>
+        <translation>Eine Straße bei Nacht</translation>
+    </message>
+    <message>
+        <source>Bust before foliage</source>
+        <translation>Büste vor Laub</translation>
+    </message>
 </context>
 </TS>

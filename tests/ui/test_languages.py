@@ -141,11 +141,14 @@ def texts_now(window) -> dict[int, tuple[str, str]]:
     return {id(widget): (describe(widget), text) for widget, text in visible_texts(window.current_screen())}
 
 
-def assert_no_english(window, where: str, english: set[str]) -> int:
-    """Every visible text on the current screen is German (or the same in every language)."""
+def assert_no_english(window, where: str, english: set[str], data: set[str] = frozenset()) -> int:
+    """Every visible text on the current screen is German (or the same in every language).
+    ``data``: texts that are data, shown as they are (a curator's own scene names, context ""),
+    not UI texts, even where one reads like an English source text."""
     shown = visible_texts(window.current_screen())
     left = [(describe(w), t) for w, t in shown
-            if t in english and t not in SAME_IN_EVERY_LANGUAGE and not w.objectName().startswith("language-")]
+            if t in english and t not in SAME_IN_EVERY_LANGUAGE and not w.objectName().startswith("language-")
+            and not (t in data and i18n.source_of(w) == ("", t))]
     untranslated = [(describe(w), t) for w, t in shown
                     if i18n.source_of(w) is None and not t.isdigit() and t not in SAME_IN_EVERY_LANGUAGE
                     and set(t) - set("●⌫. ") and not w.objectName().startswith("language-")]

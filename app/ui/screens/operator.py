@@ -196,6 +196,10 @@ class OperatorScreen(Screen):
 
         self.stats = StatsPanel(controller, metrics)
         self.tabs.addTab(self.stats, "Numbers")
+        from app.ui.screens.operator_scenes import ScenesTab
+
+        self.scenes_tab = ScenesTab(controller, metrics)
+        self.tabs.addTab(self.scenes_tab, "Scenes")
         row = QHBoxLayout()
         row.addWidget(button("Log out", controller.operator_logout, "primary", name="logout"))
         row.addStretch(1)
@@ -214,6 +218,7 @@ class OperatorScreen(Screen):
         self.refresh_last_shot()
         self.refresh_calibration()
         self.stats.refresh()
+        self.scenes_tab.refresh()
         self.refresh_timer.start()
 
     def shutdown(self) -> None:

@@ -138,7 +138,8 @@ class AttractScreen(Screen):
             self.reload()
 
     def reload(self) -> None:
-        """The newest finished pictures; the scenes' thumbnails while the gallery is empty."""
+        """The newest finished pictures; while the gallery is empty, the pictures the station made
+        of its scenes at setup (scripts/make_scene_pictures.py), else the scenes' thumbnails."""
         slides = []
         store = self.controller.store
         for entry in self.controller.gallery_entries()[:ATTRACT_PICTURES]:
@@ -147,7 +148,9 @@ class AttractScreen(Screen):
             except (BokehBoothError, OSError) as e:  # a damaged entry must not stop the loop
                 log.warning("attract loop skips %s: %s", entry.id, e)
         if not slides:
-            slides = [(s.thumbnail, (i18n.SCENES, s.display_name)) for s in self.controller.scenes if s.thumbnail]
+            slides = [(s.picture, (s.text_context, s.display_name)) for s in self.controller.scenes if s.picture]
+        if not slides:
+            slides = [(s.thumbnail, (s.text_context, s.display_name)) for s in self.controller.scenes if s.thumbnail]
         self._slides = slides
         self._index = -1
         self.next_slide()
@@ -169,25 +172,40 @@ class SceneScreen(Screen):
         super().__init__(controller, metrics, parent)
         layout = self.page_layout(QT_TRANSLATE_NOOP("kiosk", "Choose a scene"))
         layout.addWidget(label(QT_TRANSLATE_NOOP("kiosk", "Which world would you like to photograph?"), "subtitle"))
-        grid_host = QWidget()
-        grid = QGridLayout(grid_host)
+        self.grid_host = QWidget()
+        self.tiles = {}
+        self._build_tiles()
+        self.scroll = touch_scroll_area(self.grid_host)
+        layout.addWidget(self.scroll, 1)
+        row = QHBoxLayout()
+        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back"), controller.back, name="back"))
+        row.addStretch(1)
+        layout.addLayout(row)
+        controller.scenes_changed.connect(self._rebuild)
+
+    def _build_tiles(self) -> None:
+        controller, metrics = self.controller, self.metrics
+        grid = QGridLayout(self.grid_host)
         grid.setSpacing(metrics.gap_px * 2)
         columns = 3 if len(controller.scenes) > 4 or len(controller.scenes) == 3 else 2
         tile_w = (metrics.screen_width_px - metrics.gap_px * 10) // columns
         size = QSize(tile_w - metrics.gap_px * 2, round((tile_w - metrics.gap_px * 2) * 0.62))
         self.tiles = {}
         for index, scene in enumerate(controller.scenes):
-            tile = PictureTile(pixmap_from_file(scene.thumbnail), scene.display_name, size, context=i18n.SCENES)
+            tile = PictureTile(pixmap_from_file(scene.thumbnail), scene.display_name, size, context=scene.text_context)
             tile.setObjectName(f"scene-{scene.name}")
             tile.clicked.connect(lambda _c=False, n=scene.name: controller.choose_scene(n))
             grid.addWidget(tile, index // columns, index % columns)
             self.tiles[scene.name] = tile
         grid.setRowStretch(grid.rowCount(), 1)
-        layout.addWidget(touch_scroll_area(grid_host), 1)
-        row = QHBoxLayout()
-        row.addWidget(button(QT_TRANSLATE_NOOP("kiosk", "Back"), controller.back, name="back"))
-        row.addStretch(1)
-        layout.addLayout(row)
+
+    def _rebuild(self) -> None:
+        """The scene list changed (an import, a hidden or removed scene): new tiles, at once."""
+        old_host = self.grid_host
+        self.grid_host = QWidget()
+        self._build_tiles()
+        self.scroll.setWidget(self.grid_host)       # the scroll area deletes the old content
+        del old_host
 
 
 def look_example_path(look: Look) -> Path | None:
