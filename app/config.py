@@ -20,6 +20,7 @@ import datetime
 import logging
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -112,6 +113,7 @@ class Setting:
     choices: tuple | None = None
     operator_editable: bool = True
     validate: Callable[[Any], None] | None = None     # a further check (raises ConfigError)
+    pattern: str | None = None          # a string value must match this regular expression whole
 
     def check(self, value, where: str):
         if self.type is float and isinstance(value, int) and not isinstance(value, bool):
@@ -133,7 +135,12 @@ class Setting:
                 self.validate(value)
             except ConfigError as e:
                 raise ConfigError(f"{where}: {e}") from e
+        if self.pattern is not None and not re.fullmatch(self.pattern, value):
+            raise ConfigError(f"{where}: {self.key} = {value!r} is not a valid name ({self.pattern_doc()})")
         return value
+
+    def pattern_doc(self) -> str:
+        return f"letters, digits and {' '.join(sorted(set(self.pattern) & set('._:-/')))}" if self.pattern else ""
 
 
 def _check_pin_hash(value: str) -> None:
@@ -157,6 +164,9 @@ def _language_codes() -> tuple[str, ...]:
     found = {p.stem.removeprefix("bokeh_booth_") for p in (assets_dir() / "translations").glob("bokeh_booth_*.ts")}
     return ("en", *sorted(found - {"en"}))
 _OUTPUT = OutputFormat()
+# Names that go into the generated sway configuration verbatim: no spaces, quotes or newlines.
+_CONNECTOR = r"[A-Za-z0-9._-]+"
+_INPUT_ID = r"[A-Za-z0-9._:/-]+"
 
 SCHEMA: dict[str, dict[str, Setting]] = {
     "rig": _section(
@@ -179,6 +189,18 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("i2c_bus", int, 1, "I²C bus number of the Tic focus controller (/dev/i2c-N)", 0, 255),
         Setting("tic_address", int, 14, "7-bit I²C address of the Tic", 8, 119),
         Setting("display_screen", str, "", "Screen for the secondary display: name or index; empty = the second screen"),
+        # The appliance's monitors by connector (sway's output names, `swaymsg -t get_outputs`;
+        # /sys/class/drm/card*-NAME); the sway session is generated from these at every start.
+        Setting("ui_output", str, "HDMI-A-1", "Connector of the touchscreen monitor (the visitor's UI), e.g. HDMI-A-1",
+                pattern=_CONNECTOR),
+        Setting("layer_output", str, "HDMI-A-2", "Connector of the layer display the camera photographs, e.g. HDMI-A-2",
+                pattern=_CONNECTOR),
+        Setting("touch_input", str, "type:touch", "The touchscreen as sway names it (`swaymsg -t get_inputs`: an "
+                "identifier, or type:touch for every touchscreen); mapped to the UI's monitor",
+                pattern=_INPUT_ID),
+        Setting("layer_idle_frame", str, "black", "What the layer display shows between shots: black, or the pixel test "
+                "pattern (installation: any scaling or colour change on the way to the panel shows in it)",
+                choices=("black", "test-pattern")),
         Setting("display_settle_s", float, 0.1, "Wait after the frame is swapped before the capture (s)", 0, 5),
         Setting("focus_travel_steps", int, 4800, "Motor steps from the infinity stop to the close-focus stop", 10, 10_000_000),
         Setting("helicoid_steps_per_mm", float, 600.0, "Motor steps per mm of lens extension (nominal, before calibration)", 1, 1_000_000),

@@ -25,6 +25,9 @@
 #   NO_KERNEL=1  leave out linux-image-amd64 and systemd-boot (a root file system for a container
 #                or for packaging/rpi/); implies NO_DISK=1
 #   NO_DISK=1    stop after the root file system and its tarball
+#   FRESH_BASE=1 debootstrap again even when build/base matches the package list
+#   BASE_ONLY=1  make (or check) the Debian base in build/base and stop (no bundle needed)
+#   NO_TARBALL=1 skip the root file system tarball (iterating on the disk image)
 set -eu
 
 ROOT=$(cd "$(dirname "$0")/.." && pwd)
@@ -56,7 +59,7 @@ fi
 INSTALL_DIR=$(paths_value install_dir)
 EXECUTABLE=$(paths_value executable)
 DATA_DIR=$(paths_value data_dir)
-[ -x "$BUNDLE/$(basename "$EXECUTABLE")" ] || die "no bundle at $BUNDLE: run 'make bundle' first"
+[ "${BASE_ONLY:-0}" = 1 ] || [ -x "$BUNDLE/$(basename "$EXECUTABLE")" ] || die "no bundle at $BUNDLE: run 'make bundle' first"
 
 if [ -z "${MIRROR:-}" ]; then
     MIRROR=$(apt-cache policy | awk -v s="$SUITE/main" '$3 == s && $2 ~ /^https?:/ { print $2; exit }')
@@ -83,19 +86,30 @@ PACKAGES=$(sed 's/#.*//' packaging/image/packages.txt | tr -s ' \n' ',' | sed 's
 if [ "$NO_KERNEL" != 1 ]; then
     PACKAGES="$PACKAGES,linux-image-$ARCH,initramfs-tools,systemd-boot"
 fi
-step "debootstrap $SUITE ($ARCH, minbase) from $MIRROR into $ROOTFS"
+# The Debian base is kept in $BUILD/base and reused while the package list, suite and mirror are
+# the same (debootstrap is most of the build's 5-8 min); FRESH_BASE=1 always makes a new one.
+BASE="$BUILD/base"
+BASE_KEY="$SUITE $ARCH $MIRROR $PACKAGES"
 unmount_below "$ROOTFS"
+unmount_below "$BASE"
 rm -rf --one-file-system "$ROOTFS" "$DATA"
-mkdir -p "$ROOTFS" "$BUILD/debootstrap-cache"
-debootstrap --variant=minbase --arch="$ARCH" --include="$PACKAGES" \
-    --cache-dir="$(cd "$BUILD/debootstrap-cache" && pwd)" "$SUITE" "$ROOTFS" "$MIRROR" \
-    >"$BUILD/debootstrap.log" 2>&1 || { tail -n 30 "$BUILD/debootstrap.log" >&2; die "debootstrap failed (log: $BUILD/debootstrap.log)"; }
-
-unmount_below "$ROOTFS"
-
-# Keep no trace of the build machine's mirror or of package caches on the appliance.
-: >"$ROOTFS/etc/apt/sources.list"
-rm -rf "$ROOTFS"/var/cache/apt/archives/*.deb "$ROOTFS"/var/lib/apt/lists/*
+if [ "${FRESH_BASE:-0}" != 1 ] && [ -d "$BASE" ] && [ "$(cat "$BUILD/base.key" 2>/dev/null)" = "$BASE_KEY" ]; then
+    step "reusing the Debian base $BASE (same packages; FRESH_BASE=1 to rebuild it)"
+else
+    step "debootstrap $SUITE ($ARCH, minbase) from $MIRROR into $BASE"
+    rm -rf --one-file-system "$BASE" "$BUILD/base.key"
+    mkdir -p "$BASE" "$BUILD/debootstrap-cache"
+    debootstrap --variant=minbase --arch="$ARCH" --include="$PACKAGES" \
+        --cache-dir="$(cd "$BUILD/debootstrap-cache" && pwd)" "$SUITE" "$BASE" "$MIRROR" \
+        >"$BUILD/debootstrap.log" 2>&1 || { unmount_below "$BASE"; tail -n 30 "$BUILD/debootstrap.log" >&2; die "debootstrap failed (log: $BUILD/debootstrap.log)"; }
+    unmount_below "$BASE"
+    # Keep no trace of the build machine's mirror or of package caches on the appliance.
+    : >"$BASE/etc/apt/sources.list"
+    rm -rf "$BASE"/var/cache/apt/archives/*.deb "$BASE"/var/lib/apt/lists/*
+    printf '%s' "$BASE_KEY" >"$BUILD/base.key"
+fi
+[ "${BASE_ONLY:-0}" = 1 ] && { step "done (BASE_ONLY=1: the Debian base only)"; exit 0; }
+cp -a "$BASE" "$ROOTFS"
 
 # --- 2. The application, system/, the data partition's tree (packaging/image/stage-rootfs.sh) --
 step "stage: $BUNDLE -> $INSTALL_DIR, system/install.sh, data tree -> $DATA"
@@ -112,9 +126,11 @@ if command -v zstd >/dev/null; then
 else
     TARBALL="$BUILD/bokeh-booth-rootfs.tar.gz"; COMPRESS="gzip -6"
 fi
-step "tarball $TARBALL"
-tar --numeric-owner --xattrs -C "$ROOTFS" -cf - . | $COMPRESS >"$TARBALL"
-say "rootfs $(du -sh "$ROOTFS" | cut -f1), tarball $(du -h "$TARBALL" | cut -f1)"
+if [ "${NO_TARBALL:-0}" != 1 ]; then
+    step "tarball $TARBALL"
+    tar --numeric-owner --xattrs -C "$ROOTFS" -cf - . | $COMPRESS >"$TARBALL"
+    say "rootfs $(du -sh "$ROOTFS" | cut -f1), tarball $(du -h "$TARBALL" | cut -f1)"
+fi
 
 if [ "$NO_DISK" = 1 ]; then
     step "done (no disk image: NO_DISK=1)"
@@ -138,8 +154,10 @@ mmd -i "$ESP" ::/EFI ::/EFI/BOOT ::/loader ::/loader/entries
 mcopy -i "$ESP" "$ROOTFS/usr/lib/systemd/boot/efi/systemd-bootx64.efi" ::/EFI/BOOT/BOOTX64.EFI
 mcopy -i "$ESP" "$KERNEL" ::/vmlinuz
 mcopy -i "$ESP" "$INITRD" ::/initrd.img
+# The last console= is /dev/console: the serial port gets the kernel's and (journald's
+# ForwardToConsole) the journal's messages, for diagnosis in the field without a login.
 printf 'default bokeh-booth.conf\ntimeout 0\neditor no\n' >"$BUILD/loader.conf"
-printf 'title Bokeh Booth\nlinux /vmlinuz\ninitrd /initrd.img\noptions root=LABEL=bokeh-root ro quiet\n' >"$BUILD/entry.conf"
+printf 'title Bokeh Booth\nlinux /vmlinuz\ninitrd /initrd.img\noptions root=LABEL=bokeh-root ro quiet console=tty0 console=ttyS0,115200n8\n' >"$BUILD/entry.conf"
 mcopy -i "$ESP" "$BUILD/loader.conf" ::/loader/loader.conf
 mcopy -i "$ESP" "$BUILD/entry.conf" ::/loader/entries/bokeh-booth.conf
 

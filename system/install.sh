@@ -34,7 +34,6 @@ put 0644 logind.conf.d/bokeh-booth.conf      /usr/lib/systemd/logind.conf.d/boke
 put 0644 sysctl.d/50-bokeh-booth.conf        /usr/lib/sysctl.d/50-bokeh-booth.conf
 put 0644 udev/70-bokeh-booth.rules           /usr/lib/udev/rules.d/70-bokeh-booth.rules
 put 0644 polkit/50-bokeh-booth-udisks.rules  /usr/share/polkit-1/rules.d/50-bokeh-booth-udisks.rules
-put 0644 pam.d/bokeh-booth-kiosk             /etc/pam.d/bokeh-booth-kiosk
 put 0644 fstab                               /etc/fstab
 
 # The default configuration (system_config in paths.toml), once the application ships one.
@@ -42,9 +41,12 @@ if [ -f "$SRC/config/config.toml" ]; then
     put 0644 config/config.toml /etc/bokeh-booth/config.toml
 fi
 
-# Raspberry Pi firmware: only on an image that has a firmware partition tree.
+# Raspberry Pi firmware: only on an image that has a firmware partition tree (also the only image
+# with a "bootfs" partition: the PC image has none, and a line for it would cost a 90 s timeout).
 config_txt="$DESTDIR/boot/firmware/config.txt"
 if [ -f "$config_txt" ]; then
+    grep -q '^LABEL=bootfs' "$DESTDIR/etc/fstab" ||
+        printf '%s\n' 'LABEL=bootfs         /boot/firmware         vfat   ro,noexec,nosuid,nodev,nofail,umask=0077                               0      2' >>"$DESTDIR/etc/fstab"
     put 0644 boot/config.txt.d/i2c-gpio.txt /boot/firmware/bokeh-booth-i2c.txt
     grep -qx 'include bokeh-booth-i2c.txt' "$config_txt" ||
         printf '\n# Bokeh Booth: focus motor I2C bus (system/boot/config.txt.d/i2c-gpio.txt)\ninclude bokeh-booth-i2c.txt\n' >>"$config_txt"
@@ -54,12 +56,24 @@ fi
 # systemd-sysusers.service could not add it at boot.
 systemd-sysusers --root="$DESTDIR" "$DESTDIR/usr/lib/sysusers.d/bokeh-booth.conf"
 
-# Boot into the kiosk; tty1 is the kiosk's, not a login prompt's.
+# Mount points on the read-only root for what fstab puts there (the journal on the data
+# partition, tmpfs state folders).
+install -d -m 0755 "$DESTDIR/var/log/journal" "$DESTDIR/var/lib/systemd" "$DESTDIR/var/lib/udisks2"
+# Login records go to RAM: on the read-only root systemd-update-utmp could not write them.
+for record in wtmp btmp lastlog; do
+    ln -sfn "/run/$record" "$DESTDIR/var/log/$record"
+done
+
+# Boot into the kiosk; tty1 is the kiosk's, not a login prompt's. seatd gives sway its seat.
+systemctl --root="$DESTDIR" --quiet enable seatd.service
 systemctl --root="$DESTDIR" --quiet enable bokeh-booth-kiosk.service
 systemctl --root="$DESTDIR" --quiet set-default graphical.target
 systemctl --root="$DESTDIR" --quiet mask getty@tty1.service
 # No login prompt on any other terminal either, and Ctrl+Alt+Del on a keyboard does not reboot.
 systemctl --root="$DESTDIR" --quiet mask autovt@.service ctrl-alt-del.target
+# The serial console (console=ttyS0 on the PC image) is for reading boot and journal messages in
+# the field; no login prompt there (every account is locked anyway).
+systemctl --root="$DESTDIR" --quiet mask serial-getty@.service
 
 # gvfs's volume monitors claim cameras (gphoto2: PTP; mtp: cameras that also speak MTP) for a
 # file manager, and then libgphoto2 cannot claim the USB interface. Mask them for every user

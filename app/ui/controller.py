@@ -38,7 +38,7 @@ from typing import Callable
 from PySide6.QtCore import QObject, QTimer, Signal, Slot
 
 from app import assembly
-from app.errors import QT_TRANSLATE_NOOP, BokehBoothError, InvalidParameterError
+from app.errors import QT_TRANSLATE_NOOP, BokehBoothError, DisplayError, InvalidParameterError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.presets import Look
 from app.shoot.events import ShotFailed
@@ -263,6 +263,11 @@ class KioskController(QObject):
     def _enter(self, new: State) -> None:
         self.flow.go(new)
 
+    def report_station_problem(self, visitor_message: str, operator_message: str) -> None:
+        """A problem found outside an action (the start-up checks of the monitors): the failsafe
+        screen for the visitor, the precise message for the operator screen and the log."""
+        self._fail(visitor_message, operator_message)
+
     def _fail(self, visitor_message: str, operator_message: str) -> None:
         self.flow.fail(visitor_message, operator_message)
 
@@ -439,6 +444,10 @@ class KioskController(QObject):
         if not self.can_take_picture:
             log.warning("take the picture pressed in %s before the focus is set: ignored", self.state.value)
             return False
+        unavailable = getattr(self.station.display, "unavailable_reason", None)
+        if unavailable:  # the layer display is unplugged: refuse rather than shoot a blank screen
+            raise DisplayError(unavailable, visitor_message="The picture screen is not connected. "
+                               "Please ask a member of staff.", remedy="connect the layer display and switch it on")
         lens = self.current_lens()
         layers_dir = None
         if self.keep_diagnostics and self.diagnostics_dir is not None:

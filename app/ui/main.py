@@ -26,6 +26,9 @@ from app.config import data_directory
 
 log = logging.getLogger(__name__)
 
+STARTUP_CHECK_DELAY_MS = 1500   # after the windows are shown: sway has made them full screen
+
+
 def sticks_provider(usb_folder: str | None):
     """Where USB sticks come from: a development folder, or udisks2."""
     if usb_folder:
@@ -78,14 +81,20 @@ def run_kiosk(config, *, development: bool = False, usb_folder: str | None = Non
     (a broken operator file already set aside); ``development`` forces ordinary windows;
     ``usb_folder`` stands for an inserted stick; ``virtual_rig`` is the simulated rig where the
     devices are virtual, in real time unless ``realtime`` is false."""
+    import faulthandler
+
     from PySide6.QtCore import QTimer
     from PySide6.QtWidgets import QApplication
 
     from app import sdnotify
     from app.ui import logbuffer
     from app.ui.controller import KioskController
+    from app.ui import two_screens
     from app.ui.style import Metrics
     from app.ui.window import KioskWindow
+
+    # A watchdog abort (SIGABRT) or a crash prints every thread's Python stack to the journal.
+    faulthandler.enable()
 
     if development:
         config = config.with_overrides("kiosk", development=True)
@@ -97,6 +106,14 @@ def run_kiosk(config, *, development: bool = False, usb_folder: str | None = Non
         root.setLevel(logging.INFO)
     logbuffer.install()
 
+    if QApplication.instance() is None:
+        # Before the application exists, for every window's surface: 8 bits per channel, so the
+        # layer display's code values reach the glass unrounded (EGL may otherwise pick RGB565).
+        from PySide6.QtGui import QSurfaceFormat
+
+        from app.hardware.display.qt_display import eight_bit_surface_format
+
+        QSurfaceFormat.setDefaultFormat(eight_bit_surface_format())
     app = QApplication.instance() or QApplication(sys.argv[:1])
     app.setApplicationName("bokeh-booth")
     app.setQuitOnLastWindowClosed(False)   # only the operator or a signal ends the kiosk
@@ -104,18 +121,26 @@ def run_kiosk(config, *, development: bool = False, usb_folder: str | None = Non
     data = data_directory()
     store = assembly.open_gallery(config, data)
     station = assembly.open_station(config, virtual_preset=virtual_rig, realtime=realtime)
-    window = controller = waker = None
+    window = controller = waker = layer_window = None
     try:
+        layer_window = two_screens.attach_layer_window(config, station, development=development)
         controller = KioskController(config, station, store,
                                      sticks_provider=sticks_provider(usb_folder),
                                      diagnostics_dir=data / "diagnostics",
                                      counters=assembly.open_counters(data))
-        window = KioskWindow(controller, development=development,
-                             metrics=Metrics.for_screen(app.primaryScreen()))
+        # Sized for the touchscreen's output (Qt's primary screen may be the layer display).
+        metrics = Metrics.for_screen(two_screens.ui_screen(config) or app.primaryScreen())
+        log.info("UI metrics: %dx%d px at %g dpi", metrics.screen_width_px, metrics.screen_height_px, metrics.dpi)
+        window = KioskWindow(controller, development=development, metrics=metrics)
         # exit(), not quit(): Qt 6's quit() first asks every window to close, and the kiosk
         # window refuses (a visitor must not close it), which would cancel the quit.
         controller.quit_requested.connect(lambda: app.exit(0))
-        window.show_kiosk()
+        two_screens.show_ui_window(window, config, development=development)
+        QTimer.singleShot(0, lambda: two_screens.show_idle_frame(config, station))
+        controller.shot_running_changed.connect(
+            lambda running: running or two_screens.show_idle_frame(config, station))
+        if not development:
+            QTimer.singleShot(STARTUP_CHECK_DELAY_MS, lambda: _check_outputs(config, station, controller))
 
         def on_signal(number: int) -> None:
             log.info("signal %d: leaving the kiosk", number)
@@ -131,7 +156,8 @@ def run_kiosk(config, *, development: bool = False, usb_folder: str | None = Non
             watchdog.start()
         sdnotify.ready()
         sdnotify.status("kiosk running")
-        log.info("kiosk started (%s, gallery %s)", "development" if development else "full screen", store.root)
+        log.info("kiosk started (%s, gallery %s: %d pictures)", "development" if development else "full screen",
+                 store.root, len(store.entries()))
         app.exec()
         if watchdog is not None:
             watchdog.stop()
@@ -144,6 +170,23 @@ def run_kiosk(config, *, development: bool = False, usb_folder: str | None = Non
             window.shutdown()
         elif controller is not None:
             controller.shutdown()
+        if layer_window is not None:
+            layer_window.close()
         station.close()
         log.info("kiosk stopped")
+
+
+def _check_outputs(config, station, controller) -> None:
+    """The start-up checks of the two monitors; a blocking problem puts up the failsafe screen."""
+    from app.ui import two_screens
+
+    problems = two_screens.startup_problems(config, station)
+    for problem in problems:
+        (log.error if problem.blocking else log.warning)("start-up check: %s", problem)
+    blocking = [str(problem) for problem in problems if problem.blocking]
+    if blocking:
+        controller.report_station_problem("The picture screen is not ready. Please ask a member of staff.",
+                                          "; ".join(blocking))
+    else:
+        log.info("start-up check: the layer display is pixel for pixel on its output")
 

@@ -148,12 +148,18 @@ class KioskWindow(QWidget):
         self._current = screen
         screen.on_enter()
 
-    def show_kiosk(self) -> None:
+    def show_kiosk(self, screen=None) -> None:
+        """Show the window: in development an ordinary window, else full screen on ``screen`` (a
+        QScreen; the UI's output). The screen is set before ``showFullScreen``: a bare one asks
+        the compositor for its primary output, which may be the layer display's."""
         if self.development:
             self.resize(min(1600, self.metrics.screen_width_px), min(1000, self.metrics.screen_height_px))
             self.show()
-        else:
-            self.showFullScreen()
+            return
+        if screen is not None:
+            self.setScreen(screen)
+            self.setGeometry(screen.geometry())
+        self.showFullScreen()
 
     def closeEvent(self, event) -> None:
         if self._closing_allowed:

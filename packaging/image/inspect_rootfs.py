@@ -20,7 +20,10 @@ Checked (paths from system/paths.toml; symbolic links resolved inside ROOTFS, ne
   and not writable by group or others;
 - /etc/fstab mounts / read-only and the data partition read-write, noexec, nosuid, nodev;
   the mount point exists;
-- with ``debian=True`` (a real build): the programs the unit runs and the kiosk's shell exist;
+- every ``StateDirectory=`` of the image's services exists or is on a writable mount;
+- with ``debian=True`` (a real build): the programs the unit runs, sway, seatd and the kiosk's
+  shell exist; every ELF file in the bundle finds each library it needs (``DT_NEEDED``) in the
+  bundle, on its RPATH/RUNPATH or in the image's library folders;
 - with ``data``: the data partition's tree has the data folders, owned by the kiosk user, 0750.
 
 Standard library only: it runs with the build machine's python3, outside the venv.
@@ -48,7 +51,6 @@ INSTALLED_FILES = (
     "usr/lib/tmpfiles.d/bokeh-booth.conf",
     "usr/lib/udev/rules.d/70-bokeh-booth.rules",
     "usr/share/polkit-1/rules.d/50-bokeh-booth-udisks.rules",
-    "etc/pam.d/bokeh-booth-kiosk",
     "etc/fstab",
 )
 DATA_FOLDER_KEYS = ("data_dir", "gallery_dir", "calibration_dir", "log_dir")
@@ -263,11 +265,153 @@ def _check_debian(root: Path, paths) -> list[str]:
     entry = colon_file(in_root(root, "/etc/passwd")).get(paths["kiosk_user"])
     if entry and len(entry) >= 7:
         programs.append(entry[6])
-    for program in [*programs, "/usr/bin/udisksctl", "/usr/lib/polkit-1/polkitd"]:
+    # sway and seatd: the session the unit's ExecStart runs (app/appliance/session.py) starts sway,
+    # which gets its seat from seatd.service.
+    for program in [*programs, "/usr/bin/sway", "/usr/sbin/seatd", "/usr/bin/udisksctl", "/usr/lib/polkit-1/polkitd"]:
         resolved = resolve_in_root(root, program)
         host = in_root(root, resolved) if resolved else None
         if host is None or not host.is_file() or not os.access(host, os.X_OK):
             problems.append(f"{program}: not an executable in the image (a Debian package missing?)")
+    return problems
+
+
+# ------------------------------------------------------------------ ELF dependencies of the bundle
+_PT_LOAD, _PT_DYNAMIC = 1, 2
+_DT_NULL, _DT_NEEDED, _DT_STRTAB, _DT_RPATH, _DT_RUNPATH = 0, 1, 5, 15, 29
+# Where the image's dynamic loader looks (Debian's multiarch folders; /lib is /usr/lib on a
+# merged-/usr system, resolved inside the root), besides /etc/ld.so.conf.d.
+_LIBRARY_DIRS = ("/lib/x86_64-linux-gnu", "/usr/lib/x86_64-linux-gnu", "/lib/aarch64-linux-gnu",
+                 "/usr/lib/aarch64-linux-gnu", "/lib64", "/lib", "/usr/lib", "/usr/local/lib")
+
+
+def elf_dynamic(path: Path) -> tuple[list[str], list[str]] | None:
+    """(DT_NEEDED names, RPATH/RUNPATH folders) of a 64-bit little-endian ELF file; None if ``path``
+    is not one (or has no dynamic section: static, or not a program or library)."""
+    import struct
+
+    with open(path, "rb") as f:
+        head = f.read(64)
+        if len(head) < 64 or head[:4] != b"\x7fELF" or head[4] != 2 or head[5] != 1:
+            return None
+        phoff, = struct.unpack_from("<Q", head, 0x20)
+        phentsize, phnum = struct.unpack_from("<HH", head, 0x36)
+        f.seek(phoff)
+        table = f.read(phentsize * phnum)
+        loads, dynamic = [], None
+        for i in range(phnum):
+            p_type, _flags, p_offset, p_vaddr, _paddr, p_filesz = struct.unpack_from("<IIQQQQ", table, i * phentsize)
+            if p_type == _PT_LOAD:
+                loads.append((p_vaddr, p_offset, p_filesz))
+            elif p_type == _PT_DYNAMIC:
+                dynamic = (p_offset, p_filesz)
+        if dynamic is None:
+            return None
+        f.seek(dynamic[0])
+        raw = f.read(dynamic[1])
+        entries = []
+        for i in range(0, len(raw) - 15, 16):
+            tag, value = struct.unpack_from("<qQ", raw, i)
+            if tag == _DT_NULL:
+                break
+            entries.append((tag, value))
+        strtab = next((v for tag, v in entries if tag == _DT_STRTAB), None)
+        offset = next((off + strtab - vaddr for vaddr, off, size in loads if vaddr <= (strtab or -1) < vaddr + size), None)
+        if offset is None:
+            return None
+
+        def string(index: int) -> str:
+            f.seek(offset + index)
+            data = f.read(4096)
+            return data[:data.index(b"\0")].decode("utf-8", "replace") if b"\0" in data else data.decode("utf-8", "replace")
+
+        needed = [string(v) for tag, v in entries if tag == _DT_NEEDED]
+        search = [folder for tag, v in entries if tag in (_DT_RPATH, _DT_RUNPATH) for folder in string(v).split(":") if folder]
+        return needed, search
+
+
+def _image_library_dirs(root: Path) -> list[str]:
+    dirs = list(_LIBRARY_DIRS)
+    conf_dir = in_root(root, "/etc/ld.so.conf.d")
+    if conf_dir.is_dir():
+        for conf in sorted(conf_dir.glob("*.conf")):
+            for line in conf.read_text(encoding="utf-8", errors="replace").splitlines():
+                line = line.split("#", 1)[0].strip()
+                if line.startswith("/"):
+                    dirs.append(line)
+    return dirs
+
+
+def _check_bundle_libraries(root: Path, paths) -> list[str]:
+    """Every library an ELF file in the bundle needs is found: beside it or anywhere in the bundle
+    (PyInstaller collects them; the loader finds those already loaded by name), on its
+    RPATH/RUNPATH, or in the image's library folders. The bundle's smoke test runs on the build
+    machine, which has libraries the image may lack (libGL, libwayland-*: seen on a booted image)."""
+    install = in_root(root, paths["install_dir"])
+    if not install.is_dir():
+        return []
+    elves: dict[Path, tuple[list[str], list[str]]] = {}
+    in_bundle: set[str] = set()
+    for dirpath, _dirnames, filenames in os.walk(install):
+        for name in filenames:
+            path = Path(dirpath, name)
+            in_bundle.add(name)
+            if path.is_symlink() or not path.is_file():
+                continue
+            try:
+                found = elf_dynamic(path)
+            except (OSError, ValueError, IndexError):
+                found = None
+            if found is not None:
+                elves[path] = found
+    system_dirs = _image_library_dirs(root)
+    system_cache: dict[str, bool] = {}
+
+    def in_system(name: str) -> bool:
+        if name not in system_cache:
+            system_cache[name] = False
+            for folder in system_dirs:
+                resolved = resolve_in_root(root, f"{folder}/{name}")
+                if resolved is not None and in_root(root, resolved).is_file():
+                    system_cache[name] = True
+                    break
+        return system_cache[name]
+
+    missing: dict[str, list[str]] = {}
+    for path, (needed, search) in elves.items():
+        origin = "/" + str(path.parent.relative_to(root))
+        for name in needed:
+            if name in in_bundle or in_system(name):
+                continue
+            folders = [folder.replace("$ORIGIN", origin).replace("${ORIGIN}", origin) for folder in search]
+            if any((resolved := resolve_in_root(root, f"{folder}/{name}")) and in_root(root, resolved).is_file()
+                   for folder in folders if folder.startswith("/")):
+                continue
+            missing.setdefault(name, []).append("/" + str(path.relative_to(root)))
+    return [f"{name}: needed by {len(users)} file(s) of the bundle (e.g. {sorted(users)[0]}), in neither the bundle "
+            "nor the image (add its Debian package to packaging/image/packages.txt)"
+            for name, users in sorted(missing.items())]
+
+
+def _check_state_directories(root: Path) -> list[str]:
+    """Every StateDirectory= of the image's services exists on the read-only root or lies on a
+    file system fstab mounts writable (tmpfs, the data partition): systemd cannot create it at
+    run time on a read-only root (logind failed so: /var/lib/systemd/linger)."""
+    problems = []
+    writable = [point for point, (_device, kind, options) in fstab_entries(root).items()
+                if "rw" in options.split(",") or kind == "tmpfs"]
+    unit_dir = in_root(root, "/" + UNIT_DIR)
+    units = sorted(unit_dir.glob("*.service")) if unit_dir.is_dir() else []
+    for unit in units:
+        if unit.is_symlink():
+            continue
+        for folder in unit_values(unit.read_text(encoding="utf-8", errors="replace"), "Service", "StateDirectory"):
+            folder = folder.split(":", 1)[0].lstrip("-")
+            path = f"/var/lib/{folder}"
+            if any(path == point or path.startswith(point.rstrip("/") + "/") for point in writable if point != "/"):
+                continue
+            if not in_root(root, path).is_dir():
+                problems.append(f"/{UNIT_DIR}/{unit.name}: StateDirectory={folder}: {path} is neither in the image nor on a "
+                                "writable mount (systemd cannot create it on the read-only root)")
     return problems
 
 
@@ -306,8 +450,10 @@ def inspect_rootfs(root: Path, *, data: Path | None = None, debian: bool = True,
         *_check_installed_files(root),
         *_check_fstab(root, paths),
     ]
+    problems += _check_state_directories(root)
     if debian:
         problems += _check_debian(root, paths)
+        problems += _check_bundle_libraries(root, paths)
     if data is not None:
         problems += _check_data_tree(Path(data), paths, root)
     return problems

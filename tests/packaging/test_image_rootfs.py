@@ -63,6 +63,9 @@ def staged(tmp_path_factory) -> tuple[Path, Path]:
     # The part of a Debian base the staging needs: the units systemd ships (install.sh enables
     # the kiosk for graphical.target and makes it the default), copied from this machine.
     shutil.copytree("/usr/lib/systemd/system", root / "usr/lib/systemd/system", symlinks=True)
+    seatd = root / "usr/lib/systemd/system/seatd.service"   # Debian's seatd ships it in the image
+    if not seatd.exists():
+        seatd.write_text("[Service]\nExecStart=/bin/true\n[Install]\nWantedBy=multi-user.target\n")
     result = subprocess.run([STAGE, root, stand_in_bundle(base), data], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     return root, data
@@ -180,8 +183,57 @@ def test_each_breakage_is_named(tree, breakage):
 def test_debian_checks_name_the_programs_a_bare_tree_lacks(staged):
     root, _ = staged
     problems = inspector.inspect_rootfs(root, debian=True, expect_root_owned=False)
-    assert any(p.startswith("/usr/bin/cage:") for p in problems), problems
+    assert any(p.startswith("/usr/bin/sway:") for p in problems), problems
+    assert any(p.startswith("/usr/sbin/seatd:") for p in problems), problems
     assert any(p.startswith("/usr/sbin/nologin:") for p in problems), problems
+
+
+def readelf_needed(path: Path) -> list[str]:
+    """binutils' readelf: the independent reader of an ELF file's DT_NEEDED entries."""
+    import re
+
+    done = subprocess.run(["readelf", "-d", str(path)], capture_output=True, text=True, check=True)
+    return re.findall(r"\(NEEDED\)\s+Shared library: \[(.*?)\]", done.stdout)
+
+
+@pytest.mark.parametrize("program", ["/usr/bin/jq", "/usr/bin/sway", sys.executable])
+def test_elf_reader_agrees_with_readelf(program):
+    path = Path(program).resolve()
+    assert inspector.elf_dynamic(path)[0] == readelf_needed(path)
+
+
+def test_elf_reader_ignores_what_is_not_a_dynamic_elf(tmp_path):
+    (tmp_path / "script").write_text("#!/bin/sh\n")
+    assert inspector.elf_dynamic(tmp_path / "script") is None
+
+
+def test_every_library_the_bundle_links_must_be_in_the_image(tree):
+    """A real ELF file in the bundle: each DT_NEEDED library must be found in the bundle or the
+    image's library folders; on the build host it would be found anyway (the fault seen on the
+    booted image: libGL.so.1 missing, the smoke test passing on the host)."""
+    root, _ = tree
+    program = Path("/usr/bin/jq").resolve()
+    needed = readelf_needed(program)
+    assert needed
+    install = root / PATHS["install_dir"].lstrip("/")
+    shutil.copy2(program, install / "_internal" / "jq-like")
+    missing = inspector._check_bundle_libraries(root, PATHS)
+    assert sorted(p.split(":")[0] for p in missing) == sorted(needed), missing
+    libdir = root / "usr/lib/x86_64-linux-gnu"
+    libdir.mkdir(parents=True, exist_ok=True)
+    for name in needed[1:]:
+        (libdir / name).write_bytes(b"stands in for the image's library")
+    (install / "_internal" / needed[0]).write_bytes(b"a library the bundle carries itself")
+    assert inspector._check_bundle_libraries(root, PATHS) == []
+
+
+def test_a_state_directory_on_the_read_only_root_is_named(tree):
+    root, _ = tree
+    assert inspector._check_state_directories(root) == []
+    unit = root / "usr/lib/systemd/system/needs-state.service"
+    unit.write_text("[Service]\nExecStart=/bin/true\nStateDirectory=needs-state\n")
+    problems = inspector._check_state_directories(root)
+    assert any("StateDirectory=needs-state" in p for p in problems), problems
 
 
 def test_links_resolve_inside_the_image_not_on_the_host(tmp_path):

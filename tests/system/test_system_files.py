@@ -13,8 +13,8 @@ Independent judges, not re-readings of our own text:
 
 The image root is a temporary folder: a copy of this machine's /usr/lib/systemd/system (the
 units systemd itself ships, so dependencies resolve), then system/install.sh run into it.
-Two executables are stubs, because this development machine does not have them installed:
-the PyInstaller bundle (``executable`` in paths.toml) and ``/usr/bin/cage`` (Debian's cage).
+One executable is a stub, because this development machine does not have it installed: the
+PyInstaller bundle (``executable`` in paths.toml), whose ``session`` command runs sway and the kiosk.
 Every other command a unit names is copied from this machine, and a command that is neither
 stubbed nor present here makes verify fail.
 Needs: Debian's ``systemd`` package (systemd-analyze, systemd-sysusers, systemd-tmpfiles,
@@ -138,7 +138,6 @@ def stubbed_executables(paths) -> dict[str, str]:
     """Commands not installed on a development machine → what the stub stands for."""
     return {
         paths["executable"]: "the PyInstaller bundle installed by packaging",
-        "/usr/bin/cage": "Debian's cage package, installed in the image",
     }
 
 
@@ -159,10 +158,23 @@ def place_commands(root: Path, unit, paths) -> None:
 def image_root(tmp_path_factory, kiosk, paths) -> Path:
     root = tmp_path_factory.mktemp("image")
     shutil.copytree(HOST_UNITS, root / "usr/lib/systemd/system", symlinks=True)
+    add_seatd_unit_stub(root)
     place_commands(root, kiosk, paths)
     result = run([SYSTEM / "install.sh", root])
     assert result.returncode == 0, result.stderr
     return root
+
+
+SEATD_STUB = "[Unit]\nDescription=stand-in for Debian's seatd.service\n[Service]\nExecStart=/bin/true\n" \
+             "[Install]\nWantedBy=multi-user.target\n"
+
+
+def add_seatd_unit_stub(root: Path) -> None:
+    """Debian's seatd package ships seatd.service in the image; a development machine may not
+    have it, and install.sh enables it (a stand-in with the same [Install] section)."""
+    unit = root / "usr/lib/systemd/system/seatd.service"
+    if not unit.exists():
+        unit.write_text(SEATD_STUB)
 
 
 @pytest.fixture(scope="module")
@@ -220,7 +232,7 @@ def test_kiosk_unit_passes_systemd_analyze_verify(image_root):
         ("bad value", "ProtectSystem=strict", "ProtectSystem=strictly"),
         ("bad time span", "WatchdogSec=30s", "WatchdogSec=thirty"),
         ("unknown service type", "Type=notify", "Type=notifyy"),
-        ("executable not installed", "ExecStart=/usr/bin/cage", "ExecStart=/usr/bin/cagee"),
+        ("executable not installed", "ExecStart=/opt/bokeh-booth/bokeh-booth", "ExecStart=/opt/bokeh-booth/bokeh-boothh"),
     ],
 )
 def test_verify_rejects_a_broken_copy_of_the_kiosk_unit(image_root, description, old, new):
@@ -239,14 +251,20 @@ def test_commands_outside_the_image_are_exactly_the_documented_stubs(kiosk, path
     assert missing_here <= set(stubbed_executables(paths)), missing_here
 
 
-def test_kiosk_runs_the_bundle_under_cage_as_the_kiosk_user(kiosk, paths, image_root):
+def test_kiosk_runs_the_bundles_sway_session_as_the_kiosk_user_without_a_pam_session(kiosk, paths, image_root):
     argv = shlex.split(one(kiosk, "Service", "ExecStart"))
-    assert argv[0] == "/usr/bin/cage"
-    assert argv[-2:] == ["--", paths["executable"]]
+    assert argv == [paths["executable"], "session"]
     assert one(kiosk, "Service", "User") == paths["kiosk_user"]
     assert one(kiosk, "Service", "Group") == paths["kiosk_group"]
-    pam_service = one(kiosk, "Service", "PAMName")
-    assert (image_root / "etc/pam.d" / pam_service).is_file()
+    # No PAM session: pam_systemd would move the processes out of the unit's cgroup (READY=1 and
+    # the watchdog pings dropped, seen on the booted image). The seat comes from seatd instead.
+    assert "PAMName" not in kiosk["Service"]
+    assert "LIBSEAT_BACKEND=seatd" in words(kiosk, "Service", "Environment")
+    assert "seatd.service" in words(kiosk, "Unit", "Wants") and "seatd.service" in words(kiosk, "Unit", "After")
+    assert not (image_root / "etc/pam.d/bokeh-booth-kiosk").exists()
+    # XDG_RUNTIME_DIR is the unit's own runtime folder (no /run/user, so ProtectHome= holds).
+    assert one(kiosk, "Service", "RuntimeDirectory") == "bokeh-booth"
+    assert "XDG_RUNTIME_DIR=/run/bokeh-booth" in words(kiosk, "Service", "Environment")
 
 
 def test_kiosk_unit_settings_from_the_design(kiosk):
@@ -254,10 +272,8 @@ def test_kiosk_unit_settings_from_the_design(kiosk):
         ("Service", "Type"): "notify",
         ("Service", "NotifyAccess"): "all",
         ("Service", "Restart"): "always",
-        ("Service", "TTYPath"): "/dev/tty1",
-        ("Service", "TTYReset"): "yes",
-        ("Service", "TTYVHangup"): "yes",
-        ("Service", "UtmpIdentifier"): "tty1",
+        ("Service", "RuntimeDirectoryMode"): "0700",
+        ("Service", "RuntimeDirectoryPreserve"): "yes",
         ("Service", "NoNewPrivileges"): "yes",
         ("Service", "ProtectSystem"): "strict",
         ("Service", "PrivateTmp"): "yes",
@@ -273,18 +289,18 @@ def test_kiosk_unit_settings_from_the_design(kiosk):
     }
     actual = {k: one(kiosk, *k) for k in expected}
     assert actual == expected
-    assert one(kiosk, "Service", "StandardInput") in ("tty", "tty-fail")
+    assert one(kiosk, "Service", "StandardInput") == "null"
     assert seconds(one(kiosk, "Service", "WatchdogSec")) > 0
     assert seconds(one(kiosk, "Service", "RestartSec")) > 0
     assert int(one(kiosk, "Unit", "StartLimitBurst")) > 1
     assert "getty@tty1.service" in words(kiosk, "Unit", "Conflicts")
-    assert "QT_QPA_PLATFORM=wayland" in words(kiosk, "Service", "Environment")
+    assert "WLR_LIBINPUT_NO_DEVICES=1" in words(kiosk, "Service", "Environment")
 
 
 def test_kiosk_writes_only_to_the_data_partition_runtime_dir_and_sticks(kiosk, paths):
     writable = [w.lstrip("-") for w in words(kiosk, "Service", "ReadWritePaths")]
     assert paths["data_dir"] in writable
-    assert set(writable) <= {paths["data_dir"], "/run/user", "/media"}, writable
+    assert set(writable) <= {paths["data_dir"], "/media"}, writable
     for key in ("gallery_dir", "calibration_dir", "log_dir", "user_config"):
         assert any(is_under(paths[key], w) for w in writable), key
     for key in ("install_dir", "system_config"):
@@ -293,7 +309,7 @@ def test_kiosk_writes_only_to_the_data_partition_runtime_dir_and_sticks(kiosk, p
 
 def test_kiosk_devices_are_the_ones_the_hardware_needs(kiosk):
     allowed = {value.split()[0]: value.split()[1] for value in kiosk["Service"]["DeviceAllow"]}
-    needed = {"/dev/tty1", "char-drm", "char-input", "char-i2c", "char-usb_device", "char-video4linux"}
+    needed = {"char-drm", "char-input", "char-i2c", "char-usb_device", "char-video4linux"}
     assert needed <= set(allowed), needed - set(allowed)
     assert not any(d.startswith("block-") or "*" in d for d in allowed), allowed
     # "char-i2c" resolves only if i2c-dev is loaded before the kiosk starts.
@@ -430,6 +446,9 @@ def test_tmpfiles_config_stays_on_the_data_partition(paths):
     assert lines
     for fields in lines:
         assert is_under(fields[1], paths["data_dir"]), fields
+        if fields[1] == f"{paths['data_dir']}/journal":   # journald's folder, bound to /var/log/journal
+            assert (fields[3], fields[4]) == ("root", "systemd-journal"), fields
+            continue
         assert fields[3] == paths["kiosk_user"] and fields[4] == paths["kiosk_group"], fields
 
 
@@ -454,6 +473,48 @@ def test_fstab_mounts_root_read_only_and_data_without_exec(generated_mounts, pat
     tmp = generated_mounts["tmp.mount"]
     assert one(tmp, "Mount", "Type") == "tmpfs"
     assert verify_problems(image_root, *sorted(generated_mounts)) == ""
+
+
+def test_fstab_gives_state_folders_ram_and_the_journal_the_data_partition(generated_mounts, paths, image_root):
+    """The boot faults seen on the booted image, at their cause: logind's StateDirectory
+    (/var/lib/systemd/linger) and udisks' /var/lib/udisks2 on the read-only root; the journal lost
+    at every reboot; the Pi's bootfs line on the PC image (a 90 s device timeout)."""
+    by_where = {one(u, "Mount", "Where"): u for u in generated_mounts.values()}
+    for folder in ("/var/lib/systemd", "/var/lib/udisks2"):
+        assert one(by_where[folder], "Mount", "Type") == "tmpfs", folder
+        assert (image_root / folder.lstrip("/")).is_dir(), f"no mount point {folder} in the image"
+    journal = by_where["/var/log/journal"]
+    assert one(journal, "Mount", "What") == f"{paths['data_dir']}/journal"
+    assert "bind" in one(journal, "Mount", "Options").split(",")
+    assert paths["data_dir"] in words(journal, "Unit", "RequiresMountsFor") + words(journal, "Unit", "After") or \
+        any(paths["data_dir"].replace("/", "-").strip("-") in w for w in words(journal, "Unit", "After"))
+    assert not any(one(u, "Mount", "Where") == "/boot/firmware" for u in generated_mounts.values())
+    journald = (image_root / "usr/lib/systemd/journald.conf.d/bokeh-booth.conf").read_text()
+    assert "Storage=persistent" in journald.splitlines()
+    tmpfiles = (SYSTEM / "tmpfiles.d/bokeh-booth.conf").read_text()
+    assert re.search(r"^d\s+/var/lib/bokeh-booth/journal\s+2755\s+root\s+systemd-journal", tmpfiles, re.M)
+    # Login records go to RAM (systemd-update-utmp: "Failed to write wtmp record" on a read-only root).
+    for record in ("wtmp", "btmp", "lastlog"):
+        assert os.readlink(image_root / "var/log" / record) == f"/run/{record}"
+
+
+def test_the_raspberry_pi_image_alone_gets_the_bootfs_line(tmp_path):
+    root = tmp_path / "pi"
+    (root / "boot/firmware").mkdir(parents=True)
+    (root / "boot/firmware/config.txt").write_text("# firmware\n")
+    for folder in ("usr/lib/systemd/system", "etc/systemd/system"):
+        (root / folder).mkdir(parents=True, exist_ok=True)
+    for unit in Path("/usr/lib/systemd/system").glob("*"):
+        target = root / "usr/lib/systemd/system" / unit.name
+        if unit.is_symlink():
+            target.symlink_to(os.readlink(unit))
+        elif unit.is_file():
+            shutil.copy2(unit, target)
+    add_seatd_unit_stub(root)
+    done = run([str(SYSTEM / "install.sh"), str(root)])
+    assert done.returncode == 0, done.stderr
+    lines = [l.split() for l in (root / "etc/fstab").read_text().splitlines() if l.strip() and not l.startswith("#")]
+    assert [l[1] for l in lines if l[0] == "LABEL=bootfs"] == ["/boot/firmware"]
 
 
 # --------------------------------------------------------------------------- udev
@@ -610,50 +671,7 @@ def test_polkit_behaviour_check_notices_a_too_generous_rule(tmp_path):
     assert outcome["answers"] != [expected for *_, expected in POLKIT_CASES]
 
 
-# --------------------------------------------------------------------------- PAM, firmware
-
-PAM_TYPES = {"auth", "account", "session", "password"}
-PAM_CONTROLS = {"required", "requisite", "sufficient", "optional", "include", "substack"}
-
-
-def pam_problems(text: str, module_dirs: list[Path]) -> list[str]:
-    problems = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        fields = line.split()
-        if len(fields) < 3:
-            problems.append(f"line {number}: needs type, control, module")
-            continue
-        kind, control, module = fields[0].lstrip("-"), fields[1], fields[2]
-        if kind not in PAM_TYPES:
-            problems.append(f"line {number}: unknown type {kind!r}")
-        if control not in PAM_CONTROLS and not re.fullmatch(r"\[[^\]]+\]", control):
-            problems.append(f"line {number}: unknown control {control!r}")
-        if not any((d / module).is_file() for d in module_dirs):
-            problems.append(f"line {number}: no PAM module {module!r}")
-    return problems
-
-
-@pytest.fixture(scope="module")
-def pam_module_dirs() -> list[Path]:
-    dirs = [Path("/usr/lib/security"), Path("/lib/security"), *Path("/usr/lib").glob("*/security")]
-    dirs = [d for d in dirs if (d / "pam_unix.so").is_file()]
-    assert dirs, "no PAM modules on this machine (Debian package libpam-modules)"
-    return dirs
-
-
-def test_pam_service_opens_a_logind_session(pam_module_dirs):
-    text = (SYSTEM / "pam.d/bokeh-booth-kiosk").read_text()
-    assert pam_problems(text, pam_module_dirs) == []
-    session_modules = [l.split()[2] for l in text.splitlines() if l.split()[:1] == ["session"]]
-    assert "pam_systemd.so" in session_modules
-
-
-def test_pam_check_rejects_typos(pam_module_dirs):
-    assert len(pam_problems("sesion required pam_systemd.so\nsession requird pam_unix.so\n"
-                            "session required pam_systemdd.so\n", pam_module_dirs)) == 3
-
+# --------------------------------------------------------------------------- firmware
 
 def test_raspberry_pi_i2c_gpio_overlay_makes_a_bus_for_the_tic():
     lines = [l.strip() for l in (SYSTEM / "boot/config.txt.d/i2c-gpio.txt").read_text().splitlines()

@@ -3,10 +3,11 @@ and ``run(args) -> int``; heavy imports happen inside ``run`` so ``--help`` stay
 
 from __future__ import annotations
 
-from app.cli.commands import baseline, calibrate, doctor, kiosk, plan, reference, set_pin, shoot
+from app.cli.commands import baseline, calibrate, doctor, kiosk, plan, reference, session, set_pin, shoot
 
 # In the order ``--help`` lists them.
 COMMANDS: dict = {"plan": plan, "shoot": shoot, "reference": reference, "baseline": baseline,
-                  "calibrate": calibrate, "doctor": doctor, "kiosk": kiosk, "set-pin": set_pin}
+                  "calibrate": calibrate, "doctor": doctor, "kiosk": kiosk, "session": session,
+                  "set-pin": set_pin}
 
 __all__ = ["COMMANDS"]

@@ -129,6 +129,7 @@ class ScreenInfo:
     dpi: float
     manufacturer: str = ""
     model: str = ""
+    refresh_hz: float = 0.0      # the output mode's refresh rate; 0: unknown
 
     @property
     def native_width(self) -> int:
@@ -194,7 +195,7 @@ def _screen_info(index: int, screen) -> ScreenInfo:
                       device_pixel_ratio=float(screen.devicePixelRatio()),
                       physical_width_mm=float(physical.width()), physical_height_mm=float(physical.height()),
                       dpi=float(screen.physicalDotsPerInch()), manufacturer=screen.manufacturer(),
-                      model=screen.model())
+                      model=screen.model(), refresh_hz=float(screen.refreshRate()))
 
 
 def list_screens() -> list[ScreenInfo]:
@@ -203,6 +204,16 @@ def list_screens() -> list[ScreenInfo]:
     if QtGui.QGuiApplication.instance() is None:
         raise DisplayError("list_screens() needs a running QGuiApplication")
     return [_screen_info(i, s) for i, s in enumerate(QtGui.QGuiApplication.screens())]
+
+
+def eight_bit_surface_format(base=None):
+    """A ``QSurfaceFormat`` (a copy of ``base``, or the default) asking for 8-bit red, green and blue."""
+    _require_qt()
+    surface = QtGui.QSurfaceFormat(base) if base is not None else QtGui.QSurfaceFormat.defaultFormat()
+    surface.setRedBufferSize(8)
+    surface.setGreenBufferSize(8)
+    surface.setBlueBufferSize(8)
+    return surface
 
 
 # ------------------------------------------------------------------------------- test pattern
@@ -270,6 +281,33 @@ class _PresentState:
         self.last_device_size: tuple[int, int] | None = None
 
 
+def _context_for_current_gl(*, require: int):
+    """A moderngl Context on the GL context current on this thread (Qt's, in ``initializeGL``).
+
+    Not ``moderngl.create_context()``: once any context exists in the process (the renderer's
+    headless ones) it "detects" through glcontext's GLX backend, which finds no context under
+    Wayland or eglfs (Qt's context there is EGL) — a layer window reopened after its output came
+    back failed that way. moderngl's own ``init_context`` uses the loader below, which works
+    with any current context, but it also replaces the process's default context; this is the
+    same construction without that.
+    """
+    from _moderngl import DefaultLoader
+
+    ctx = moderngl.Context.__new__(moderngl.Context)
+    ctx.mglo, ctx.version_code = moderngl.mgl.create_context(context=DefaultLoader())
+    ctx._info = None
+    ctx._extensions = None
+    ctx.extra = None
+    ctx._gc_mode = None
+    ctx._objects = __import__("collections").deque()
+    ctx._screen = ctx.detect_framebuffer(0)
+    ctx.fbo = ctx.detect_framebuffer()
+    ctx.mglo.fbo = ctx.fbo.mglo
+    if ctx.version_code < require:
+        raise DisplayError(f"OpenGL {require / 100:.1f} is needed, the window's context has {ctx.version_code / 100:.1f}")
+    return ctx
+
+
 if QtCore is not None:
 
     class _GuiInvoker(QtCore.QObject):
@@ -290,6 +328,9 @@ if QtCore is not None:
 
         def __init__(self, state: _PresentState, expected_size: tuple[int, int]):
             super().__init__()
+            # 8 bits per channel on the window's surface: left unspecified, EGL may pick RGB565
+            # (seen with Mesa's llvmpipe under sway), which rounds every code value on the glass.
+            self.setFormat(eight_bit_surface_format(self.format()))
             self._state = state
             self._expected_size = expected_size  # device pixels (width, height)
             self.ctx = None
@@ -299,6 +340,7 @@ if QtCore is not None:
             self._uploaded_seq = -1
             self.initialized = False
             self.closing_on_purpose = False
+            self.input_events = 0
             self.frameSwapped.connect(self._on_frame_swapped)
 
         # GUI thread only ---------------------------------------------------------------
@@ -318,7 +360,7 @@ if QtCore is not None:
                 # No dithering and no sRGB encoding on write: the code values reach the panel as given.
                 functions.glDisable(_GL_DITHER)
                 functions.glDisable(_GL_FRAMEBUFFER_SRGB)
-                self.ctx = moderngl.create_context(require=330)
+                self.ctx = _context_for_current_gl(require=330)
                 self.ctx.gc_mode = "context_gc"  # Qt owns the GL context: release objects in gc()
                 self._program = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
                 self._program["frame"].value = 0
@@ -412,6 +454,19 @@ if QtCore is not None:
                 self.ctx = None
                 self.doneCurrent()
 
+        _INPUT_EVENTS = frozenset(getattr(QtCore.QEvent.Type, name) for name in (
+            "MouseButtonPress", "MouseButtonRelease", "MouseButtonDblClick", "TouchBegin", "TouchUpdate", "TouchEnd",
+            "TabletPress", "TabletRelease", "Wheel"))
+
+        def event(self, event):
+            # Nothing should ever reach the layer window (sway maps touch and pointers to the UI's
+            # output; the window is transparent for input): a tap here means a wrong mapping.
+            if event.type() in self._INPUT_EVENTS:
+                self.input_events += 1
+                log.warning("layer display window received input (%s): touch/pointer mapping is wrong",
+                            event.type().name)
+            return super().event(event)
+
         def closeEvent(self, event):
             if not self.closing_on_purpose:
                 with self._state.condition:
@@ -436,7 +491,7 @@ class QtSecondaryDisplay(Display):
 
     def __init__(self, *, screen: str = "", development: bool = False,
                  window_size: tuple[int, int] | None = None, settle_s: float = 0.1,
-                 title: str = "Bokeh Booth secondary display"):
+                 title: str = "Bokeh Booth — layers"):  # sway's rules find it by this title (app/appliance/sway.py)
         _require_qt()
         if not (isinstance(settle_s, (int, float)) and 0 <= settle_s < math.inf):
             raise InvalidParameterError(f"settle_s must be a finite number of seconds >= 0, got {settle_s!r}")
@@ -500,6 +555,8 @@ class QtSecondaryDisplay(Display):
             widget.show()
         else:
             widget.setCursor(QtCore.Qt.CursorShape.BlankCursor)
+            # Touches and clicks pass through (Wayland: an empty input region): they are the UI's.
+            widget.setWindowFlag(QtCore.Qt.WindowType.WindowTransparentForInput, True)
             widget.setGeometry(geometry)
             widget.showFullScreen()
         QtGui.QGuiApplication.instance().screenRemoved.connect(self._on_screen_removed)
@@ -527,6 +584,11 @@ class QtSecondaryDisplay(Display):
     @property
     def size(self) -> tuple[int, int]:
         return self._size
+
+    def window_device_size(self) -> tuple[int, int] | None:
+        """The window's framebuffer size in device pixels now (None once it is closed); GUI thread."""
+        widget = self._widget
+        return None if widget is None else widget.device_size()
 
     @property
     def gl_errors(self) -> list[str]:
