@@ -10,11 +10,16 @@ STAMP         := $(VENV)/.setup-stamp
 DEB_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglib2.0-0 libfontconfig1 libdbus-1-3 \
   libxcb-cursor0 libxcb-icccm4 libxcb-keysyms1 libxcb-image0 libxcb-render-util0 libxcb-xkb1 \
   libxkbcommon-x11-0 libxkbcommon0 libxcb-shape0 libxcb-randr0 libxcb-xinerama0 libxcb-xfixes0 \
-  libxrender1 libxi6 libsm6 libx11-6 xvfb xauth systemd nodejs
+  libxrender1 libxi6 libsm6 libx11-6 xvfb xauth systemd nodejs \
+  sway grim jq libwayland-egl1
+# (sway, grim, jq, libwayland-egl1: tests/appliance/ runs the kiosk under headless sway; without
+# libwayland-egl1 PySide6's wayland-egl plugin fails.)
 # What the appliance image build needs besides (make image only).
 IMAGE_DEB_PACKAGES := debootstrap fdisk dosfstools mtools zstd
+# What booting the image in an emulator needs (make image-test only).
+IMAGE_TEST_DEB_PACKAGES := qemu-system-x86 ovmf fdisk e2fsprogs
 
-.PHONY: setup run test bench scenes clean bundle image translations
+.PHONY: setup run test bench scenes clean bundle image image-test translations
 
 # The compiled translations (generated, not committed): one .qm per assets/translations/*.ts, so a
 # language is added by dropping its .ts there (app/ui/i18n.py).
@@ -62,6 +67,13 @@ bundle: setup
 image: bundle
 	@scripts/install-system-packages.sh $(IMAGE_DEB_PACKAGES)
 	packaging/build-image.sh
+
+# Boot the built disk image in QEMU (TCG here, KVM where it works) and check it from outside:
+# both heads, a shot by input injection, a reboot, a killed application (packaging/image_test.py).
+# Run `make image` first; takes several minutes under TCG. Artefacts in build/image-test/.
+image-test: setup
+	@scripts/install-system-packages.sh $(IMAGE_TEST_DEB_PACKAGES)
+	QT_QPA_PLATFORM=offscreen $(PY) packaging/image_test.py $(IMAGE_TEST_ARGS)
 
 clean:
 	rm -rf $(VENV) build dist .pytest_cache .mypy_cache .ruff_cache bench-results

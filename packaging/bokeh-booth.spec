@@ -100,6 +100,14 @@ a = Analysis(
     noarchive=False,
     optimize=0,  # keep assert statements and docstrings (the code's own checks)
 )
+# Plugins that link libraries the appliance does not have and is not meant to have, each loaded
+# only on request: Qt's GTK 3 platform theme (a GNOME desktop's; the kiosk has none) and numba's
+# TBB threading layer (numba falls back to its own workqueue). Left in, they would be the only
+# ELF files of the bundle whose libraries the image lacks (packaging/image/inspect_rootfs.py
+# checks every one).
+UNLOADABLE_ON_THE_APPLIANCE = ("libqgtk3.so", "tbbpool.")
+a.binaries = [entry for entry in a.binaries
+              if not any(Path(entry[0]).name.startswith(prefix) for prefix in UNLOADABLE_ON_THE_APPLIANCE)]
 pyz = PYZ(a.pure)
 
 exe = EXE(
