@@ -5,8 +5,9 @@
 The image is booted as a visitor's station would be, with nothing inside changed but the data
 partition's operator settings (the virtual rig at a small output size, ``devices.ui_output`` /
 ``layer_output`` = QEMU's ``Virtual-1`` / ``Virtual-2``, the layer display's idle frame = the
-pixel test pattern): UEFI (OVMF), TCG (KVM where ``/dev/kvm`` works), one virtio-gpu with two
-heads of ``--head-size``, a USB tablet for input, no network. QEMU's VNC server on a local
+pixel test pattern): UEFI (OVMF), one virtio-gpu with two
+heads of ``--head-size``, a USB tablet for input, no network. TCG: KVM only with
+``IMAGE_TEST_KVM=1`` (on the development machine KVM stops with "emulation failure"). QEMU's VNC server on a local
 socket is the display back end: with ``-display none`` QEMU never enables the second head.
 
 What is checked, each a milestone with its time since power-on (the serial console carries the
@@ -15,8 +16,8 @@ kernel's and, through journald's ForwardToConsole, the journal's messages):
 1. ``graphical.target`` reached; ``bokeh-booth-kiosk.service`` started — a ``Type=notify`` unit
    is "Started" only on READY=1 from the application;
 2. no unit failed ("Failed to start", "Failed with result" in the log);
-3. the root file system read-only (the kernel's "Mounted root ... readonly" and no remount),
-   the data partition mounted;
+3. the root file system read-only and the data partition read-write, as the kiosk's session
+   reads them from /proc/self/mountinfo at start;
 4. per-head screendumps (QMP ``screendump`` with ``device`` and ``head``): the layer head equal,
    pixel for pixel, to the test pattern; the UI head the attract screen (not black, not the
    pattern);
@@ -185,16 +186,19 @@ class Qmp:
 
 
 def qemu_command(disk: Path, out: Path, head: tuple[int, int], vars_file: Path) -> list[str]:
-    accel = "kvm" if os.access("/dev/kvm", os.R_OK | os.W_OK) and os.environ.get("IMAGE_TEST_KVM", "1") == "1" else "tcg"
+    accel = "kvm" if os.access("/dev/kvm", os.R_OK | os.W_OK) and os.environ.get("IMAGE_TEST_KVM") == "1" else "tcg"
     return ["qemu-system-x86_64", "-machine", f"q35,accel={accel}", "-cpu", "max", "-smp", str(min(4, os.cpu_count() or 2)),
             "-m", "3072",
             "-drive", f"if=pflash,format=raw,readonly=on,file={OVMF_CODE}",
             "-drive", f"if=pflash,format=raw,file={vars_file}",
             "-drive", f"file={disk},format=raw,if=virtio",
             "-device", f"virtio-gpu-pci,id=video0,max_outputs=2,xres={head[0]},yres={head[1]}",
-            "-vnc", f"unix:{out / 'vnc.sock'}",
+            # A display back end per head (VNC on local sockets, nobody connects): a head without
+            # one stays disconnected for the guest, and -display none enables none but the first.
+            "-vnc", f"unix:{out / 'vnc-head0.sock'},display=video0,head=0",
+            "-vnc", f"unix:{out / 'vnc-head1.sock'},display=video0,head=1,id=head1",
             "-device", "qemu-xhci", "-device", "usb-tablet,id=tablet0",
-            "-nic", "none",
+            "-vga", "none", "-nic", "none",   # no default VGA: the virtio-gpu is the only GPU
             "-serial", f"file:{out / 'serial.log'}",
             "-serial", f"unix:{out / 'ttyS1.sock'},server=on,wait=off",
             "-qmp", f"unix:{out / 'qmp.sock'},server=on,wait=off",
@@ -304,9 +308,8 @@ def run(args) -> int:
     boot = Boot(out, qemu_command(disk, out, head, vars_file))
     slow = args.timeout_scale
     try:
-        boot.milestone("kernel started", boot.wait(r"Linux version", 300 * slow) is not None)
-        boot.milestone("root mounted read-only", boot.wait(r"Mounted root \(ext4 filesystem\) readonly", 300 * slow) is not None)
-        boot.milestone("data partition mounted", boot.wait(r"Mounted var-lib-bokeh\\x2dbooth\.mount|Mounted .*/var/lib/bokeh-booth", 300 * slow) is not None)
+        boot.milestone("systemd started", boot.wait(r"systemd\[1\]: ", 300 * slow) is not None)
+        boot.milestone("data partition mounted", boot.wait(r"Mounted var-lib-bokeh\\x2dbooth\.mount", 300 * slow) is not None)
         boot.milestone("graphical.target reached", boot.wait(r"Reached target graphical\.target", 600 * slow) is not None)
         ready = boot.wait(r"Started bokeh-booth-kiosk\.service", 600 * slow)
         boot.milestone("kiosk unit active and READY (Type=notify: Started)", ready is not None)
@@ -316,8 +319,10 @@ def run(args) -> int:
         time.sleep(5)
         failures = failed_units(boot.text())
         boot.milestone("no failed units", not failures, ", ".join(failures))
-        remounted = re.search(r"remount.*(/ |root).*rw|EXT4-fs \(vda2\): re-mounted.*r/w", boot.text())
-        boot.milestone("root stays read-only", not remounted, remounted.group(0) if remounted else "")
+        mounts = re.search(r"session: (/ \S+ \(\S+\), /var/lib/bokeh-booth \S+ \(\S+\))", boot.text())
+        boot.milestone("root read-only, data partition read-write",
+                       bool(mounts) and mounts.group(1) == "/ ro (ext4), /var/lib/bokeh-booth rw (ext4)",
+                       mounts.group(1) if mounts else "no mount line from the session")
 
         # Screendumps per head.
         ui = read_png(boot.screendump(0, "head0-ui-attract"))

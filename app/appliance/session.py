@@ -51,6 +51,31 @@ def kiosk_command(extra: list[str]) -> list[str]:
     return [sys.executable, "-m", "app", "kiosk", *extra]
 
 
+def _has_render_node(dev_dri: Path = Path("/dev/dri")) -> bool:
+    """A GPU with 3D has a render node; without one (virtio-gpu without virgl, a plain KMS
+    framebuffer) Mesa would be kms_swrast, on which wlroots' GLES2 renderer crashes."""
+    return any(dev_dri.glob("renderD*")) or not dev_dri.is_dir()
+
+
+def describe_mounts(mountinfo: Path = Path("/proc/self/mountinfo")) -> str:
+    """"/ ro (ext4), /var/lib/bokeh-booth rw (ext4)": how the appliance's two file systems are
+    mounted, for the journal (the serial console in the field)."""
+    from app.config import APPLIANCE_DATA_DIR
+
+    wanted = {"/": None, str(APPLIANCE_DATA_DIR): None}
+    try:
+        for line in mountinfo.read_text().splitlines():
+            fields = line.split()
+            point = fields[4]
+            if point in wanted:
+                options = fields[5].split(",")
+                kind = fields[fields.index("-") + 1]
+                wanted[point] = f"{'ro' if 'ro' in options else 'rw'} ({kind})"
+    except (OSError, ValueError, IndexError) as e:
+        return f"mounts unknown: {e}"
+    return ", ".join(f"{point} {state or 'not mounted'}" for point, state in wanted.items())
+
+
 def _wayland_sockets(folder: Path) -> set[str]:
     return {p.name for p in folder.glob("wayland-*") if not p.name.endswith(".lock")}
 
@@ -88,8 +113,9 @@ def run_session(config, *, runtime_dir: str | None = None, sway: str = "sway", k
     env.pop("WAYLAND_DISPLAY", None)
     env.pop("DISPLAY", None)
     marker = runtime / PIXMAN_MARKER
-    if "WLR_RENDERER" not in env and marker.exists():
+    if "WLR_RENDERER" not in env and (marker.exists() or not _has_render_node()):
         env["WLR_RENDERER"] = "pixman"
+    log.info("session: %s", describe_mounts())
     log.info("session: sway -c %s (renderer %s)", conf, env.get("WLR_RENDERER", "wlroots' default"))
 
     stopping = {"signal": None}
@@ -98,7 +124,11 @@ def run_session(config, *, runtime_dir: str | None = None, sway: str = "sway", k
         stopping["signal"] = number
 
     previous = {n: signal.signal(n, on_signal) for n in (signal.SIGTERM, signal.SIGINT)}
-    before = _wayland_sockets(runtime)
+    # The runtime folder outlives a session (RuntimeDirectoryPreserve=): a crashed sway leaves its
+    # sockets, and the next sway would take the same name, so clear them first.
+    for stale in [*runtime.glob("wayland-*"), *runtime.glob("sway-ipc.*.sock")]:
+        stale.unlink(missing_ok=True)
+    before: set[str] = set()
     sway_process = kiosk = None
     started = time.monotonic()
     try:
