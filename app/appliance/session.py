@@ -27,7 +27,6 @@ and the next start uses ``WLR_RENDERER=pixman``. An explicit ``WLR_RENDERER`` is
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import shlex
