@@ -323,6 +323,40 @@ def check_screens(config, *, environ: dict | None = None, command: list[str] | N
                  essential=essential, details=details)
 
 
+def check_outputs(config, screens: Check) -> Check:
+    """The two monitors by connector (``devices.ui_output``, ``devices.layer_output``): the layer
+    output present, scale 1, at the layer display's configured size, with a known refresh rate
+    (the kiosk's start-up checks, :mod:`app.appliance.outputs`, on the screens Qt listed)."""
+    from app.appliance.outputs import layer_output_problems
+    from app.hardware.display.qt_display import ScreenInfo
+
+    name = "monitors (connectors)"
+    essential = config.get("devices", "display") == "qt"
+    ui, layer = config.get("devices", "ui_output"), config.get("devices", "layer_output")
+    wanted = f"UI on {ui}, layer display on {layer}"
+    listed = screens.details.get("screens")
+    if listed is None:
+        return Check(name, MISSING, f"{wanted}: the screens could not be listed ({screens.summary})",
+                     remedy=screens.remedy, essential=essential)
+    fields = ScreenInfo.__dataclass_fields__
+    infos = [ScreenInfo(**{k: v for k, v in s.items() if k in fields}) for s in listed]
+    rig = config.rig()
+    problems = layer_output_problems(infos, layer_output=layer, ui_output=ui,
+                                     layer_size=(rig.screen_width_px, rig.screen_height_px))
+    connectors = ", ".join(f"{s.name} {s.native_width}x{s.native_height}"
+                           + (f"@{s.refresh_hz:g}Hz" if s.refresh_hz else "") for s in infos) or "none"
+    details = {"ui_output": ui, "layer_output": layer, "connected": [s.name for s in infos],
+               "problems": [str(p) for p in problems]}
+    blocking = [p for p in problems if p.blocking]
+    if blocking:
+        return Check(name, MISSING, f"{wanted}; connected: {connectors}; " + "; ".join(p.message for p in blocking),
+                     remedy="; ".join(dict.fromkeys(p.remedy for p in blocking)), essential=essential, details=details)
+    if problems:
+        return Check(name, WARNING, f"{wanted}; connected: {connectors}; " + "; ".join(p.message for p in problems),
+                     remedy="; ".join(dict.fromkeys(p.remedy for p in problems)), essential=essential, details=details)
+    return Check(name, OK, f"{wanted}; connected: {connectors}", essential=essential, details=details)
+
+
 # ------------------------------------------------------------------------------- OpenGL
 def check_opengl() -> Check:
     """A headless OpenGL context through EGL, as the layer renderer makes one."""
@@ -409,7 +443,9 @@ def run_doctor(config, *, data_dir: Path | None = None, i2c_glob: str = "/dev/i2
     checks: list[Check] = [check_configuration(config)]
     checks += check_cameras(config, find_cameras=find_cameras)
     checks += check_i2c_and_tic(config, i2c_glob=i2c_glob, open_i2c_bus=open_i2c_bus)
-    checks.append(check_screens(config, environ=environ, command=screen_command))
+    screens = check_screens(config, environ=environ, command=screen_command)
+    checks.append(screens)
+    checks.append(check_outputs(config, screens))
     checks.append(check_opengl())
     checks.append(check_gallery(config, data_dir))
     checks.append(check_calibration(config, data_dir))

@@ -53,7 +53,7 @@ def test_the_default_virtual_configuration_passes_here(defaults, machine):
     assert report.ok, report.format()
     names = [check.name for check in report.checks]
     assert names == ["configuration", "camera: gphoto2", "camera: libcamera", "camera: gphoto2-virtual",
-                     "I²C bus 1", "Tic at 0x0E", "screens", "OpenGL (EGL)", "gallery folder", "calibration"]
+                     "I²C bus 1", "Tic at 0x0E", "screens", "monitors (connectors)", "OpenGL (EGL)", "gallery folder", "calibration"]
     assert {c.name for c in report.checks if c.essential} == {"configuration", "OpenGL (EGL)", "gallery folder"}
     assert "not needed by this configuration" in report.format()
 
@@ -249,6 +249,28 @@ def test_an_absent_secondary_screen_lists_the_screens(defaults):
     check = doctor.check_screens(config, environ={"WAYLAND_DISPLAY": "wayland-0"}, command=PRINT_TWO_SCREENS)
     assert check.status == "missing" and "'HDMI-A-2'" in check.summary and "1: HDMI-A-1 1920x1080" in check.summary
     assert "display_screen" in check.remedy
+
+
+def _connectors(layer_size=(1280, 1024), refresh=60.0):
+    listing = {"platform": "wayland", "screens": [
+        {**_screen(0, "HDMI-A-1", 0, 1920, 1080), "refresh_hz": 60.0},
+        {**_screen(1, "HDMI-A-2", 1920, *layer_size), "refresh_hz": refresh}]}
+    return [sys.executable, "-c", f"print({json.dumps(json.dumps(listing))})"]
+
+
+@pytest.mark.parametrize(("command", "status", "said"), [
+    (_connectors(), "ok", "UI on HDMI-A-1, layer display on HDMI-A-2; connected: HDMI-A-1 1920x1080@60Hz"),
+    (_connectors((1920, 1080)), "missing", "runs at 1920x1080, but the layer display is configured as 1280x1024"),
+    (_connectors(refresh=0.0), "missing", "reports no refresh rate"),
+    (PRINT_TWO_SCREENS, "missing", "devices.layer_output = 'HDMI-A-2' is not connected"),
+])
+def test_the_monitors_are_checked_by_connector(defaults, command, status, said):
+    config = with_devices(defaults, display="qt", display_screen="HDMI-A-2")
+    config = config.with_overrides("rig", screen_width_px=1280, screen_height_px=1024)
+    screens = doctor.check_screens(config, environ={"WAYLAND_DISPLAY": "wayland-0"}, command=command)
+    check = doctor.check_outputs(config, screens)
+    assert check.status == status and check.essential, check
+    assert said in check.summary, check.summary
 
 
 def test_a_qt_child_that_cannot_reach_the_display_is_reported(defaults):
