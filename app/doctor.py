@@ -287,7 +287,7 @@ def check_screens(config, *, environ: dict | None = None, command: list[str] | N
     platform = environ.get("QT_QPA_PLATFORM", "")
     if not platform and not environ.get("DISPLAY") and not environ.get("WAYLAND_DISPLAY"):
         return Check(name, MISSING, "no display server: DISPLAY and WAYLAND_DISPLAY are unset",
-                     remedy="run inside the kiosk session (cage), an X session, or under xvfb-run for tests",
+                     remedy="run inside the kiosk session (sway), an X session, or under xvfb-run for tests",
                      essential=essential)
     try:
         done = subprocess.run(command or screen_probe_command(), env=environ, capture_output=True, text=True,

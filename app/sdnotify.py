@@ -10,7 +10,7 @@ every call here does nothing and returns ``False``: callers never need to ask fi
 
 The watchdog (``WatchdogSec=`` in ``system/systemd/bokeh-booth-kiosk.service``): systemd puts
 the interval in ``$WATCHDOG_USEC`` (microseconds) and the process it expects pings from in
-``$WATCHDOG_PID``. In the kiosk the unit's main process is ``cage`` and this application is its
+``$WATCHDOG_PID``. In the kiosk the unit's main process is ``bokeh-booth session`` and this application is its
 child, so ``$WATCHDOG_PID`` holds our *parent's* pid; the unit has ``NotifyAccess=all`` so that
 systemd accepts our messages. :func:`watchdog_interval_s` therefore accepts ``$WATCHDOG_PID``
 equal to our pid or our parent's. Ping at half the interval or more often (systemd's advice).

@@ -1,5 +1,5 @@
 #!/bin/sh
-# Build the Bokeh Booth appliance image: a Debian 12 (bookworm) root file system with cage, the
+# Build the Bokeh Booth appliance image: a Debian 12 (bookworm) root file system with sway and seatd, the
 # PyInstaller bundle in /opt/bokeh-booth and the integration files of system/, then a GPT disk
 # image with an EFI boot partition, the read-only root and the data partition.
 #

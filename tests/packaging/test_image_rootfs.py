@@ -6,7 +6,7 @@ packaging/image/stage-rootfs.sh (bundle copy, system/install.sh with ``systemctl
 temporary root holding only this machine's systemd units (as tests/system/ does). Two things differ from a real image and are said where they matter:
 - the bundle is a stand-in (a folder with a shell script as ``bokeh-booth``): the real one is
   hundreds of megabytes and is checked by packaging/smoke-bundle.sh;
-- no Debian packages: the checks that need them (``debian=True``: cage, udisks, polkitd, the
+- no Debian packages: the checks that need them (``debian=True``: sway, seatd, udisks, polkitd, the
   nologin shell) are shown to report their absence here, and run for real in
   packaging/build-image.sh after debootstrap (results recorded in packaging/README.md).
 Each negative test breaks one property of a passing tree and expects a problem that names it:

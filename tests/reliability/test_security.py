@@ -9,7 +9,7 @@ What is added here beyond the gallery's, the PIN's and system/'s own tests:
 - hostile picture titles end up as safe names inside the export folder;
 - the PIN's lockout bounds a patient attacker to a few dozen tries a day, and survives leaving
   and re-entering the keypad screen;
-- the kiosk session: cage without VT switching, the account's password locked (sysusers into a
+- the kiosk session: sway without key bindings (no VT switch, no exit), the account's password locked (sysusers into a
   scratch root), the window's quit keys swallowed, and no code path in the kiosk's packages that
   starts a program, opens a file dialog or a browser.
 """
@@ -225,18 +225,26 @@ def _unit_values(text: str, key: str) -> list[str]:
     return [line.split("=", 1)[1].strip() for line in text.splitlines() if line.startswith(key + "=")]
 
 
-def test_cage_runs_only_the_application_and_forbids_vt_switching():
+def test_the_session_runs_only_the_application_and_sway_has_no_key_bindings():
     unit = (SYSTEM / "systemd/bokeh-booth-kiosk.service").read_text()
     (exec_start,) = _unit_values(unit, "ExecStart")
     argv = shlex.split(exec_start)
-    cage_options = argv[1:argv.index("--")]
-    assert "-s" not in cage_options, "cage -s lets a keyboard switch to a text console"
-    assert len(argv) - argv.index("--") == 2, "cage must run exactly one program, the application"
+    assert argv[1:] == ["session"], "the unit runs the bundle's session (sway and the kiosk), nothing else"
     shells = {"sh", "bash", "dash", "zsh", "busybox", "env", "python3", "python"}
     for key in ("ExecStart", "ExecStartPre", "ExecStartPost", "ExecStop", "ExecReload"):
         for value in _unit_values(unit, key):
             program = shlex.split(value.lstrip("-+!@:"))[0]
             assert Path(program).name not in shells, f"{key} runs a shell or interpreter: {value}"
+    # sway's configuration as the session generates it: no key binding (no VT switch, no exit, no
+    # terminal), no exec of other programs, no Xwayland, no bar.
+    from app import config as configuration
+    from app.appliance.sway import SessionOutputs, sway_config
+
+    lines = [line.split()[0] for line in sway_config(SessionOutputs.from_config(configuration.load([]))).splitlines()
+             if line.strip() and not line.startswith("#")]
+    for forbidden in ("bindsym", "bindcode", "bindswitch", "exec", "exec_always", "bar", "include"):
+        assert forbidden not in lines, forbidden
+    assert "xwayland" in lines
 
 
 def test_the_kiosk_account_has_no_shell_and_a_locked_password(tmp_path):
