@@ -8,7 +8,8 @@ partition's operator settings (the virtual rig at a small output size, ``devices
 pixel test pattern): UEFI (OVMF), one virtio-gpu with two
 heads of ``--head-size``, a USB tablet for input, no network. TCG: KVM only with
 ``IMAGE_TEST_KVM=1`` (on the development machine KVM stops with "emulation failure"). QEMU's VNC server on a local
-socket is the display back end: with ``-display none`` QEMU never enables the second head.
+socket is the display back end per head, and a minimal VNC client on each asks for the head's
+size (RFB SetDesktopSize): without that QEMU reports only the first head connected.
 
 What is checked, each a milestone with its time since power-on (the serial console carries the
 kernel's and, through journald's ForwardToConsole, the journal's messages):
@@ -143,7 +144,7 @@ def prepare_disk(image: Path, out: Path, rootfs: Path, head: tuple[int, int]) ->
     kill_unit = out / KILL_UNIT
     kill_unit.write_text(KILL_UNIT_TEXT)
     _extract(disk, root_part, root_fs)
-    debugfs(root_fs, f"cd /usr/lib/systemd/system", f"write {kill_unit} {KILL_UNIT}",
+    debugfs(root_fs, "cd /usr/lib/systemd/system", f"write {kill_unit} {KILL_UNIT}",
             "cd /etc/systemd/system/multi-user.target.wants",
             f"symlink {KILL_UNIT} /usr/lib/systemd/system/{KILL_UNIT}")
     _put_back(disk, root_part, root_fs)
@@ -205,15 +206,63 @@ def qemu_command(disk: Path, out: Path, head: tuple[int, int], vars_file: Path) 
             "-no-user-config"]
 
 
+def connect_head(path: Path, size: tuple[int, int], timeout_s: float = 60.0) -> socket.socket:
+    """A minimal VNC (RFB 3.8) client on one head's server that asks for a desktop of ``size``
+    (SetDesktopSize, after announcing the ExtendedDesktopSize pseudo-encoding): QEMU passes that
+    on to the virtio-gpu as the head's preferred mode and reports the head connected to the guest.
+    Without it only head 0 is connected. The socket must stay open while the VM runs."""
+    import struct
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        vnc = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            vnc.connect(str(path))
+            break
+        except OSError:
+            vnc.close()
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+    vnc.settimeout(60)
+
+    def receive(count: int) -> bytes:
+        data = b""
+        while len(data) < count:
+            chunk = vnc.recv(count - len(data))
+            if not chunk:
+                raise RuntimeError(f"the VNC server on {path} closed the connection")
+            data += chunk
+        return data
+
+    receive(12)                                         # "RFB 003.008\n"
+    vnc.sendall(b"RFB 003.008\n")
+    types = receive(receive(1)[0])
+    if 1 not in types:
+        raise RuntimeError(f"the VNC server on {path} wants authentication (types {list(types)})")
+    vnc.sendall(b"\x01")                                # security: none
+    if struct.unpack(">I", receive(4))[0] != 0:
+        raise RuntimeError(f"the VNC server on {path} refused the connection")
+    vnc.sendall(b"\x01")                                # ClientInit: shared
+    receive(20)
+    receive(struct.unpack(">I", receive(4))[0])         # ServerInit: size, pixel format, name
+    encodings = (0, -308)                               # raw; ExtendedDesktopSize
+    vnc.sendall(struct.pack(">BxH", 2, len(encodings)) + b"".join(struct.pack(">i", e) for e in encodings))
+    width, height = size
+    vnc.sendall(struct.pack(">BxHHBx", 251, width, height, 1) + struct.pack(">IHHHHI", 0, 0, 0, width, height, 0))
+    return vnc
+
+
 class Boot:
     """The running VM: serial log, QMP, milestones."""
 
-    def __init__(self, out: Path, command: list[str]):
+    def __init__(self, out: Path, command: list[str], head: tuple[int, int]):
         self.out = out
         self.serial = out / "serial.log"
         self.process = subprocess.Popen(command, stdout=open(out / "qemu.log", "w"), stderr=subprocess.STDOUT)
         self.t0 = time.monotonic()
         self.qmp = Qmp(out / "qmp.sock")
+        self.heads = [connect_head(out / f"vnc-head{i}.sock", head) for i in (0, 1)]
         self.milestones: dict[str, float | None] = {}
         self.notes: dict[str, str] = {}
 
@@ -258,6 +307,8 @@ class Boot:
         self.qmp.execute("input-send-event", events=[{"type": "btn", "data": {"down": False, "button": "left"}}])
 
     def stop(self) -> None:
+        for vnc in self.heads:
+            vnc.close()
         if self.process.poll() is None:
             try:
                 self.qmp.execute("quit")
@@ -305,7 +356,7 @@ def run(args) -> int:
     vars_file = out / "OVMF_VARS.fd"
     shutil.copy(OVMF_VARS, vars_file)
     log(f"disk prepared in {time.monotonic() - prepared:.0f} s; booting (TCG unless KVM works)")
-    boot = Boot(out, qemu_command(disk, out, head, vars_file))
+    boot = Boot(out, qemu_command(disk, out, head, vars_file), head)
     slow = args.timeout_scale
     try:
         boot.milestone("systemd started", boot.wait(r"systemd\[1\]: ", 300 * slow) is not None)
@@ -324,13 +375,19 @@ def run(args) -> int:
                        bool(mounts) and mounts.group(1) == "/ ro (ext4), /var/lib/bokeh-booth rw (ext4)",
                        mounts.group(1) if mounts else "no mount line from the session")
 
-        # Screendumps per head.
-        ui = read_png(boot.screendump(0, "head0-ui-attract"))
-        layer = read_png(boot.screendump(1, "head1-layer-idle"))
+        # Screendumps per head (the layer window may still be coming up: a few tries).
         pattern = pixel_pattern(head[0], head[1], seed=0)
-        wrong = int(np.count_nonzero(np.any(layer != pattern, axis=2))) if layer.shape == pattern.shape else -1
+        wrong = -1
+        deadline = time.monotonic() + 120 * slow
+        while time.monotonic() < deadline:
+            layer = read_png(boot.screendump(1, "head1-layer-idle"))
+            wrong = int(np.count_nonzero(np.any(layer != pattern, axis=2))) if layer.shape == pattern.shape else -1
+            if wrong == 0:
+                break
+            time.sleep(5)
         boot.milestone("layer head shows the idle frame pixel for pixel", wrong == 0,
-                       f"{wrong} pixels differ" if wrong else "")
+                       f"{wrong} pixels differ" if wrong > 0 else ("" if wrong == 0 else f"screendump {layer.shape}"))
+        ui = read_png(boot.screendump(0, "head0-ui-attract"))
         ui_ok = ui.shape == pattern.shape and ui.std() > 5 and not np.array_equal(ui, pattern)
         boot.milestone("UI head shows the UI", bool(ui_ok), f"std {ui.std():.1f}")
 

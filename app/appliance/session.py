@@ -20,9 +20,10 @@ re-parented away from sway and its watchdog pings refused. The seat comes from s
 process into a ``session-N.scope`` and systemd would drop the kiosk's READY=1 and pings.
 
 Renderer: wlroots' GLES2 renderer crashes on Mesa's ``kms_swrast`` (a GPU without 3D, e.g.
-QEMU's virtio-gpu without virgl). When sway dies by a signal before the kiosk is up, the
+QEMU's virtio-gpu without virgl, or no render node at all): the session then starts sway with
+``WLR_RENDERER=pixman`` (:func:`gles2_renderer_usable`). Should sway still die by a signal, the
 session records it in the runtime folder (kept across restarts: ``RuntimeDirectoryPreserve=``)
-and the next start uses ``WLR_RENDERER=pixman``. An explicit ``WLR_RENDERER`` is respected.
+and the next start uses pixman too. An explicit ``WLR_RENDERER`` is respected.
 """
 
 from __future__ import annotations
@@ -50,10 +51,39 @@ def kiosk_command(extra: list[str]) -> list[str]:
     return [sys.executable, "-m", "app", "kiosk", *extra]
 
 
-def _has_render_node(dev_dri: Path = Path("/dev/dri")) -> bool:
-    """A GPU with 3D has a render node; without one (virtio-gpu without virgl, a plain KMS
-    framebuffer) Mesa would be kms_swrast, on which wlroots' GLES2 renderer crashes."""
-    return any(dev_dri.glob("renderD*")) or not dev_dri.is_dir()
+def _virtio_gpu_has_3d(render_node: Path) -> bool:
+    """Whether a virtio-gpu render node has 3D (virgl): ``DRM_IOCTL_VIRTGPU_GETPARAM`` with
+    ``VIRTGPU_PARAM_3D_FEATURES`` (linux/virtio_gpu_drm.h). False when it cannot be asked."""
+    import ctypes
+    import fcntl
+
+    value = ctypes.c_int(0)
+    # struct drm_virtgpu_getparam { __u64 param; __u64 value (a user pointer) };
+    # DRM_IOWR(DRM_COMMAND_BASE + DRM_VIRTGPU_GETPARAM = 0x43, 16 bytes).
+    request = (3 << 30) | (16 << 16) | (ord("d") << 8) | 0x43
+    argument = ctypes.create_string_buffer(16)
+    ctypes.memmove(argument, (ctypes.c_uint64 * 2)(1, ctypes.addressof(value)), 16)
+    try:
+        with open(render_node, "rb", buffering=0) as device:
+            fcntl.ioctl(device.fileno(), request, argument)
+    except OSError:
+        return False
+    return value.value != 0
+
+
+def gles2_renderer_usable(dev_dri: Path = Path("/dev/dri"), sys_class_drm: Path = Path("/sys/class/drm")) -> bool:
+    """Whether wlroots' GLES2 renderer can run here; where not, Mesa would fall back to
+    ``kms_swrast``, on which it crashes (signal 11, seen in QEMU). Needs a render node, and on a
+    virtio-gpu (virtual machines) one with 3D. Without ``/dev/dri`` (headless) nothing is known:
+    True, the caller's ``WLR_RENDERER`` decides."""
+    if not dev_dri.is_dir():
+        return True
+    for node in sorted(dev_dri.glob("renderD*")):
+        driver = sys_class_drm / node.name / "device" / "driver"
+        name = Path(os.readlink(driver)).name if driver.is_symlink() else ""
+        if name != "virtio_gpu" or _virtio_gpu_has_3d(node):
+            return True
+    return False
 
 
 def describe_mounts(mountinfo: Path = Path("/proc/self/mountinfo")) -> str:
@@ -112,7 +142,7 @@ def run_session(config, *, runtime_dir: str | None = None, sway: str = "sway", k
     env.pop("WAYLAND_DISPLAY", None)
     env.pop("DISPLAY", None)
     marker = runtime / PIXMAN_MARKER
-    if "WLR_RENDERER" not in env and (marker.exists() or not _has_render_node()):
+    if "WLR_RENDERER" not in env and (marker.exists() or not gles2_renderer_usable()):
         env["WLR_RENDERER"] = "pixman"
     log.info("session: %s", describe_mounts())
     log.info("session: sway -c %s (renderer %s)", conf, env.get("WLR_RENDERER", "wlroots' default"))

@@ -12,7 +12,7 @@ import pytest
 
 from app import config as configuration
 from app.appliance.outputs import layer_output_problems
-from app.appliance.session import _has_render_node, describe_mounts
+from app.appliance.session import describe_mounts, gles2_renderer_usable
 from app.appliance.sway import LAYER_WINDOW_TITLE, UI_WINDOW_TITLE, SessionOutputs, sway_config
 from app.errors import ConfigError
 
@@ -103,10 +103,17 @@ def test_the_mount_report_reads_mountinfo(tmp_path):
     assert describe_mounts(Path("/proc/self/mountinfo")).startswith("/ ")
 
 
-def test_no_render_node_means_the_pixman_renderer(tmp_path):
-    dri = tmp_path / "dri"
+def test_the_gles2_renderer_needs_a_render_node_and_a_virtio_gpu_with_3d(tmp_path):
+    dri, sysfs = tmp_path / "dri", tmp_path / "sys"
     dri.mkdir()
     (dri / "card0").touch()
-    assert not _has_render_node(dri)
+    assert not gles2_renderer_usable(dri, sysfs)                 # KMS only: kms_swrast
     (dri / "renderD128").touch()
-    assert _has_render_node(dri)
+    (sysfs / "renderD128" / "device").mkdir(parents=True)
+    (sysfs / "renderD128" / "device" / "driver").symlink_to("../../bus/pci/drivers/i915")
+    assert gles2_renderer_usable(dri, sysfs)                     # a real GPU's render node
+    (sysfs / "renderD128" / "device" / "driver").unlink()
+    (sysfs / "renderD128" / "device" / "driver").symlink_to("../../bus/virtio/drivers/virtio_gpu")
+    # A virtio-gpu whose 3D features cannot be read (here: not a DRM device) counts as none.
+    assert not gles2_renderer_usable(dri, sysfs)
+    assert gles2_renderer_usable(tmp_path / "no-dri", sysfs)     # headless: the caller decides
