@@ -30,6 +30,10 @@ kernel's and, through journald's ForwardToConsole, the journal's messages):
 7. the application killed (SIGKILL, by a test-only unit that the serial port triggers; it is put
    into this test's copy of the root file system only) and back without staff.
 
+The test's copy also stretches the kiosk's watchdog to 300 s (a drop-in): TCG's software OpenGL
+is about 100 times slower than a station's GPU, and a 30 s watchdog killed the kiosk mid-visit
+during a preview render on the first boots.
+
 Artefacts in ``--out``: serial.log, screendumps (PNG), report.json with the milestones' times.
 Exit status 0 only if every milestone was reached.
 """
@@ -125,9 +129,20 @@ WantedBy=multi-user.target
 """
 
 
+# Seen on the first boots: under TCG, Mesa's software OpenGL is some 100 times slower than a station's
+# GPU, and one focus-preview render held Python's GIL for over 30 s, so the watchdog (30 s) killed
+# the kiosk mid-visit (faulthandler's stacks in the journal showed where). The test's copy of the
+# image gives the emulator the time; the image itself keeps 30 s.
+WATCHDOG_DROP_IN = """[Service]
+# make image-test only (TCG is far slower than the station): see packaging/image_test.py
+WatchdogSec=300s
+TimeoutStartSec=600s
+"""
+
+
 def prepare_disk(image: Path, out: Path, rootfs: Path, head: tuple[int, int]) -> Path:
-    """A copy of the image with the test's settings on the data partition and the kill hook on
-    the root (this copy only)."""
+    """A copy of the image with the test's settings on the data partition, and on the root the kill
+    hook and the emulator's longer watchdog (this copy only)."""
     disk = out / "disk.img"
     subprocess.run(["cp", "--sparse=always", str(image), str(disk)], check=True)
     parts = partitions(disk)
@@ -144,9 +159,13 @@ def prepare_disk(image: Path, out: Path, rootfs: Path, head: tuple[int, int]) ->
     kill_unit = out / KILL_UNIT
     kill_unit.write_text(KILL_UNIT_TEXT)
     _extract(disk, root_part, root_fs)
+    drop_in = out / "image-test.conf"
+    drop_in.write_text(WATCHDOG_DROP_IN)
     debugfs(root_fs, "cd /usr/lib/systemd/system", f"write {kill_unit} {KILL_UNIT}",
             "cd /etc/systemd/system/multi-user.target.wants",
-            f"symlink {KILL_UNIT} /usr/lib/systemd/system/{KILL_UNIT}")
+            f"symlink {KILL_UNIT} /usr/lib/systemd/system/{KILL_UNIT}",
+            f"mkdir /etc/systemd/system/{KIOSK_UNIT}.d",
+            f"cd /etc/systemd/system/{KIOSK_UNIT}.d", f"write {drop_in} image-test.conf")
     _put_back(disk, root_part, root_fs)
     data_fs.unlink()
     root_fs.unlink()
@@ -406,7 +425,7 @@ def run(args) -> int:
                        f"gallery after the reboot: {count} picture(s) (before the shot: {pictures[0] if pictures else '?'})")
         # The application killed, back without staff.
         mark = len(boot.text())
-        ready_again = boot.wait(r"start-up check: ", 300 * slow, after=mark) or boot.wait(r"Started bokeh-booth-kiosk", 60, after=mark)
+        boot.wait(r"start-up check: ", 300 * slow, after=mark)   # the kiosk settled after the reboot
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as tty:
             tty.connect(str(out / "ttyS1.sock"))
             tty.sendall(b"kill\n")
