@@ -71,6 +71,28 @@ def _virtio_gpu_has_3d(render_node: Path) -> bool:
     return value.value != 0
 
 
+def _drm_driver_name(node: Path) -> str:
+    """The kernel driver of a DRM device node (``DRM_IOCTL_VERSION``), or "" if it cannot be asked."""
+    import ctypes
+    import fcntl
+
+    class DrmVersion(ctypes.Structure):  # struct drm_version (drm.h), 64 bytes on 64-bit Linux
+        _fields_ = [("major", ctypes.c_int), ("minor", ctypes.c_int), ("patch", ctypes.c_int),
+                    ("name_len", ctypes.c_size_t), ("name", ctypes.c_char_p),
+                    ("date_len", ctypes.c_size_t), ("date", ctypes.c_char_p),
+                    ("desc_len", ctypes.c_size_t), ("desc", ctypes.c_char_p)]
+
+    name = ctypes.create_string_buffer(64)
+    version = DrmVersion(name_len=63, name=ctypes.cast(name, ctypes.c_char_p))
+    request = (3 << 30) | (ctypes.sizeof(DrmVersion) << 16) | (ord("d") << 8) | 0x00   # DRM_IOWR(0x00)
+    try:
+        with open(node, "rb", buffering=0) as device:
+            fcntl.ioctl(device.fileno(), request, version)
+    except OSError:
+        return ""
+    return name.value.decode("ascii", "replace")
+
+
 def gles2_renderer_usable(dev_dri: Path = Path("/dev/dri"), sys_class_drm: Path = Path("/sys/class/drm")) -> bool:
     """Whether wlroots' GLES2 renderer can run here; where not, Mesa would fall back to
     ``kms_swrast``, on which it crashes (signal 11, seen in QEMU). Needs a render node, and on a
@@ -80,8 +102,8 @@ def gles2_renderer_usable(dev_dri: Path = Path("/dev/dri"), sys_class_drm: Path 
         return True
     for node in sorted(dev_dri.glob("renderD*")):
         driver = sys_class_drm / node.name / "device" / "driver"
-        name = Path(os.readlink(driver)).name if driver.is_symlink() else ""
-        if name != "virtio_gpu" or _virtio_gpu_has_3d(node):
+        name = _drm_driver_name(node) or (Path(os.readlink(driver)).name if driver.is_symlink() else "")
+        if name.replace("-", "_") not in ("virtio_gpu", "virtio_pci") or _virtio_gpu_has_3d(node):
             return True
     return False
 
