@@ -201,6 +201,9 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("layer_idle_frame", str, "black", "What the layer display shows between shots: black, or the pixel test "
                 "pattern (installation: any scaling or colour change on the way to the panel shows in it)",
                 choices=("black", "test-pattern")),
+        Setting("display_timeout_s", float, 5.0, "Longest wait for the layer display to show a frame before the shot "
+                "fails (s); raise it only for slow software rendering (an emulator)", 0.5, 600,
+                operator_editable=False),
         Setting("display_settle_s", float, 0.1, "Wait after the frame is swapped before the capture (s)", 0, 5),
         Setting("focus_travel_steps", int, 4800, "Motor steps from the infinity stop to the close-focus stop", 10, 10_000_000),
         Setting("helicoid_steps_per_mm", float, 600.0, "Motor steps per mm of lens extension (nominal, before calibration)", 1, 1_000_000),

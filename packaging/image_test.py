@@ -105,10 +105,14 @@ def settings_text(head: tuple[int, int]) -> str:
 [rig]
 screen_width_px = {head[0]}
 screen_height_px = {head[1]}
+[kiosk]
+idle_return_s = 900.0
 [devices]
 ui_output = "Virtual-1"
 layer_output = "Virtual-2"
 layer_idle_frame = "test-pattern"
+# TCG's software OpenGL: presenting one 800x600 frame took over 5 s (seen), the station's default
+display_timeout_s = 120.0
 [shot]
 width_px = 160
 height_px = 106

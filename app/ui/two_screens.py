@@ -65,7 +65,8 @@ def attach_layer_window(config, station, *, development: bool):
             raise
         log.warning("development: no layer window (%s); the virtual display is not shown", e)
         return None
-    station.display = MirroredDisplay(station.display, window)
+    station.display = MirroredDisplay(station.display, window,
+                                      min_timeout_s=config.get("devices", "display_timeout_s"))
     return window
 
 

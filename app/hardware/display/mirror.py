@@ -21,7 +21,7 @@ class MirroredDisplay(Display):
     the primary belongs to its station.
     """
 
-    def __init__(self, primary: Display, mirror: Display):
+    def __init__(self, primary: Display, mirror: Display, *, min_timeout_s: float = 0.0):
         if tuple(primary.size) != tuple(mirror.size):
             from app.errors import DisplayError
 
@@ -30,6 +30,7 @@ class MirroredDisplay(Display):
                                remedy="set rig.screen_width_px and rig.screen_height_px to the layer output's mode")
         self.primary = primary
         self.mirror = mirror
+        self.min_timeout_s = min_timeout_s      # devices.display_timeout_s: the window may be slow
         self.name = f"{primary.name}, shown on {mirror.name}"
 
     @property
@@ -41,7 +42,7 @@ class MirroredDisplay(Display):
         return getattr(self.mirror, "unavailable_reason", None)
 
     def show(self, frame: np.ndarray, *, timeout_s: float = 5.0) -> None:
-        self.mirror.show(frame, timeout_s=timeout_s)
+        self.mirror.show(frame, timeout_s=max(timeout_s, self.min_timeout_s))
         self.primary.show(frame, timeout_s=timeout_s)
 
     def close(self) -> None:
