@@ -463,27 +463,51 @@ def shoot(boot: Boot, head: tuple[int, int], slow: float) -> bool:
     settings = configuration.load([boot.out / "config.toml"])
     centres = visit_button_centres(settings, width, height, dpi)
     del app
-    mark = len(boot.text())
-    steps = [("attract", (width // 2, height // 2), r"attract -> scene"), ("scene", centres["scene"], r"scene -> look"),
-             ("look", centres["look"], r"look -> focus")]
-    for name, point, expect in steps:
-        for _ in range(3):
-            boot.click(*point, (width, height))
-            if boot.wait(expect, 60 * slow, after=mark):
+    def visit() -> str:
+        """One visit from the attract screen to the shot's end: "result", "failsafe", "restarted"
+        (the kiosk started again meanwhile: begin anew) or "stuck"."""
+        start = len(boot.text())
+
+        def restarted() -> bool:
+            return re.search(r"kiosk started \(", boot.text()[start:]) is not None
+
+        steps = [("attract", (width // 2, height // 2), r"attract -> scene"),
+                 ("scene", centres["scene"], r"scene -> look"), ("look", centres["look"], r"look -> focus")]
+        for name, point, expect in steps:
+            for _ in range(3):
+                mark = len(boot.text())
+                boot.click(*point, (width, height))
+                if boot.wait(expect, 60 * slow, after=mark):
+                    break
+                if restarted():
+                    return "restarted"
+            else:
+                log(f"the {name} screen did not move on ({expect!r})")
+                return "stuck"
+        deadline = time.monotonic() + 300 * slow
+        mark = len(boot.text())
+        while time.monotonic() < deadline:
+            boot.click(*centres["take"], (width, height))
+            if boot.wait(r"focus -> shooting", 10, after=mark):
                 break
+            if restarted():
+                return "restarted"
         else:
-            log(f"the {name} screen did not move on ({expect!r})")
-            return False
-    deadline = time.monotonic() + 300 * slow
-    while time.monotonic() < deadline:
-        boot.click(*centres["take"], (width, height))
-        if boot.wait(r"focus -> shooting", 10, after=mark):
-            break
-    else:
-        log("the take-the-picture button did not start the shot")
-        return False
-    done = boot.wait(r"shooting -> (result|failsafe)", 900 * slow, after=mark)
-    return bool(done and done.group(1) == "result")
+            log("the take-the-picture button did not start the shot")
+            return "stuck"
+        done = boot.wait(r"shooting -> (result|failsafe)|kiosk started \(", 900 * slow, after=mark)
+        if done is None:
+            return "stuck"
+        return done.group(1) or "restarted"
+
+    for attempt in range(3):
+        outcome = visit()
+        log(f"visit {attempt + 1}: {outcome}")
+        if outcome != "restarted":
+            return outcome == "result"
+        starts = [m.end() for m in re.finditer(r"kiosk started \(", boot.text())]
+        boot.wait(r"start-up check: ", 300 * slow, after=starts[-1] if starts else 0)
+    return False
 
 
 def main(argv: list[str] | None = None) -> int:
