@@ -174,11 +174,20 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("focus_travel_steps", int, 4800, "Motor steps from the infinity stop to the close-focus stop", 10, 10_000_000),
         Setting("helicoid_steps_per_mm", float, 600.0, "Motor steps per mm of lens extension (nominal, before calibration)", 1, 1_000_000),
         Setting("backlash_steps", int, 12, "Backlash of the focus drive (nominal, before calibration)", 0, 100_000),
+        # The camera's timing (app.hardware.camera.base.CameraTiming): what the shooting screen's
+        # time estimate and the virtual rig's camera use. Defaults: the virtual camera's model;
+        # figures gphoto2 users report for real bodies are in the shot benchmark's report.
+        Setting("camera_shutter_lag_s", float, 0.12, "Camera: trigger to exposure start (s)", 0, 10),
+        Setting("camera_download_overhead_s", float, 0.35, "Camera: fixed time per downloaded file (s)", 0, 30),
+        Setting("camera_download_mb_per_s", float, 12.0, "Camera: download rate over USB (MB/s)", 0.1, 1000),
+        Setting("camera_buffered", bool, True, "Camera: buffers captures (motor and display work during a download)"),
     ),
     "shot": _section(
         Setting("background_1", str, DEFAULT_BACKGROUNDS[0], "First matting background", choices=tuple(BACKGROUNDS)),
         Setting("background_2", str, DEFAULT_BACKGROUNDS[1], "Second matting background", choices=tuple(BACKGROUNDS)),
         Setting("clean_plates", bool, CLEAN_PLATES_BY_DEFAULT, "Photograph clean background plates at each focus (twice the photos; measured better mattes)"),
+        Setting("reuse_plates", bool, True, "Reuse clean plates photographed while idle (checked at each shot; half the photos)"),
+        Setting("plate_max_age_h", float, 4.0, "Photograph the stored clean plates again after this long (h)", 0.01, 10_000),
         Setting("sigma_px", float, _OUTPUT.sigma_px, "COC step between layers (output px)", 0.5, 50),
         Setting("ldot", float, _OUTPUT.ldot, "Dissolve width between layers (layers)", 0.0, 1.0),
         Setting("width_px", int, _OUTPUT.width_px, "Output width (px)", 16, 8192),

@@ -106,6 +106,20 @@ class ShotCompositor:
         del self._pending[layer_key]
         return self._matte_and_blend(photos, scale)
 
+    def add_stored_plates(self, layer_key: int, plate_1: np.ndarray, plate_2: np.ndarray,
+                          camera_from_stored: np.ndarray, scale: float) -> None:
+        """A layer's two clean plates from the station's store (:mod:`app.shoot.plates`): linear
+        camera frames sampled coarser than the photos (``camera_from_stored`` maps their pixels to
+        camera pixels). Registered and low-passed as a photographed plate is, ahead of the layer's
+        shots (the worker does it while the camera works)."""
+        if self._pending.get(layer_key, {}).keys() & {"plate_1", "plate_2"}:
+            raise InvalidParameterError(f"layer {layer_key} already has clean plates")
+        output_from_stored = self.output_from_camera(scale) @ np.asarray(camera_from_stored, np.float64)
+        photos = self._pending.setdefault(layer_key, {})
+        for role, plate in (("plate_1", plate_1), ("plate_2", plate_2)):
+            registered = warp_to_output(np.asarray(plate, np.float32), output_from_stored, (self.width, self.height))
+            photos[role] = cv2.GaussianBlur(registered, (0, 0), PLATE_SMOOTHING_PX)
+
     def _matte_and_blend(self, photos: dict, scale: float):
         gain = self._gain(scale)
         black = self.calibration.black_level

@@ -51,6 +51,8 @@ class ShotRequest:
     output: OutputFormat = field(default_factory=OutputFormat)
     backgrounds: tuple[str, str] = DEFAULT_BACKGROUNDS
     clean_plates: bool = CLEAN_PLATES_BY_DEFAULT   # measured: the mattes need them (see the issue-4 note)
+    reuse_plates: bool = True                 # the station's stored plates (app.shoot.plates) where they are fresh
+    overlap_devices: bool = True              # motor and display work while the last photo downloads
     near_m: float | None = None              # None: from the scene
     far_m: float | None = None
     layers_dir: Path | None = None           # write every photo, alpha map and partial result
@@ -108,19 +110,21 @@ class DisplayLayout:
 
     def canvas(self, image: np.ndarray, background_linear) -> np.ndarray:
         """The full display frame: the layer image centred on the background colour."""
-        dw, dh = self.display_size
-        fill = linear_to_srgb8(np.asarray(background_linear, np.float32))
-        frame = np.empty((dh, dw, 3), np.uint8)
-        frame[:] = fill
+        frame = plain_frame(self.display_size, background_linear)
         x, y = self.offset
         frame[y:y + image.shape[0], x:x + image.shape[1]] = image
         return frame
 
     def plain(self, background_linear) -> np.ndarray:
-        dw, dh = self.display_size
-        frame = np.empty((dh, dw, 3), np.uint8)
-        frame[:] = linear_to_srgb8(np.asarray(background_linear, np.float32))
-        return frame
+        return plain_frame(self.display_size, background_linear)
+
+
+def plain_frame(display_size: tuple[int, int], background_linear) -> np.ndarray:
+    """A whole display frame of one linear colour, encoded for the display."""
+    dw, dh = display_size
+    frame = np.empty((dh, dw, 3), np.uint8)
+    frame[:] = linear_to_srgb8(np.asarray(background_linear, np.float32))
+    return frame
 
 
 class ShotSession:
@@ -140,6 +144,11 @@ class ShotSession:
         self._started_device = 0.0
         self._started_wall = 0.0
         self.scene_gain = 1.0
+        self.plates_info: dict = {}
+        self._timer = None
+        self._photo_steps = None
+        self._photos_taken = 0
+        self._moved_to_layer = 0
 
     # -- the state machine ------------------------------------------------------------------
     def run(self) -> ShotFinished:
@@ -238,28 +247,61 @@ class ShotSession:
         if station.focus.position > first:
             self._timed(None, "approach", lambda: station.focus.move_and_wait(first, cancel=self.cancel), phase="focusing")
 
+        grid = self._choose_plates(backgrounds)
+        start_steps = station.focus.position
+        self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens)
         try:
             for number, (layer, steps) in enumerate(zip(plan.layers, targets), start=1):
                 self._layer_number = number
                 images = self._timed(layer.index, "render", lambda: renderer.render_layer(
                     plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain), phase="rendering")
-                self._timed(layer.index, "focus", lambda: station.focus.move_and_wait(steps, cancel=self.cancel),
-                            phase="focusing")
-                # Plates first: their low-pass is then done while the shots are taken, and only the
-                # last shot's work is left after the last capture.
-                frames = [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))] \
-                    if request.clean_plates else []
+                self._timer_for().saw_render(self.timings[-1].wall_s)
+                frames: list[tuple[str, np.ndarray]] = []
+                if request.clean_plates and grid is None:
+                    # Plates first: their low-pass is then done while the shots are taken, and only
+                    # the last shot's work is left after the last capture.
+                    frames += [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))]
+                elif grid is not None and number == 1:
+                    frames.append(("check", layout.plain(backgrounds[0])))
+                elif grid is not None:
+                    worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
                 frames += [("shot_1", layout.canvas(images[0], backgrounds[0])),
                            ("shot_2", layout.canvas(images[1], backgrounds[1]))]
-                for role, frame in frames:
-                    self._timed(layer.index, f"show {role}", lambda: station.display.show(frame), phase="showing")
+                # The first frame goes up while the motor turns (the display needs no focus).
+                settled_at = self._show(layer, frames[0])
+                self._timed(layer.index, "focus", lambda: station.focus.move_and_wait(steps, cancel=self.cancel),
+                            phase="focusing")
+                self._moved_to_layer = number
+                index = 0
+                while index < len(frames):
+                    role, frame = frames[index]
+                    if index > 0:
+                        settled_at = self._show(layer, (role, frame))
                     self._photo_number += 1
-                    photo = self._timed(layer.index, f"capture {role}", lambda: station.camera.capture(), phase="capturing")
-                    worker.put(layer, role, photo.pixels)
+                    photo = self._timed(layer.index, f"capture {role}", lambda: self._capture(settled_at),
+                                        phase="capturing")
+                    self._photos_taken += 1
+                    self._timer_for().saw_photo(photo)
+                    if role == "check":
+                        if self._check_plates(grid, photo.pixels, steps, worker.compositor, layer.focus.scale):
+                            worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
+                        else:
+                            # The check photo is this layer's first plate: falling back costs no photo.
+                            grid = None
+                            role = "plate_1"
+                            frames.insert(index + 1, ("plate_2", layout.plain(backgrounds[1])))
+                            self._photo_count = 4 * len(plan.layers)
+                            self._schedule(targets, start_steps, self._photos_per_layer(False))
+                    if role != "check":
+                        worker.put(layer, role, photo.pixels)
                     worker.raise_if_failed()
+                    index += 1
         finally:
             renderer.release()
+        # The last photo is usable only once it has downloaded.
+        self._timed(None, "download", lambda: station.camera.wait_idle() if hasattr(station.camera, "wait_idle") else None,
+                    phase="capturing")
         self._enter("compositing", len(plan.layers))
         wall = time.perf_counter()
         worker.finish()
@@ -269,6 +311,87 @@ class ShotSession:
         image = linear_to_srgb8(linear)
         record = self._record(plan, layout)
         return ShotFinished(image=image, linear=linear.astype(np.float32), record=record)
+
+    # -- devices, overlapped where they allow it ------------------------------------------
+    def _show(self, layer, role_frame) -> float | None:
+        """Put a frame up; returns when it will have settled (station clock) where the display can
+        say so without waiting, else None (``show`` waited)."""
+        role, frame = role_frame
+        display = self.station.display
+        if self.request.overlap_devices and hasattr(display, "show_nowait"):
+            return self._timed(layer.index, f"show {role}", lambda: display.show_nowait(frame), phase="showing")
+        self._timed(layer.index, f"show {role}", lambda: display.show(frame), phase="showing")
+        return None
+
+    def _capture(self, settled_at: float | None):
+        clock, camera = self.station.clock, self.station.camera
+        if settled_at is not None:
+            clock.sleep(settled_at - clock.now())
+        if self.request.overlap_devices and hasattr(camera, "capture_overlapped"):
+            return camera.capture_overlapped()
+        return camera.capture()
+
+    # -- clean plates ---------------------------------------------------------------------
+    def _choose_plates(self, backgrounds):
+        """The stored plate grid if it may serve this shot (a check photo then confirms it), else
+        None: the shot photographs its own, and the record and the progress say why."""
+        from app.shoot.plates import STORE_FACTOR
+
+        request, plan = self.request, self.plan
+        layers = len(plan.layers)
+        if not request.clean_plates:
+            self.plates_info = {"source": "none", "reason": "clean plates are turned off"}
+            self._photo_count = 2 * layers
+            return None
+        keeper = getattr(self.station, "plates", None)
+        grid, reason = (None, "reusing stored clean plates is off for this shot") if not request.reuse_plates else (
+            (None, "this station keeps no clean plates") if keeper is None else keeper.usable_grid(self.station, backgrounds))
+        if grid is None:
+            self.plates_info = {"source": "photographed", "reason": reason}
+            self._photo_count = 4 * layers
+            log.info("clean plates photographed in this shot: %s", reason)
+            self._enter("planning", 0, f"clean plates photographed in this shot: {reason}")
+            return None
+        self.plates_info = {"source": "stored", "reason": None, "grid_positions": int(grid.positions_steps.size),
+                            "grid_created": grid.created, "factor": STORE_FACTOR}
+        self._photo_count = 2 * layers + 1
+        return grid
+
+    def _photos_per_layer(self, stored_plates: bool) -> list[int]:
+        layers = len(self.plan.layers)
+        if not self.request.clean_plates:
+            return [2] * layers
+        if stored_plates:
+            return [3] + [2] * (layers - 1)      # the check photo at the first layer
+        return [4] * layers
+
+    def _timer_for(self):
+        from app.shoot.timing import ShotTimer
+
+        if self._timer is None:
+            self._timer = ShotTimer(self.station, overlap=self.request.overlap_devices)
+        return self._timer
+
+    def _check_plates(self, grid, pixels: np.ndarray, steps: int, compositor, scale: float) -> bool:
+        from app.shoot.plates import DRIFT_TOLERANCE, camera_from_stored, drift, reduce_plate
+
+        check = reduce_plate(self.station.calibration.response.linearise(pixels), grid.factor)
+        stored = grid.plate_at(0, steps)
+        output_from_stored = compositor.output_from_camera(scale) @ camera_from_stored(
+            grid.factor, grid.camera_size, stored.shape[:2])
+        deviation = drift(check, stored, output_from_stored=output_from_stored,
+                          output_size=(compositor.width, compositor.height))
+        self.plates_info["check_deviation"] = round(deviation, 5)
+        if deviation <= DRIFT_TOLERANCE:
+            return True
+        reason = (f"the check photo differs from the stored clean plate by {100 * deviation:.1f} % (more than "
+                  f"{100 * DRIFT_TOLERANCE:g} %: the display or the light has changed)")
+        self.plates_info.update(source="photographed", reason=reason)
+        keeper = getattr(self.station, "plates", None)
+        if keeper is not None:
+            keeper.mark_stale(reason)
+        self._enter("capturing", self._layer_number, f"clean plates photographed in this shot: {reason}")
+        return False
 
     # -- bookkeeping --------------------------------------------------------------------
     _layer_number = 0
@@ -294,19 +417,32 @@ class ShotSession:
         return result
 
     def _remaining_s(self) -> float:
-        """Photos left × the time a photo has taken so far (show + capture), plus layers left × a
-        layer's overhead so far (render + focus); the defaults before there is any."""
-        if not self.plan:
+        """The devices' timing model over the photos still to take (:mod:`app.shoot.timing`);
+        before the plates are decided, as if the shot photographs its own."""
+        plan = self.plan
+        if not plan:
             return 0.0
-        photos_done, layers_done = self._photo_number, max(0, self._layer_number - 1)
-        # A step takes the longer of its device time and its host time: on real hardware the two
-        # agree; on the instant virtual clock the device time is the modelled one and rendering
-        # is host time only.
-        photo_time = sum(max(t.device_s, t.wall_s) for t in self.timings if t.step.startswith(("show", "capture")))
-        layer_time = sum(max(t.device_s, t.wall_s) for t in self.timings if t.step in ("focus", "render"))
-        photo_s = photo_time / photos_done if photos_done else DEFAULT_PHOTO_S
-        layer_s = layer_time / layers_done if layers_done else DEFAULT_LAYER_OVERHEAD_S
-        return (self._photo_count - photos_done) * photo_s + (len(self.plan.layers) - layers_done) * layer_s
+        from app.shoot.timing import PhotoStep
+
+        timer = self._timer_for()
+        if self._photo_steps is None:
+            per_layer = 4 if self.request.clean_plates else 2
+            return timer.remaining_s(
+                [PhotoStep(i, k == 0, 0.0) for i in range(len(plan.layers)) for k in range(per_layer)],
+                download_pending=False, homing=not getattr(self.station, "_homed", True))
+        steps = self._photo_steps[self._photos_taken:]
+        if steps and steps[0].first_of_layer and self._moved_to_layer >= steps[0].layer_number:
+            steps = [PhotoStep(steps[0].layer_number, True, 0.0), *steps[1:]]
+        return timer.remaining_s(steps, download_pending=self._photos_taken > 0)
+
+    def _schedule(self, targets: list[int], start_steps: float, photos_per_layer: list[int]) -> None:
+        from app.shoot.timing import PhotoStep
+
+        steps, previous = [], start_steps
+        for number, (target, count) in enumerate(zip(targets, photos_per_layer), start=1):
+            steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0) for k in range(count)]
+            previous = target
+        self._photo_steps = steps
 
     def _record(self, plan: LayerPlan, layout: DisplayLayout) -> dict:
         station = self.station
@@ -318,6 +454,7 @@ class ShotSession:
             "lens": plan.lens.to_dict(), "output": plan.output.to_dict(),
             "plan": plan.to_json(),
             "backgrounds": list(self.request.backgrounds), "clean_plates": self.request.clean_plates,
+            "plates": dict(self.plates_info), "overlap_devices": self.request.overlap_devices,
             "scene_gain": self.scene_gain,
             "station": station.describe(),
             "calibration_id": station.calibration.calibration_id,
@@ -396,6 +533,14 @@ class _CompositorWorker:
                 if item is self._DONE:
                     return
                 layer, role, pixels = item
+                if role == "stored plates":
+                    from app.shoot.plates import camera_from_stored
+
+                    plate_1, plate_2, grid = pixels
+                    self.compositor.add_stored_plates(layer.index, plate_1, plate_2,
+                                                      camera_from_stored(grid.factor, grid.camera_size, plate_1.shape[:2]),
+                                                      layer.focus.scale)
+                    continue
                 if layers_dir is not None:
                     write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
                 done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale)

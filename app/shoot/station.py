@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from app.errors import BokehBoothError, ConfigError
-from app.hardware.camera.base import Camera
+from app.hardware.camera.base import Camera, CameraTiming
 from app.hardware.clock import Clock
 from app.hardware.display.base import Display
 from app.hardware.focus.base import FocusDrive
@@ -25,6 +25,7 @@ from app.shoot.calibration import RigCalibration
 
 if TYPE_CHECKING:
     from app.hardware.virtual.rig import VirtualStation
+    from app.shoot.plates import PlateKeeper
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +40,9 @@ class Station:
     calibration: RigCalibration
     kind: str = "virtual"
     virtual: VirtualStation | None = None   # the simulation behind the devices, on the virtual rig
+    plates: PlateKeeper | None = None       # clean plates kept between shots
+    camera_timing: CameraTiming | None = None  # for the time estimate
+    typical_file_bytes: float | None = None  # the last photo's file size (the next shot's first estimate)
     lock: threading.Lock = field(default_factory=threading.Lock)
     _homed: bool = False
 
@@ -107,19 +111,33 @@ class Station:
 
 def open_virtual_station(preset: str = "ideal", *, rig: Rig | None = None, realtime: bool = False,
                          sensor_px: tuple[int, int] | None = None, seed: int = 0, camera: str = "virtual",
-                         **display_options) -> Station:
+                         camera_timing=None, plates=None, **display_options) -> Station:
     """A station on the virtual rig (``ideal``, ``realistic`` or ``aberrated``). ``camera`` is
     ``virtual`` (photos straight from the simulation) or ``gphoto2-virtual`` (the same photos
-    through libgphoto2's virtual camera and the real gphoto2 backend)."""
+    through libgphoto2's virtual camera and the real gphoto2 backend). ``camera_timing`` (a
+    :class:`~app.hardware.camera.base.CameraTiming`) replaces the virtual camera's; ``plates`` is
+    the station's :class:`~app.shoot.plates.PlateKeeper` (default: one in memory, no grid yet)."""
+    import dataclasses
+
+    from app.hardware.camera.base import CameraTiming
     from app.hardware.clock import VirtualClock
     from app.hardware.virtual.rig import VirtualRigModel, VirtualStation
     from app.shoot.calibration import calibration_from_virtual_truth
+    from app.shoot.plates import PlateKeeper
 
     model = VirtualRigModel.preset(preset, rig=rig, sensor_px=sensor_px, seed=seed, **display_options)
+    if camera_timing is not None:
+        model = dataclasses.replace(model, sensor=dataclasses.replace(
+            model.sensor, shutter_lag_s=camera_timing.shutter_lag_s, download_overhead_s=camera_timing.download_overhead_s,
+            download_bytes_per_s=camera_timing.download_bytes_per_s, buffered=camera_timing.buffered))
+    sensor = model.sensor
+    timing = CameraTiming(shutter_lag_s=sensor.shutter_lag_s, download_overhead_s=sensor.download_overhead_s,
+                          download_bytes_per_s=sensor.download_bytes_per_s,
+                          buffered=sensor.buffered and camera == "virtual")
     virtual = VirtualStation(model, clock=VirtualClock(realtime=realtime), camera=camera)
     return Station(rig=model.rig, display=virtual.display, focus=virtual.focus, camera=virtual.camera,
                    clock=virtual.clock, calibration=calibration_from_virtual_truth(virtual), kind=f"virtual ({preset})",
-                   virtual=virtual)
+                   virtual=virtual, plates=PlateKeeper() if plates is None else plates, camera_timing=timing)
 
 
 def open_station(config, *, virtual_preset: str = "ideal", realtime: bool = False, calibration=None,
@@ -140,12 +158,22 @@ def open_station(config, *, virtual_preset: str = "ideal", realtime: bool = Fals
     virtual_parts = {key for key, value in backends.items() if value == "virtual"}
     if backends["focus"] == "virtual" and backends["display"] == "virtual":
         if backends["camera"] in ("virtual", "gphoto2-virtual"):
-            return open_virtual_station(virtual_preset, rig=config.rig(), realtime=realtime, camera=backends["camera"])
+            from app.hardware.camera.base import CameraTiming
+
+            return open_virtual_station(virtual_preset, rig=config.rig(), realtime=realtime, camera=backends["camera"],
+                                        camera_timing=CameraTiming.from_config(config), plates=_plate_keeper(config, None))
     if virtual_parts:
         raise ConfigError(
             f"[devices] {backends}: the virtual rig's parts only work together; make camera, focus and display all "
             "virtual, or all real")
     return _open_hardware_station(config, backends, calibration, require_calibration)
+
+
+def _plate_keeper(config, folder):
+    from app.shoot.plates import PlateKeeper
+
+    return PlateKeeper(folder, max_age_s=config.get("shot", "plate_max_age_h") * 3600.0,
+                       enabled=config.get("shot", "reuse_plates"))
 
 
 def _load_stored_calibration(station: Station, required: bool) -> None:
@@ -197,8 +225,13 @@ def _open_hardware_station(config, backends: dict, calibration, require_calibrat
         focus_map = ThinLensFocusMap(focal_mm=rig.lens_focal_mm, steps_per_mm=config.get("devices", "helicoid_steps_per_mm"),
                                      backlash_steps=config.get("devices", "backlash_steps"),
                                      max_steps=focus.limits.max_steps)
+        from app.config import calibration_directory
+        from app.hardware.camera.base import CameraTiming
+
         station = Station(rig=rig, display=display, focus=focus, camera=camera, clock=clock,
-                          calibration=calibration or nominal_calibration(rig, focus_map), kind="hardware")
+                          calibration=calibration or nominal_calibration(rig, focus_map), kind="hardware",
+                          plates=_plate_keeper(config, calibration_directory()),
+                          camera_timing=CameraTiming.from_config(config))
         if calibration is None:
             _load_stored_calibration(station, require_calibration)
         return station

@@ -24,6 +24,34 @@ class CameraSettings:
     image_format: str = "jpeg"             # "jpeg" or "raw"
 
 
+@dataclass(frozen=True)
+class CameraTiming:
+    """How long a camera's capture takes, per camera model (configuration ``[devices] camera_*``).
+
+    A photo costs ``shutter_lag_s`` + the exposure, then the file's download,
+    ``download_overhead_s + bytes / download_bytes_per_s``. ``buffered``: the body keeps the
+    capture in its buffer and the host fetches it while the motor turns and the display changes
+    (true of DSLRs tethered through gphoto2 whose capture returns before the transfer is done;
+    false for bodies that block until the file is on the host). The virtual camera spends these
+    times; the shot's time estimate predicts with them on any camera.
+    """
+
+    shutter_lag_s: float = 0.12
+    download_overhead_s: float = 0.35
+    download_bytes_per_s: float = 12e6
+    buffered: bool = True
+
+    def download_s(self, size_bytes: float) -> float:
+        return self.download_overhead_s + size_bytes / self.download_bytes_per_s
+
+    @staticmethod
+    def from_config(config) -> "CameraTiming":
+        return CameraTiming(shutter_lag_s=config.get("devices", "camera_shutter_lag_s"),
+                            download_overhead_s=config.get("devices", "camera_download_overhead_s"),
+                            download_bytes_per_s=config.get("devices", "camera_download_mb_per_s") * 1e6,
+                            buffered=config.get("devices", "camera_buffered"))
+
+
 @dataclass
 class CameraFrame:
     """One still: the pixels and what the camera said about them."""
@@ -45,6 +73,16 @@ class Camera(ABC):
     @abstractmethod
     def capture(self, *, timeout_s: float = 20.0) -> CameraFrame:
         ...
+
+    def capture_overlapped(self, *, timeout_s: float = 20.0) -> CameraFrame:
+        """A capture whose download may continue after it returns, where the body buffers its
+        captures: the motor and the display can then work while the file comes over USB, and the
+        next capture (or :meth:`wait_idle`) waits for it. The frame returned is complete either
+        way. This default cannot overlap: it is :meth:`capture`."""
+        return self.capture(timeout_s=timeout_s)
+
+    def wait_idle(self) -> None:
+        """Wait until the last capture's download has finished (nothing to wait for by default)."""
 
     def preview(self) -> np.ndarray | None:
         """A quick low-resolution frame, or ``None`` where the camera offers none."""

@@ -27,6 +27,14 @@ class Display(ABC):
         """Present ``frame`` and return once it is known to be on the glass (swap + settle)."""
         ...
 
+    def show_nowait(self, frame: np.ndarray) -> float | None:
+        """Present ``frame`` without waiting for it to settle, where the display can say when it
+        will have: returns that time on the station's clock, and the caller waits for it before a
+        capture (it can turn the focus motor meanwhile). This default cannot, so it waits
+        (:meth:`show`) and returns None."""
+        self.show(frame)
+        return None
+
     @abstractmethod
     def close(self) -> None:
         ...

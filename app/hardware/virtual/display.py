@@ -97,6 +97,11 @@ class VirtualDisplay(Display):
         return self.model.width_px, self.model.height_px
 
     def show(self, frame: np.ndarray, *, timeout_s: float = 5.0) -> None:
+        self.clock.sleep(self.show_nowait(frame) - self.clock.now())
+
+    def show_nowait(self, frame: np.ndarray) -> float:
+        """The frame is on the glass at once; it has settled a frame and ``settle_s`` later (the
+        panel's response does not need the rest of the rig, so the motor may turn meanwhile)."""
         if self._closed:
             raise DisplayError("the secondary display is closed")
         if self.fail_after is not None and self.frames_shown >= self.fail_after:
@@ -109,7 +114,7 @@ class VirtualDisplay(Display):
                 f"a display frame must be uint8 {expected} (pixel for pixel, no scaling), got {frame.dtype} {frame.shape}")
         self._frame = frame.copy()
         self.frames_shown += 1
-        self.clock.sleep(self.model.frame_s + self.model.settle_s)
+        return self.clock.now() + self.model.frame_s + self.model.settle_s
 
     @property
     def frame(self) -> np.ndarray:

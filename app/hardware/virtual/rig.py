@@ -97,14 +97,29 @@ class VirtualCamera(Camera):
         self.fail_at_capture: int | None = None      # fault injection: capture number k (0-based) fails
         self.hang_at_capture: int | None = None      # fault injection: capture k never returns in time
         self.last_jpeg: bytes | None = None
+        self._ready_at = 0.0                         # station clock: the last download is done
         self._closed = False
 
     def configure(self, settings: CameraSettings) -> None:
         self.settings = settings
 
     def capture(self, *, timeout_s: float = 20.0) -> CameraFrame:
+        frame = self.capture_overlapped(timeout_s=timeout_s)
+        self.wait_idle()
+        return frame
+
+    def wait_idle(self) -> None:
+        clock = self.station.clock
+        clock.sleep(self._ready_at - clock.now())
+
+    def capture_overlapped(self, *, timeout_s: float = 20.0) -> CameraFrame:
+        """Exposure now; the download's modelled time runs on after the return when the body
+        buffers its captures (``SensorModel.buffered``): the next capture first waits for it. The
+        pixels are what the camera will deliver (computed now, from what the display shows
+        during the exposure)."""
         if self._closed:
             raise CameraError("the camera is closed")
+        self.wait_idle()
         k = self.captures
         self.captures += 1
         if self.fail_at_capture is not None and k == self.fail_at_capture:
@@ -126,7 +141,9 @@ class VirtualCamera(Camera):
         metadata["shutter_s"] = shutter_s
         jpeg = model.sensor.encode_jpeg(rgb)
         self.last_jpeg = jpeg
-        clock.sleep(model.sensor.download_s(len(jpeg)))
+        self._ready_at = clock.now() + model.sensor.download_s(len(jpeg))
+        if not model.sensor.buffered:
+            self.wait_idle()
         pixels = decode_jpeg(jpeg)
         metadata.update(file_bytes=len(jpeg), camera=self.name)
         return CameraFrame(pixels=pixels, linear=False, metadata=metadata)

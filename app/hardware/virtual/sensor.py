@@ -34,6 +34,7 @@ class SensorModel:
     shutter_s: float = 1.0 / 30.0
     download_bytes_per_s: float = 12e6
     download_overhead_s: float = 0.35
+    buffered: bool = True             # the body takes the next action while a file downloads
     _lut8: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):

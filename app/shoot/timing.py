@@ -1,0 +1,124 @@
+"""How long the rest of a shot will take: the devices' timing model, step by step.
+
+The shooting screen's "about N s left" comes from here. A shot is a sequence of photos; each
+costs (HARDWARE-NOTES, :class:`~app.hardware.camera.base.CameraTiming`)
+
+- without overlap: display settle + shutter lag + exposure + download, plus each layer's
+  focus move;
+- with overlap (a buffered camera body, a display that says when it has settled, the focus
+  motor independent of both): shutter lag + exposure + the longest of the previous photo's
+  download, the display's settle and, at a layer's first photo, the focus move; the last photo's
+  download is waited for at the end.
+
+Focus moves are the Tic's trapezoidal profile (its configured speed and acceleration) over the
+known distances between the layers' positions; the download is the configured overhead plus the
+file size over the rate, the size being the last photo's (or the previous shot's, or an estimate
+per pixel before any). On a clock that runs in real time the host's rendering between layers is
+added where it is not hidden behind the download.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+DEFAULT_BYTES_PER_PX = 0.08      # a JPEG of the dark, blurred layer photos, before any is measured
+DEFAULT_SETTLE_S = 0.117         # a frame at 60 Hz and 0.1 s of panel response
+DEFAULT_MOVE_S = 0.25            # a focus drive without a motion model (the libcamera lens)
+HOMING_ESTIMATE_S = 0.6          # homing depends on where the motor stood: a typical figure
+
+
+def trapezoid_move_s(distance_steps: float, *, max_speed_steps_s: float, max_accel_steps_s2: float,
+                     poll_interval_s: float = 0.0) -> float:
+    """Time of a rest-to-rest move with a trapezoidal (or triangular) speed profile, plus half a
+    poll interval on average for the driver to see that it arrived."""
+    d = abs(float(distance_steps))
+    if d == 0:
+        return 0.0
+    v, a = float(max_speed_steps_s), float(max_accel_steps_s2)
+    if d < v * v / a:
+        t = 2.0 * math.sqrt(d / a)
+    else:
+        t = d / v + v / a
+    return t + 0.5 * poll_interval_s
+
+
+@dataclass
+class PhotoStep:
+    layer_number: int
+    first_of_layer: bool
+    move_steps: float            # the focus move before it (first of a layer)
+
+
+class ShotTimer:
+    """Predicts the remaining time of a shot from the photos still to take."""
+
+    def __init__(self, station, *, overlap: bool):
+        self.station = station
+        timing = getattr(station, "camera_timing", None)
+        from app.hardware.camera.base import CameraTiming
+
+        self.timing = timing or CameraTiming()
+        self.overlap = overlap and self.timing.buffered
+        display = station.display
+        model = getattr(display, "model", None)
+        self.settle_s = (model.frame_s + model.settle_s) if model is not None else float(
+            getattr(display, "settle_s", DEFAULT_SETTLE_S))
+        virtual = getattr(station, "virtual", None)
+        self.exposure_s = virtual.model.sensor.shutter_s if virtual is not None else 1.0 / 30.0
+        self.file_bytes = getattr(station, "typical_file_bytes", None)
+        self.realtime = getattr(station.clock, "realtime", True)
+        self.host_render_s: list[float] = []
+
+    # -- what is measured along the way ---------------------------------------------------
+    def saw_photo(self, frame) -> None:
+        size = frame.metadata.get("file_bytes") if getattr(frame, "metadata", None) else None
+        if size:
+            self.file_bytes = float(size)
+            self.station.typical_file_bytes = float(size)
+
+    def saw_render(self, wall_s: float) -> None:
+        self.host_render_s.append(wall_s)
+
+    # -- the model ------------------------------------------------------------------------
+    def download_s(self) -> float:
+        size = self.file_bytes
+        if size is None:
+            width, height = self.station.camera_size()
+            size = DEFAULT_BYTES_PER_PX * width * height
+        return self.timing.download_s(size)
+
+    def move_s(self, distance_steps: float) -> float:
+        motion = getattr(self.station.focus, "motion", None)
+        if motion is None:
+            return DEFAULT_MOVE_S if distance_steps else 0.0
+        return trapezoid_move_s(distance_steps, max_speed_steps_s=motion.max_speed_steps_s,
+                                max_accel_steps_s2=motion.max_accel_steps_s2,
+                                poll_interval_s=getattr(self.station.focus, "_poll_interval_s", 0.0))
+
+    def remaining_s(self, photos: list[PhotoStep], *, download_pending: bool, homing: bool = False,
+                    approach_steps: float = 0.0) -> float:
+        """The time from now to the end of the last download, for ``photos`` still to take.
+        ``download_pending``: the previous photo is still downloading (its time is counted once)."""
+        lag = self.timing.shutter_lag_s + self.exposure_s
+        download = self.download_s()
+        host = (sum(self.host_render_s) / len(self.host_render_s)) if (self.realtime and self.host_render_s) else 0.0
+        total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
+        pending = download_pending and self.overlap
+        for photo in photos:
+            move = self.move_s(photo.move_steps) if photo.first_of_layer else 0.0
+            render = host if photo.first_of_layer else 0.0
+            if self.overlap:
+                waits = [self.settle_s + render, move + render]
+                if pending:
+                    waits.append(download)
+                total += lag + max(waits)
+                pending = True
+            else:
+                total += render + move + self.settle_s + lag + download
+        if pending:
+            total += download
+        return total
+
+
+__all__ = ["ShotTimer", "PhotoStep", "trapezoid_move_s"]
