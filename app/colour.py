@@ -36,3 +36,25 @@ def linear_to_srgb8(linear) -> np.ndarray:
 
 
 _SRGB_DECODE_LUT = srgb_to_linear(np.arange(256, dtype=np.float32) / 255.0).astype(np.float32)
+
+
+def srgb8_boundaries() -> np.ndarray:
+    """``b[k]`` (k = 0..254): the smallest float32 linear value that :func:`linear_to_srgb8`
+    encodes to ``k + 1`` or more, found by bisection over float32 bit patterns (exact: the
+    encoding is monotone). Counting the boundaries at or below a value gives its code."""
+    global _BOUNDARIES
+    if _BOUNDARIES is None:
+        codes = np.arange(1, 256)
+        low = np.zeros(255, np.int32)                                   # bit pattern of 0.0: code 0
+        high = np.full(255, np.float32(1.0).view(np.int32), np.int32)    # 1.0: code 255
+        while (high - low > 1).any():
+            mid = low + (high - low) // 2
+            encoded = linear_to_srgb8(mid.view(np.float32)).astype(np.int64)
+            above = encoded >= codes
+            high = np.where(above, mid, high)
+            low = np.where(above, low, mid)
+        _BOUNDARIES = high.view(np.float32).copy()
+    return _BOUNDARIES
+
+
+_BOUNDARIES: np.ndarray | None = None

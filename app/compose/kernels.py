@@ -80,3 +80,127 @@ def matte_least_squares(c1, c2, k1, k2, *, min_separation: float):
     else:
         _matte_plates(c1, c2, k1, k2, np.float32(min_separation), colour, alpha)
     return colour, alpha
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)
+def _all_finite(a):
+    # Without fastmath: NaN and infinity tests must not be optimised away.
+    flat = a.reshape(-1)
+    n = flat.size
+    chunks = 64
+    step = (n + chunks - 1) // chunks
+    bad = np.zeros(chunks, np.bool_)
+    for k in numba.prange(chunks):
+        for i in range(k * step, min(n, (k + 1) * step)):
+            v = flat[i]
+            if not (v - v == 0.0):
+                bad[k] = True
+                break
+    return not bad.any()
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """Whether a C-contiguous float32 array holds no NaN or infinity: one pass, no temporaries."""
+    return bool(_all_finite(np.ascontiguousarray(a)))
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)
+def _linearise(pixels, lut, out):
+    height, width, _ = pixels.shape
+    for y in numba.prange(height):
+        for x in range(width):
+            out[y, x, 0] = lut[0, pixels[y, x, 0]]
+            out[y, x, 1] = lut[1, pixels[y, x, 1]]
+            out[y, x, 2] = lut[2, pixels[y, x, 2]]
+
+
+def linearise(pixels: np.ndarray, lut: np.ndarray) -> np.ndarray:
+    """``out[..., c] = lut[c, pixels[..., c]]`` for uint8 H×W×3 ``pixels`` (a view is fine) and a
+    float32 3×256 table, in one parallel pass."""
+    out = np.empty(pixels.shape, np.float32)
+    _linearise(pixels, lut, out)
+    return out
+
+
+@numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+def _matte_scene_under(c1, c2, k1, k2, gain, black, inverse_white, min_separation,
+                       acc_colour, acc_alpha, colour_out, alpha_out):
+    height, width = alpha_out.shape
+    k_map = k1.shape[0] > 1
+    g_map = gain.shape[0] > 1
+    zero = np.int64(0)
+    for y in numba.prange(height):
+        for x in range(width):
+            ky = np.int64(y) if k_map else zero     # int64 both ways (numba would unify them to float)
+            kx = np.int64(x) if k_map else zero
+            d0 = k1[ky, kx, 0] - k2[ky, kx, 0]
+            d1 = k1[ky, kx, 1] - k2[ky, kx, 1]
+            d2 = k1[ky, kx, 2] - k2[ky, kx, 2]
+            separation = d0 * d0 + d1 * d1 + d2 * d2
+            if separation >= min_separation:
+                a = 1.0 - ((c1[y, x, 0] - c2[y, x, 0]) * d0 + (c1[y, x, 1] - c2[y, x, 1]) * d1
+                           + (c1[y, x, 2] - c2[y, x, 2]) * d2) / separation
+                a = min(1.0, max(0.0, a))
+            else:
+                a = 1.0
+            t = 1.0 - a
+            g = gain[y, x] if g_map else gain[zero, zero]
+            inverse_gain = 1.0 / g
+            transmittance = 1.0 - acc_alpha[y, x]
+            for c in range(3):
+                camera = 0.5 * ((c1[y, x, c] + c2[y, x, c]) - t * (k1[ky, kx, c] + k2[ky, kx, c]))
+                scene = (camera * inverse_gain - a * black) * inverse_white
+                colour_out[y, x, c] = scene
+                acc_colour[y, x, c] += transmittance * scene
+            alpha_out[y, x] = a
+            acc_alpha[y, x] += transmittance * a
+
+
+def matte_scene_under(c1, c2, k1, k2, gain, *, black_level: float, scale: float, min_separation: float,
+                      acc_colour, acc_alpha):
+    """Eq 21, then the scene's premultiplied colour (:func:`app.compose.photometry.scene_from_camera`,
+    times ``scale``), then under the accumulators (eq 22): one pass for a layer's last step.
+
+    ``k1``/``k2`` H×W×3 (plates) or 1×1×3 (colours); ``gain`` H×W or 1×1. Returns the layer's
+    ``(colour, alpha)``. The caller has validated the inputs (the compositor's own arrays)."""
+    height, width, _ = c1.shape
+    colour = np.empty((height, width, 3), np.float32)
+    alpha = np.empty((height, width), np.float32)
+    _matte_scene_under(c1, c2, k1, k2, gain, np.float32(black_level), np.float32(scale / (1.0 - black_level)),
+                       np.float32(min_separation), acc_colour, acc_alpha, colour, alpha)
+    return colour, alpha
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)   # no fastmath: the codes must match linear_to_srgb8 exactly
+def _picture(acc_colour, acc_alpha, min_alpha, boundaries, linear_out, srgb_out):
+    height, width = acc_alpha.shape
+    for y in numba.prange(height):
+        for x in range(width):
+            a = acc_alpha[y, x]
+            covered = a >= min_alpha
+            for c in range(3):
+                # In float32 throughout, as eq 23 in numpy (normalise) computes it.
+                linear_out[y, x, c] = acc_colour[y, x, c] / a if covered else 0
+                if linear_out[y, x, c] < 0:
+                    linear_out[y, x, c] = 0
+                v = linear_out[y, x, c]
+                # The 8-bit code: how many decision boundaries lie at or below v (8 halvings).
+                low, high = 0, 255
+                while low < high:
+                    mid = (low + high) // 2
+                    if boundaries[mid] <= v:
+                        low = mid + 1
+                    else:
+                        high = mid
+                srgb_out[y, x, c] = low
+
+
+def picture(acc_colour, acc_alpha, boundaries, *, min_alpha: float = 1e-6):
+    """Eq 23 with the accumulators' uncovered pixels black, clipped at 0, and its 8-bit sRGB
+    encoding, in one pass: ``(linear, srgb8)``. ``boundaries[k]`` is the smallest linear value
+    that encodes to code ``k + 1`` (:func:`app.compose.colour.srgb8_boundaries`)."""
+    height, width = acc_alpha.shape
+    linear = np.empty((height, width, 3), np.float32)
+    srgb = np.empty((height, width, 3), np.uint8)
+    _picture(acc_colour, acc_alpha, np.float32(min_alpha), boundaries, linear, srgb)
+    return linear, srgb

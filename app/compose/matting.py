@@ -26,8 +26,8 @@ def _image(name: str, value) -> np.ndarray:
     array = np.asarray(value)
     if array.ndim != 3 or array.shape[2] != 3:
         raise InvalidParameterError(f"{name} must be an H×W×3 image, got shape {array.shape}")
-    array = array.astype(np.float32, copy=False)
-    if not np.isfinite(array).all():
+    array = np.ascontiguousarray(array, dtype=np.float32)
+    if not kernels.all_finite(array):     # one pass, no temporaries (numpy's isfinite makes two)
         raise InvalidParameterError(f"{name} contains NaN or infinity")
     return array
 

@@ -9,11 +9,14 @@ remain:
 2. register: warp into the output frame with ``output_from_display @ display_from_camera``, where
    the camera-from-display homography is the calibrated one at the standard focus composed with
    the focus's magnification change about the optical centre (eq 17–18: a scale of ``1/lambda``);
-3. when the layer is complete, matte (eq 21) against the plates, or against the backgrounds as the
-   calibration predicts the camera sees them; convert to the scene's linear premultiplied colour
-   (black level and gain, :func:`app.compose.photometry.scene_from_camera`), undo the scene gain the
-   layers were shown with (headroom for scenes brighter than the display's white); blend under the
-   layers before it (eq 22).
+3. when the layer is complete, matte (eq 21) against the plates (photographed in the shot or
+   stored by the station, :meth:`ShotCompositor.add_stored_plates`), or against the backgrounds as
+   the calibration predicts the camera sees them; convert to the scene's linear premultiplied
+   colour (black level and gain, as :func:`app.compose.photometry.scene_from_camera`), undo the
+   scene gain the layers were shown with (headroom for scenes brighter than the display's white);
+   blend under the layers before it (eq 22). The three are one fused pass
+   (:func:`app.compose.kernels.matte_scene_under`), and the picture and its sRGB encoding another
+   (:func:`app.compose.kernels.picture`): the work left after the last capture.
 
 Memory: only registered, output-sized float images are kept (at most four per layer), never the
 camera-sized ones.
@@ -24,14 +27,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from app.compose import kernels
 from app.compose.blending import IncrementalCompositor
-from app.colour import linear_to_srgb8
-from app.compose.matting import matte
-from app.compose.photometry import camera_from_display_value, scene_from_camera
+from app.colour import srgb8_boundaries
+from app.compose.photometry import camera_from_display_value
 from app.compose.registration import scale_about, warp_to_output
 from app.errors import CameraError, InvalidParameterError
 
 PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2")
+MIN_SEPARATION = 1e-4      # squared linear distance of the backgrounds below which alpha is undetermined (matting)
 PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's scale, averages ~200 px of noise
 
 
@@ -44,6 +48,10 @@ class ShotCompositor:
         self.output_from_display = np.asarray(output_from_display, np.float64)
         self.calibration = calibration
         self.backgrounds = tuple(np.asarray(b, np.float32).reshape(3) for b in backgrounds)
+        if float(np.sum((self.backgrounds[0] - self.backgrounds[1]) ** 2)) < MIN_SEPARATION:
+            raise InvalidParameterError(
+                f"the two backgrounds are too alike to matte against ({self.backgrounds[0].tolist()} and "
+                f"{self.backgrounds[1].tolist()}): choose backgrounds that differ")
         self.use_plates = use_plates
         if not scene_gain > 0:
             raise InvalidParameterError(f"scene_gain must be positive, got {scene_gain!r}")
@@ -53,6 +61,7 @@ class ShotCompositor:
         self._pending: dict[int, dict[str, np.ndarray]] = {}
         self._gain_cache: dict[float, np.ndarray | float] = {}
         self.last_alpha: np.ndarray | None = None
+        self._picture: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- geometry ------------------------------------------------------------------------
     def output_from_camera(self, scale: float) -> np.ndarray:
@@ -81,7 +90,10 @@ class ShotCompositor:
                 f"a photo of shape {pixels.shape} does not come from this camera "
                 f"({self.camera_width}x{self.camera_height} RGB)",
                 remedy="check the camera's image size setting, or recalibrate after changing it")
-        linear = self.calibration.response.linearise(pixels)
+        # One fused pass (numpy's per-channel lookup makes three). The whole frame is linearised:
+        # cropping it to the picture's footprint would move the area reduction's sampling grid,
+        # which measurably changes the sharpest layers (35.5 -> 32.9 dB in the all-sharp test).
+        linear = kernels.linearise(pixels, self.calibration.response.lut)
         return warp_to_output(linear, self.output_from_camera(scale), (self.width, self.height))
 
     def add_photo(self, layer_key: int, role: str, pixels: np.ndarray, scale: float):
@@ -132,17 +144,30 @@ class ShotCompositor:
                 k1, k2 = k1.reshape(3), k2.reshape(3)
             else:
                 k1, k2 = (np.ascontiguousarray(np.broadcast_to(k, photos["shot_1"].shape)) for k in (k1, k2))
-        colour, alpha = matte(photos["shot_1"], photos["shot_2"], k1, k2)
-        premultiplied = scene_from_camera(colour, alpha, gain=gain, black_level=black)
-        if self.scene_gain != 1.0:
-            premultiplied *= np.float32(1.0 / self.scene_gain)
-        self.blend.add(premultiplied, alpha)
+        # Eq 21, the scene's colour (scene_from_camera, the scene gain undone) and eq 22 in one
+        # pass: this is the work left after the last capture.
+        k1, k2 = (np.ascontiguousarray(np.asarray(k, np.float32).reshape(-1, 1, 3) if np.ndim(k) == 1 else k)
+                  for k in (k1, k2))
+        gain_map = np.ascontiguousarray(np.asarray(gain, np.float32).reshape(1, 1) if np.ndim(gain) == 0
+                                        else np.asarray(gain, np.float32)[..., 0])
+        premultiplied, alpha = kernels.matte_scene_under(
+            photos["shot_1"], photos["shot_2"], k1, k2, gain_map, black_level=black, scale=1.0 / self.scene_gain,
+            min_separation=MIN_SEPARATION, acc_colour=self.blend.colour, acc_alpha=self.blend.alpha)
+        self.blend.layers_added += 1
+        self._picture = None
         self.last_alpha = alpha
         return premultiplied, alpha
 
     # -- results -------------------------------------------------------------------------
+    def picture(self) -> tuple[np.ndarray, np.ndarray]:
+        """The picture so far (eq 23, uncovered pixels black, clipped at 0) and its 8-bit sRGB
+        encoding, from one pass; computed once per layer added. Do not modify them."""
+        if self._picture is None:
+            self._picture = kernels.picture(self.blend.colour, self.blend.alpha, srgb8_boundaries())
+        return self._picture
+
     def linear_image(self) -> np.ndarray:
-        return self.blend.image()
+        return self.picture()[0]
 
     def srgb_image(self) -> np.ndarray:
-        return linear_to_srgb8(self.linear_image())
+        return self.picture()[1]

@@ -30,6 +30,11 @@ class Clock(ABC):
     def sleep(self, seconds: float) -> None:
         ...
 
+    def wait_until(self, when: float) -> None:
+        """Wait until ``now()`` reaches ``when``: the end of a device action that began earlier
+        (a download, a display's settle) and ran on while the caller did other things."""
+        self.sleep(when - self.now())
+
 
 class RealClock(Clock):
     """The host's monotonic clock; ``sleep`` really waits."""
@@ -54,6 +59,8 @@ class VirtualClock(Clock):
         self._lock = threading.RLock()
         self.realtime = realtime
         self._timers: list[list] = []   # [due, interval, callback]
+        # Real time: the host's time when the modelled clock last moved, and its reading then.
+        self._anchor = (time.monotonic(), self._now)
 
     def now(self) -> float:
         with self._lock:
@@ -64,6 +71,21 @@ class VirtualClock(Clock):
             return
         if self.realtime:
             time.sleep(seconds)
+        self.advance(seconds)
+
+    def wait_until(self, when: float) -> None:
+        """In real time, an action that began when the modelled clock last moved ends ``when - then``
+        after that on the host too: the host's computing meanwhile (rendering while a photo
+        downloads) overlaps the wait instead of adding to it, as on the real station."""
+        with self._lock:
+            seconds = when - self._now
+            wall_then, model_then = self._anchor
+        if seconds <= 0:
+            return
+        if self.realtime:
+            delay = wall_then + (when - model_then) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
         self.advance(seconds)
 
     def advance(self, seconds: float) -> None:
@@ -78,6 +100,7 @@ class VirtualClock(Clock):
                 due = min(self._timers, key=lambda t: t[0], default=None)
                 if due is None or due[0] > target:
                     self._now = max(self._now, target)
+                    self._anchor = (time.monotonic(), self._now)
                     return
                 self._now = max(self._now, due[0])
                 due[0] += due[1]

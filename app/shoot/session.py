@@ -307,10 +307,9 @@ class ShotSession:
         worker.finish()
         self.composite_after_last_capture_s = time.perf_counter() - wall
         self.timings.append(StepTiming(None, "composite after last capture", 0.0, self.composite_after_last_capture_s))
-        linear = np.clip(worker.compositor.linear_image(), 0.0, None)
-        image = linear_to_srgb8(linear)
+        linear, image = worker.compositor.picture()      # already made for the last partial result
         record = self._record(plan, layout)
-        return ShotFinished(image=image, linear=linear.astype(np.float32), record=record)
+        return ShotFinished(image=image, linear=linear, record=record)
 
     # -- devices, overlapped where they allow it ------------------------------------------
     def _show(self, layer, role_frame) -> float | None:
@@ -326,7 +325,7 @@ class ShotSession:
     def _capture(self, settled_at: float | None):
         clock, camera = self.station.clock, self.station.camera
         if settled_at is not None:
-            clock.sleep(settled_at - clock.now())
+            clock.wait_until(settled_at)
         if self.request.overlap_devices and hasattr(camera, "capture_overlapped"):
             return camera.capture_overlapped()
         return camera.capture()
@@ -547,7 +546,7 @@ class _CompositorWorker:
                 if done is None:
                     continue
                 self._layers_done += 1
-                image = linear_to_srgb8(self.compositor.linear_image())
+                image = self.compositor.srgb_image()
                 if layers_dir is not None:
                     write_image(Path(layers_dir) / f"layer{layer.index:+d}-alpha.png",
                                np.round(done[1] * 65535).astype(np.uint16))

@@ -45,11 +45,14 @@ from app.shoot.events import ShotFailed
 from app.ui import focus_preview
 from app.ui.flow import ALWAYS, BACK, TRANSITIONS, Failure, KioskFlow, State  # noqa: F401 (re-exported)
 from app.ui.pin import PinGate, PinOutcome, PinResult, hash_pin, store_pin_hash
-from app.ui.workers import ExportWorker, PreviewWorker, ShotWorker, StickWatcher
+from app.ui.workers import ExportWorker, PlateWorker, PreviewWorker, ShotWorker, StickWatcher
 
 log = logging.getLogger(__name__)
 
 FAILSAFE_RETURN_S = 12.0
+# The attract loop is the station's idle time: after this long in it, the stored clean plates are
+# rebuilt if they need it (app.shoot.plates), interrupted as soon as a visitor starts.
+PLATE_REFRESH_DELAY_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -176,6 +179,11 @@ class KioskController(QObject):
         self._failsafe_timer = QTimer(self)
         self._failsafe_timer.setSingleShot(True)
         self._failsafe_timer.timeout.connect(self._leave_failsafe)
+        self._plates: PlateWorker | None = None
+        self.last_plates_outcome = ""
+        self._plate_timer = QTimer(self)
+        self._plate_timer.setSingleShot(True)
+        self._plate_timer.timeout.connect(self._refresh_plates)
         self._bind_flow()
 
         self._preview_worker = PreviewWorker(parent=self)
@@ -206,6 +214,8 @@ class KioskController(QObject):
             raise InvalidParameterError(f"the kiosk has no handler for {', '.join(sorted(missing))}")
         self.flow.on_enter(State.FAILSAFE, lambda: self._failsafe_timer.start(int(FAILSAFE_RETURN_S * 1000)))
         self.flow.on_exit(State.FAILSAFE, self._failsafe_timer.stop)
+        self.flow.on_enter(State.ATTRACT, self._arm_plate_refresh)
+        self.flow.on_exit(State.ATTRACT, self._stop_plate_refresh)
         self.flow.on_change(self._state_changed)
 
     def _state_changed(self, new: State, old: State) -> None:
@@ -232,6 +242,8 @@ class KioskController(QObject):
         self._preview_worker.start()
         if self._stick_watcher is not None:
             self._stick_watcher.start()
+        if self.state is State.ATTRACT:
+            self._plate_timer.start(int(PLATE_REFRESH_DELAY_S * 1000))
 
     def _forward_log_line(self, line: str) -> None:
         # Called from whichever thread logged; the signal is queued to the GUI thread's receivers.
@@ -243,8 +255,9 @@ class KioskController(QObject):
             self._log_handler.listeners.remove(self._forward_log_line)
         self._idle_timer.stop()
         self._failsafe_timer.stop()
-        workers = [w for w in (self._shot, self._export, self._calibration, self._preview_worker, self._stick_watcher)
-                   if w is not None]
+        self._plate_timer.stop()
+        workers = [w for w in (self._shot, self._export, self._calibration, self._plates, self._preview_worker,
+                               self._stick_watcher) if w is not None]
         for worker in workers + self._old_workers:
             worker.stop()
         for worker in workers + self._old_workers:
@@ -440,6 +453,7 @@ class KioskController(QObject):
         request = assembly.shot_request(self.config, scene=self.scene.scene, lens=lens, layers_dir=layers_dir)
         extra = {"look": {"id": self.look.id, "name": self.look.name}, "scene_name": self.scene.name,
                  "kiosk": {"focus_m": lens.focus_m}}
+        self._wait_for_plates()
         worker = ShotWorker(self.station, request, self.store, extra_record=extra, parent=self)
         worker.progress.connect(self._on_shot_progress)
         worker.partial.connect(self._on_shot_partial)
@@ -591,6 +605,57 @@ class KioskController(QObject):
         self.export_running_changed.emit(False)
         self.refresh_sticks()
 
+    # ---------------------------------------------------------------------- clean plates
+    def _arm_plate_refresh(self) -> None:
+        if self._started:
+            self._plate_timer.start(int(PLATE_REFRESH_DELAY_S * 1000))
+
+    def _stop_plate_refresh(self) -> None:
+        self._plate_timer.stop()
+        if self._plates is not None:
+            self._plates.stop()         # a visitor: the plates wait for the next idle time
+
+    @Slot()
+    @routed("plates_timer")
+    def _refresh_plates(self) -> None:
+        """The idle hook: rebuild the stored clean plates in a worker if they need it."""
+        if self.state is not State.ATTRACT or self._plates is not None or self._shot is not None \
+                or self._calibration is not None:
+            return
+        c = self.config
+        from app.shoot.session import ShotRequest
+
+        backgrounds = ShotRequest(scene=None, backgrounds=(c.get("shot", "background_1"),
+                                                           c.get("shot", "background_2"))).background_colours()
+        keeper = getattr(self.station, "plates", None)
+        if keeper is None or keeper.needs_refresh(self.station, backgrounds) is None:
+            return
+        worker = PlateWorker(self.station, backgrounds, parent=self)
+        worker.done.connect(self._on_plates_done)
+        worker.ended.connect(self._on_plates_ended)
+        self._plates = worker
+        worker.start()
+
+    def _wait_for_plates(self, timeout_s: float = 10.0) -> None:
+        """Before a shot or a calibration: the plate worker holds the station; it stops between photos."""
+        if self._plates is not None:
+            self._plates.stop()
+            if not self._plates.join(timeout_s):
+                log.error("the clean-plate worker did not stop within %g s", timeout_s)
+
+    @Slot(str)
+    @routed("plates_done")
+    def _on_plates_done(self, outcome: str) -> None:
+        self.last_plates_outcome = outcome
+
+    @Slot()
+    @routed("plates_ended")
+    def _on_plates_ended(self) -> None:
+        worker, self._plates = self._plates, None
+        if worker is not None:
+            worker.join(5.0)
+            worker.deleteLater()
+
     # ---------------------------------------------------------------------- calibration
     def calibration_running(self) -> bool:
         return self._calibration is not None
@@ -602,6 +667,7 @@ class KioskController(QObject):
 
         if self._calibration is not None or self._shot is not None:
             return False
+        self._wait_for_plates()
         worker = CalibrationWorker(self.station, parent=self)
         worker.progress.connect(self._on_calibration_progress)
         worker.done.connect(self._on_calibration_done)

@@ -71,7 +71,7 @@ ACTIONS = frozenset({
     "touch", "idle_timer", "idle_timeout", "failsafe_timeout", "go_home", "start_visit", "back",
     "choose_scene", "choose_look", "focus_at", "take_picture", "cancel_shot", "new_picture",
     "open_gallery", "export_pictures", "refresh_sticks", "run_calibration", "request_operator",
-    "submit_pin", "operator_logout", "change_pin", "save_settings", "request_quit",
+    "submit_pin", "operator_logout", "change_pin", "save_settings", "request_quit", "plates_timer",
 })
 # Callbacks: what the workers report (on the GUI thread), failures included.
 CALLBACKS = frozenset({
@@ -80,6 +80,7 @@ CALLBACKS = frozenset({
     "sticks_changed",
     "export_progress", "export_done", "export_failed", "export_ended",
     "calibration_progress", "calibration_done", "calibration_failed", "calibration_ended",
+    "plates_done", "plates_ended",
 })
 EVENTS = ACTIONS | CALLBACKS
 

@@ -318,6 +318,34 @@ class CalibrationWorker(_Threaded):
             self.station.lock.release()
 
 
+class PlateWorker(_Threaded):
+    """Rebuilds the station's stored clean plates while the kiosk is idle
+    (:func:`app.shoot.plates.refresh_plates_when_idle`); ``stop()`` interrupts it between photos."""
+
+    done = Signal(str)          # what it did, for the log and the operator
+
+    def __init__(self, station, backgrounds, parent: QObject | None = None):
+        super().__init__("clean plates", parent)
+        self.station = station
+        self.backgrounds = backgrounds
+
+    def _run(self) -> None:
+        from app.shoot.plates import refresh_plates_when_idle
+
+        try:
+            outcome = refresh_plates_when_idle(self.station, self.backgrounds, cancel=self._stop)
+        except CancelledError:
+            outcome = "interrupted (a visitor came)"
+        except BokehBoothError as e:
+            log.warning("photographing the clean plates failed: %s", e)
+            outcome = f"failed: {e}"
+        except Exception as e:  # the thread's top (see ShotWorker)
+            log.exception("unexpected error in the clean-plate worker")
+            outcome = f"failed: unexpected {type(e).__name__}: {e}"
+        log.info("clean plates: %s", outcome)
+        self.done.emit(outcome)
+
+
 # ------------------------------------------------------------------------------ USB sticks
 
 def udisks_sticks() -> list:

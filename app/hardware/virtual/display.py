@@ -32,6 +32,7 @@ class DisplayModel:
     stripe_fill: float = 0.8           # fraction of each sub-pixel column that emits
     settle_s: float = 0.1              # after the swap: the panel's response and a frame of latency
     frame_s: float = 1.0 / 60.0
+    brightness: float = 1.0            # output relative to the white it had at calibration (ageing, warm-up)
 
     def __post_init__(self):
         if self.width_px <= 0 or self.height_px <= 0:
@@ -40,6 +41,8 @@ class DisplayModel:
             raise InvalidParameterError(f"display contrast must exceed 1, got {self.contrast!r}")
         if not (self.transfer == "srgb" or (isinstance(self.transfer, (int, float)) and self.transfer > 0)):
             raise InvalidParameterError(f"display transfer must be 'srgb' or a positive gamma, got {self.transfer!r}")
+        if not self.brightness > 0:
+            raise InvalidParameterError(f"display brightness must be positive, got {self.brightness!r}")
         if not 0 < self.stripe_fill <= 1:
             raise InvalidParameterError(f"stripe_fill must be in (0, 1], got {self.stripe_fill!r}")
 
@@ -56,7 +59,10 @@ class DisplayModel:
     def radiance(self, frame: np.ndarray) -> np.ndarray:
         """Relative radiance (float32 H×W×3) the screen emits for ``frame``."""
         black = np.float32(self.black_level)
-        return black + (1.0 - black) * self.eotf(frame)
+        radiance = black + (1.0 - black) * self.eotf(frame)
+        if self.brightness != 1.0:
+            radiance *= np.float32(self.brightness)
+        return radiance
 
     def radiance_with_stripes(self, frame: np.ndarray, oversample: int = 3) -> np.ndarray:
         """The radiance at ``oversample`` samples per pixel in x (and y), with the sub-pixel stripes:

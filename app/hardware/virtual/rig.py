@@ -109,8 +109,7 @@ class VirtualCamera(Camera):
         return frame
 
     def wait_idle(self) -> None:
-        clock = self.station.clock
-        clock.sleep(self._ready_at - clock.now())
+        self.station.clock.wait_until(self._ready_at)
 
     def capture_overlapped(self, *, timeout_s: float = 20.0) -> CameraFrame:
         """Exposure now; the download's modelled time runs on after the return when the body

@@ -433,7 +433,8 @@ class OperatorScreen(Screen):
                 f"Scene {record.get('scene_name', record.get('scene', '?'))}, look "
                 f"{record.get('look', {}).get('name', '?')}: {lens.get('focal_mm', '?')} mm f/{lens.get('f_number', '?')} "
                 f"at {lens.get('focus_m', 0):.2f} m; {len(layers)} layers, {record.get('photos', '?')} photos, "
-                f"{record.get('device_time_s', '?')} s device time, {record.get('wall_time_s', '?')} s wall time.")
+                f"{record.get('device_time_s', '?')} s device time, {record.get('wall_time_s', '?')} s wall time."
+                + _plates_sentence(record.get("plates") or {}))
         folder = self.controller.last_diagnostics_dir
         files = sorted(Path(folder).glob("*.png")) if folder is not None and Path(folder).is_dir() else []
         if not files:
@@ -446,3 +447,13 @@ class OperatorScreen(Screen):
             tile = PictureTile(pixmap_from_file(path, max_side=side * 2), path.stem, QSize(side, round(side * 0.66)))
             tile.setObjectName(f"diagnostic-{path.stem}")
             self.diagnostics_grid.addWidget(tile, index // 5, index % 5)
+
+
+def _plates_sentence(plates: dict) -> str:
+    """Where the shot's clean plates came from and, when it photographed its own, why."""
+    source = plates.get("source")
+    if source == "stored":
+        return f" Clean plates: stored (check photo within {100 * plates.get('check_deviation', 0):.1f} %)."
+    if source == "photographed":
+        return f" Clean plates photographed in the shot: {plates.get('reason') or 'no reason recorded'}."
+    return ""

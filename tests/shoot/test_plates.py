@@ -1,0 +1,141 @@
+"""Clean plates kept between shots (issue 13) on the virtual rig: the real session, Tic driver and
+emulator, simulated display and camera; the stored grid against plates each shot photographs."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from app.compose.colour import linear_to_srgb8
+from app.errors import CalibrationError
+from app.optics import OutputFormat, Rig, VirtualLens
+from app.render.scene import load_scene
+from app.shoot.plates import PlateKeeper, load_grid, refresh_plates_when_idle, save_grid
+from app.shoot.session import ShotRequest, ShotSession
+from app.shoot.station import open_virtual_station
+
+OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
+SENSOR = (600, 400)
+SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+BACKGROUNDS = ShotRequest(scene=None).background_colours()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("room-spheres")
+
+
+def shoot(station, scene, gl_context, **request):
+    request.setdefault("lens", VirtualLens(50.0, 2.8, scene.focus_m, 23.7))
+    request.setdefault("output", OUTPUT)
+    events = []
+    session = ShotSession(station, ShotRequest(scene=scene, **request), on_event=events.append, gl_context=gl_context)
+    return session, session.run(), events
+
+
+def psnr_db(a, b) -> float:
+    difference = linear_to_srgb8(np.clip(a, 0, 1)).astype(np.float64) - linear_to_srgb8(np.clip(b, 0, 1))
+    return 10 * np.log10(255.0 ** 2 / np.mean(difference ** 2))
+
+
+def test_a_fresh_station_photographs_its_own_plates_then_builds_the_grid_when_idle(scene, gl_context):
+    with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        session, first, events = shoot(station, scene, gl_context)
+        layers = len(session.plan.layers)
+        assert first.record["plates"]["source"] == "photographed"
+        assert "no clean plates" in first.record["plates"]["reason"]
+        assert first.record["photos"] == 4 * layers
+        # The operator sees why, while it happens.
+        assert any("clean plates photographed in this shot" in getattr(e, "message", "") for e in events)
+
+        assert refresh_plates_when_idle(station, BACKGROUNDS).startswith("refreshed: no clean plates")
+        assert refresh_plates_when_idle(station, BACKGROUNDS) == "up to date"
+        grid = station.plates.grid
+        assert grid.positions_steps[0] == 0 and grid.positions_steps[-1] == station.calibration.focus_map.max_steps
+        assert np.diff(grid.positions_steps).max() <= station.plates.spacing_steps
+
+        session, second, _ = shoot(station, scene, gl_context)
+        assert second.record["plates"]["source"] == "stored"
+        assert second.record["photos"] == 2 * layers + 1          # the shots and one check photo
+        assert second.record["plates"]["check_deviation"] < 0.01
+
+
+def test_reused_plates_give_the_same_picture_within_the_noise(scene, gl_context):
+    with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        _, own_1, _ = shoot(station, scene, gl_context, reuse_plates=False)
+        _, own_2, _ = shoot(station, scene, gl_context, reuse_plates=False)   # other noise (capture index)
+        refresh_plates_when_idle(station, BACKGROUNDS)
+        _, stored, _ = shoot(station, scene, gl_context)
+    assert own_1.record["plates"]["source"] == own_2.record["plates"]["source"] == "photographed"
+    assert stored.record["plates"]["source"] == "stored"
+    noise_floor = psnr_db(own_1.linear, own_2.linear)       # two shots that differ only in camera noise
+    reused = psnr_db(stored.linear, own_1.linear)
+    assert reused > noise_floor - 0.5, (reused, noise_floor)
+
+
+def test_a_drifted_display_is_detected_and_the_shot_photographs_its_plates(scene, gl_context):
+    with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        refresh_plates_when_idle(station, BACKGROUNDS)
+        display = station.display
+        display.model = dataclasses.replace(display.model, brightness=0.96)   # the panel dimmed by 4 %
+        session, shot, events = shoot(station, scene, gl_context)
+        layers = len(session.plan.layers)
+        plates = shot.record["plates"]
+        assert plates["source"] == "photographed"
+        assert "check photo differs" in plates["reason"] and 0.03 < plates["check_deviation"] < 0.05
+        # The check photo became the first layer's plate: no photo wasted.
+        assert shot.record["photos"] == 4 * layers
+        assert any("check photo differs" in getattr(e, "message", "") for e in events)
+        # The grid is rebuilt when idle, and then serves again.
+        assert "check photo differs" in station.plates.needs_refresh(station, BACKGROUNDS)
+        assert refresh_plates_when_idle(station, BACKGROUNDS).startswith("refreshed")
+        _, again, _ = shoot(station, scene, gl_context)
+        assert again.record["plates"]["source"] == "stored"
+
+
+def test_a_grid_for_other_backgrounds_or_too_old_is_not_used(gl_context):
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        refresh_plates_when_idle(station, BACKGROUNDS)
+        keeper = station.plates
+        other = ShotRequest(scene=None, backgrounds=("black", "white")).background_colours()
+        assert "other matting backgrounds" in keeper.usable_grid(station, other)[1]
+        keeper.wall_clock = lambda: keeper.grid.created + keeper.max_age_s + 60
+        assert "h old" in keeper.usable_grid(station, BACKGROUNDS)[1]
+        keeper.enabled = False
+        assert "turned off" in keeper.usable_grid(station, BACKGROUNDS)[1]
+
+
+def test_the_grid_is_stored_with_the_calibration_and_checked_on_load(tmp_path):
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        keeper = PlateKeeper(tmp_path)
+        station.plates = keeper
+        assert keeper.grid is None
+        refresh_plates_when_idle(station, BACKGROUNDS)
+        files = sorted(p.name for p in tmp_path.iterdir())
+        assert files[0].startswith("plates-") and files[0].endswith(".npz") and files[1] == "plates.json"
+        again = PlateKeeper(tmp_path)          # a restarted kiosk
+        assert again.usable_grid(station, BACKGROUNDS) == (again.grid, None)
+        np.testing.assert_array_equal(again.grid.plates, keeper.grid.plates)
+        # Saving again replaces the old file (nothing left behind).
+        save_grid(tmp_path, dataclasses.replace(keeper.grid, created=keeper.grid.created + 1))
+        assert len(list(tmp_path.glob("plates-*.npz"))) == 1
+    document = json.loads((tmp_path / "plates.json").read_text())
+    data_file = tmp_path / document["file"]
+    data_file.write_bytes(data_file.read_bytes()[:-10])
+    with pytest.raises(CalibrationError, match="damaged"):
+        load_grid(tmp_path)
+    # A damaged store does not stop the station: it shoots its own plates and rebuilds.
+    keeper = PlateKeeper(tmp_path)
+    assert keeper.grid is None and "damaged" in keeper.last_problem
+    document["version"] = 99
+    (tmp_path / "plates.json").write_text(json.dumps(document))
+    with pytest.raises(CalibrationError, match="version 99"):
+        load_grid(tmp_path)
+
+
+def test_the_idle_hook_leaves_a_busy_station_alone():
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        with station.lock:                       # a shot is running
+            assert refresh_plates_when_idle(station, BACKGROUNDS) == "busy"
+        assert station.plates.grid is None

@@ -1,0 +1,106 @@
+"""The devices' overlap and the shot's time estimate (issue 13), on the virtual rig's modelled clock
+(never wall time: this machine is shared and noisy)."""
+
+import numpy as np
+import pytest
+
+from app.hardware.camera.base import CameraTiming
+from app.optics import OutputFormat, Rig, VirtualLens
+from app.render.scene import load_scene
+from app.shoot.events import ShotProgress
+from app.shoot.plates import refresh_plates_when_idle
+from app.shoot.session import ShotRequest, ShotSession
+from app.shoot.station import open_virtual_station
+from app.shoot.timing import ShotTimer, trapezoid_move_s
+
+OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
+SENSOR = (600, 400)
+SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+#: The shooting screen's estimate must end within this fraction of the shot's real duration.
+ESTIMATE_TOLERANCE = 0.10
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("room-spheres")
+
+
+def test_the_motion_model_agrees_with_the_emulated_tic():
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        station.prepare()
+        timer = ShotTimer(station, overlap=True)
+        for distance in (40, 300, 2500):
+            start = station.focus.position
+            before = station.clock.now()
+            station.focus.move_and_wait(start + distance)
+            took = station.clock.now() - before
+            # The emulator integrates the Tic's motion step by step; the driver polls every 10 ms.
+            assert took == pytest.approx(timer.move_s(distance), abs=0.015), distance
+    assert trapezoid_move_s(4000, max_speed_steps_s=4000, max_accel_steps_s2=20000) == pytest.approx(1.2)
+    assert trapezoid_move_s(200, max_speed_steps_s=4000, max_accel_steps_s2=20000) == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("buffered", [True, False])
+def test_a_photo_costs_its_exposure_plus_the_longest_wait_when_the_camera_buffers(buffered):
+    timing = CameraTiming(shutter_lag_s=0.12, download_overhead_s=0.35, download_bytes_per_s=12e6, buffered=buffered)
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, camera_timing=timing) as station:
+        clock, display, camera = station.clock, station.display, station.camera
+        frame = np.zeros((SMALL_RIG.screen_height_px, SMALL_RIG.screen_width_px, 3), np.uint8)
+        settle = display.model.frame_s + display.model.settle_s
+        exposure = timing.shutter_lag_s + station.virtual.model.sensor.shutter_s
+        clock.wait_until(display.show_nowait(frame))
+        first = camera.capture_overlapped()
+        download = timing.download_s(first.metadata["file_bytes"])
+        start = clock.now()
+        clock.wait_until(display.show_nowait(frame))      # the next frame goes up during the download
+        camera.capture_overlapped()
+        camera.wait_idle()
+        took = clock.now() - start
+    if buffered:
+        assert took == pytest.approx(max(settle, download) + exposure + download, abs=1e-6)
+    else:
+        assert took == pytest.approx(settle + exposure + download, abs=1e-6)
+
+
+def run_and_check_estimate(station, scene, gl_context, **request):
+    events = []
+    session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, 2.8, scene.focus_m, 23.7),
+                                               output=OUTPUT, **request), on_event=events.append, gl_context=gl_context)
+    start = station.clock.now()
+    result = session.run()
+    duration = station.clock.now() - start
+    progress = [e for e in events if isinstance(e, ShotProgress)]
+    # From the first capture on (before it, the file size and the plates' source are guesses).
+    first = next(i for i, e in enumerate(progress) if e.photo_number >= 1)
+    worst = max(abs(e.elapsed_s + e.remaining_s - duration) / duration for e in progress[first:])
+    assert worst <= ESTIMATE_TOLERANCE, (worst, duration, result.record["plates"])
+    return result, duration
+
+
+def test_the_remaining_time_ends_within_ten_percent_of_the_duration(scene, gl_context):
+    with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        run_and_check_estimate(station, scene, gl_context)                              # photographs its plates
+        run_and_check_estimate(station, scene, gl_context, overlap_devices=False)      # devices one after another
+        refresh_plates_when_idle(station, BACKGROUNDS)
+        result, _ = run_and_check_estimate(station, scene, gl_context)                # stored plates
+        assert result.record["plates"]["source"] == "stored"
+
+
+def test_realtime_waits_overlap_the_hosts_work():
+    """On a real-time clock a wait for an action that began earlier (a download) is shortened by
+    what the host did meanwhile; a plain sleep is not."""
+    import time
+
+    from app.hardware.clock import VirtualClock
+
+    clock = VirtualClock(realtime=True)
+    clock.sleep(0.01)
+    ends = clock.now() + 0.5
+    time.sleep(0.4)                           # the host renders while the photo downloads
+    wall = time.monotonic()
+    clock.wait_until(ends)
+    assert time.monotonic() - wall < 0.3      # about 0.1 s left; 0.5 s if the wait did not overlap
+    assert clock.now() == pytest.approx(ends)
+
+
+BACKGROUNDS = ShotRequest(scene=None).background_colours()
