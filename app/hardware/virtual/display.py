@@ -10,8 +10,9 @@ dark gap between them, which is what makes a sharp photo of a screen show moiré
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from app.colour import srgb_to_linear
@@ -33,6 +34,7 @@ class DisplayModel:
     settle_s: float = 0.1              # after the swap: the panel's response and a frame of latency
     frame_s: float = 1.0 / 60.0
     brightness: float = 1.0            # output relative to the white it had at calibration (ageing, warm-up)
+    _table: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if self.width_px <= 0 or self.height_px <= 0:
@@ -57,7 +59,16 @@ class DisplayModel:
         return (np.asarray(codes, np.float32) / 255.0) ** np.float32(self.transfer)
 
     def radiance(self, frame: np.ndarray) -> np.ndarray:
-        """Relative radiance (float32 H×W×3) the screen emits for ``frame``."""
+        """Relative radiance (float32 H×W×3) the screen emits for ``frame``: for 8-bit frames
+        one table lookup per value (the same float32 arithmetic per code as below)."""
+        frame = np.asarray(frame)
+        if frame.dtype == np.uint8:
+            if self._table is None:
+                object.__setattr__(self, "_table", self.radiance_per_code(np.arange(256, dtype=np.uint8)).reshape(256, 1))
+            return cv2.LUT(frame, self._table)
+        return self.radiance_per_code(frame)
+
+    def radiance_per_code(self, frame: np.ndarray) -> np.ndarray:
         black = np.float32(self.black_level)
         radiance = black + (1.0 - black) * self.eotf(frame)
         if self.brightness != 1.0:

@@ -213,6 +213,9 @@ class VirtualStation:
         self.model = model or VirtualRigModel.preset("ideal")
         self.clock = clock or VirtualClock()
         self.display = VirtualDisplay(self.model.display, self.clock)
+        from app.hardware.virtual.imaging import DefocusMemo
+
+        self._defocus_memo = DefocusMemo()
         self.helicoid = Helicoid(self.model.lens)
         lens = self.model.lens
         # The drive may go a little past the close-focus stop (the ring then stops, the motor
@@ -261,7 +264,7 @@ class VirtualStation:
         irradiance = image_screen(radiance, lens=model.lens, extension_mm=extension,
                                   sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
                                   sensor=model.sensor, oversample=oversample, misalignment=misalignment,
-                                  standard_magnification=self.standard_magnification)
+                                  standard_magnification=self.standard_magnification, memo=self._defocus_memo)
         if exposure_scale != 1.0:
             irradiance *= np.float32(exposure_scale)
         if model.noise:

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import cv2
+import numba
 import numpy as np
 
 from app.colour import linear_to_srgb
@@ -60,16 +61,35 @@ class SensorModel:
         Consumes ``signal`` (scaled in place): at 3008×2000 a float pipeline of the curve would
         hold several 72 MB temporaries per photo. 1/65535 steps are finer than one 8-bit code
         anywhere on the curve (the finest, at black, is 20 steps)."""
-        if self._lut8 is None:
-            ramp = np.arange(65536, dtype=np.float32) / np.float32(65535.0)
-            object.__setattr__(self, "_lut8", np.round(self.tone_curve(ramp) * 255.0).astype(np.uint8))
+        lut = self._lut()
         signal *= np.float32(65535.0)
         np.clip(signal, 0.0, 65535.0, out=signal)
         np.add(signal, np.float32(0.5), out=signal)
-        return self._lut8[signal.astype(np.uint16)]
+        return lut[signal.astype(np.uint16)]
+
+    def _lut(self) -> np.ndarray:
+        if self._lut8 is None:
+            ramp = np.arange(65536, dtype=np.float32) / np.float32(65535.0)
+            object.__setattr__(self, "_lut8", np.round(self.tone_curve(ramp) * 255.0).astype(np.uint8))
+        return self._lut8
 
     def expose(self, irradiance: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Relative irradiance (float32 H×W×3) → 8-bit RGB as the camera writes it, before JPEG."""
+        """Relative irradiance (float32 H×W×3) → 8-bit RGB as the camera writes it, before JPEG.
+
+        Shot noise (variance = electrons) and read noise in one Gaussian draw of their summed
+        variance, then the tone curve through a 16-bit table (:meth:`_encode8`): one fused pass
+        over the frame after the draw (:func:`_expose_kernel`, the same float32 arithmetic in the
+        same order as :meth:`expose_reference`, so the same files)."""
+        irradiance = np.ascontiguousarray(irradiance, dtype=np.float32)
+        noise = rng.standard_normal(irradiance.shape, dtype=np.float32)
+        out = np.empty(irradiance.shape, np.uint8)
+        _expose_kernel(irradiance.reshape(-1), noise.reshape(-1), np.float32(self.exposure * self.full_well_electrons),
+                       np.float32(self.read_noise_electrons ** 2), np.float32(1.0 / self.full_well_electrons),
+                       self._lut(), out.reshape(-1))
+        return out
+
+    def expose_reference(self, irradiance: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """:meth:`expose` in numpy, step by step (the tests hold the fused kernel to it)."""
         signal = np.multiply(irradiance, np.float32(self.exposure * self.full_well_electrons), dtype=np.float32)
         # Shot noise (variance = electrons) and read noise, in one draw: their sum is Gaussian with
         # the summed variance. Two temporaries at most (in place below).
@@ -85,7 +105,13 @@ class SensorModel:
         return self._encode8(signal)
 
     def expose_noiseless(self, irradiance: np.ndarray) -> np.ndarray:
-        """As :meth:`expose` without noise (the ideal rig)."""
+        """As :meth:`expose` without noise (the ideal rig), in one pass."""
+        irradiance = np.ascontiguousarray(irradiance, dtype=np.float32)
+        out = np.empty(irradiance.shape, np.uint8)
+        _encode_kernel(irradiance.reshape(-1), np.float32(self.exposure), self._lut(), out.reshape(-1))
+        return out
+
+    def expose_noiseless_reference(self, irradiance: np.ndarray) -> np.ndarray:
         return self._encode8(np.multiply(irradiance, np.float32(self.exposure), dtype=np.float32))
 
     def encode_jpeg(self, rgb: np.ndarray) -> bytes:
@@ -97,6 +123,29 @@ class SensorModel:
 
     def download_s(self, size_bytes: int) -> float:
         return self.download_overhead_s + size_bytes / self.download_bytes_per_s
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)    # no fastmath: bit for bit what expose_reference computes
+def _expose_kernel(irradiance, noise, electrons_per_unit, read_variance, per_electron, lut, out):
+    top = np.float32(65535.0)
+    half = np.float32(0.5)
+    zero = np.float32(0.0)
+    for i in numba.prange(irradiance.size):
+        signal = irradiance[i] * electrons_per_unit
+        sigma = np.float32(np.sqrt(max(signal, zero) + read_variance))
+        signal = (signal + noise[i] * sigma) * per_electron
+        code = min(max(signal * top, zero), top) + half
+        out[i] = lut[np.int64(np.uint16(code))]
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)
+def _encode_kernel(irradiance, exposure, lut, out):
+    top = np.float32(65535.0)
+    half = np.float32(0.5)
+    zero = np.float32(0.0)
+    for i in numba.prange(irradiance.size):
+        code = min(max(irradiance[i] * exposure * top, zero), top) + half
+        out[i] = lut[np.int64(np.uint16(code))]
 
 
 def decode_jpeg(data: bytes) -> np.ndarray:
