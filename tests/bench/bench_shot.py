@@ -1,18 +1,30 @@
-"""A whole shot's speed and memory (issue 4): the wall-time breakdown of one virtual shot of the
-7-layer plan (room-spheres, 50 mm f/1.8 at its 1.45 m focus, σ = 5 px, 1203 × 800, the default
-rig and its 3008 × 2000 virtual camera, ideal rig) by step — render, focus, show, capture (the
-camera's simulation), compositing after the last capture — next to the modelled real-hardware
-time of each step, and the peak resident memory of a child process running that shot through
-``python -m app shoot`` (its ``ru_maxrss``), beside a tiny shot's as the fixed cost of the
-interpreter, numpy, OpenCV and Mesa.
+"""A whole shot's speed and memory (issues 4 and 13). ``make bench BENCH_ARGS="--only shot"`` runs
+this benchmark alone (``--quick`` for the small rig).
 
-Targets: compositing after the last capture < 0.2 s; the whole virtual shot < 20 s wall on this
-2-core machine; peak memory < 1 GB with 3008 × 2000 photos. Wall times depend on what else runs
-on the machine: the load average is printed with them.
+1. The shot before and after issue 13, room-spheres, 50 mm f/1.8 at its 1.45 m focus, σ = 5 px,
+   1203 × 800, the default rig and its 3008 × 2000 virtual camera, ideal rig: *before* is the old
+   sequence (every layer photographs its own two plates; display settle, motor motion, exposure
+   and download one after another), *after* the new one (stored plates checked by one photo;
+   motor and display work while the last photo downloads), with the first shot of a fresh
+   station between them (its own plates, overlapped devices). Per step group: count, wall time,
+   modelled device time; photos per picture, modelled station time, wall time, compositing after
+   the last capture.
+2. Blend and matte against a copy of the same bytes, 1203 × 800 (the compositor's kernels).
+3. How fine the stored plate grid must be: linear interpolation between grid positions against
+   the plate each position photographs without noise, beside one plate's camera noise, on the
+   realistic rig, in the output frame after the compositor's low-pass (what the matte sees).
+4. Quality with stored plates against plates photographed in the shot, realistic rig, against a
+   converged thin-lens reference (PSNR, sRGB 8-bit).
+5. The camera timing model beside what gphoto2 users report, and what each predicts for the shot.
+6. Peak resident memory of ``python -m app shoot`` (``ru_maxrss`` of a child), beside a tiny
+   shot's (the interpreter's, numpy's, OpenCV's, numba's and Mesa's fixed cost).
+
+Wall times depend on what else runs on this 2-core machine: the load average is printed with them.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import subprocess
 import sys
@@ -20,12 +32,19 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
+import numpy as np
+
 from app.optics import OutputFormat
 from app.render.scene import load_scene
-from tests.bench.quality_tools import LOOKS, SMALL_RIG, SMALL_SENSOR_PX, look_lens, run_shot
+from tests.bench.quality_tools import (LOOKS, SMALL_RIG, SMALL_SENSOR_PX, ReferenceCache, converged_reference,
+                                       look_lens, psnr_db, srgb8)
 
-TARGET_COMPOSITE_S = 0.2
-TARGET_SHOT_WALL_S = 20.0
+TARGET_COMPOSITE_S = 0.1
+TARGET_STATION_S = 9.0
+TARGET_PLATE_DB = 0.2
+TARGET_BLEND_RATIO = 2.0
+TARGET_MATTE_RATIO = 3.0
 TARGET_PEAK_BYTES = 1 << 30
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -35,11 +54,30 @@ _PEAK_RSS_WRAPPER = ("import resource, subprocess, sys\n"
                      "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss)\n"
                      "sys.exit(done.returncode)\n")
 
+#: What gphoto2 users report for tethered capture (sources in the report; figures, not text).
+REPORTED_TIMINGS = [
+    ("Nikon D300 on a Raspberry Pi, python-gphoto2 capture + file_get, JPEG",
+     "1.74 s for the first photo, rising to 3.3 s by the ninth", 1.74,
+     "https://github.com/jim-easterbrook/python-gphoto2/issues/32"),
+    ("Nikon D5300, gphoto2 CLI --capture-image-and-download, RAW",
+     "3.5 s (gphoto2 2.5.5), 4.4 s (2.5.6), each including the CLI's 3 s wait for a second file", 3.5 - 3.0,
+     "https://github.com/gphoto/gphoto2/issues/32 ; wait: https://github.com/gphoto/gphoto2/issues/190"),
+    ("Canon EOS 1100D, gphoto2 CLI --capture-image-and-download, JPEG S1",
+     "4.4 s (2.5.5), 6.3 s (2.5.6), including the CLI's 3 s wait", 4.4 - 3.0,
+     "https://github.com/gphoto/gphoto2/issues/32"),
+    ("Nikon (maintainer's figure), capture target SDRAM: every capture is downloaded",
+     "about 2 s per download", 2.0, "https://github.com/gphoto/gphoto2/issues/8"),
+    ("Canon EOS 100D, from the capture call to the exposure", "about 0.3 s (shutter lag over PTP)", None,
+     "https://github.com/gphoto/libgphoto2/issues/82"),
+    ("Canon EOS 1100D, gphoto2 shell, capture to card or SDRAM", "about 7 s per capture either way", 7.0 - 3.0,
+     "https://github.com/gphoto/gphoto2/issues/70"),
+]
+
 
 def _step_group(step: str) -> str:
     for prefix, group in (("render", "render"), ("focus", "focus"), ("approach", "focus"), ("homing", "homing"),
-                          ("show", "show"), ("capture", "capture (camera simulation)"),
-                          ("composite", "composite after last capture")):
+                          ("show", "show"), ("capture", "capture (camera simulation; device: waits + exposure)"),
+                          ("download", "last download"), ("composite", "composite after last capture")):
         if step.startswith(prefix):
             return group
     return step
@@ -56,8 +94,32 @@ def _peak_rss_kib(args: list[str]) -> tuple[int, float]:
     return int(done.stdout.strip().splitlines()[-1]), wall
 
 
+def _shoot(ctx, station, scene, lens, output, **request):
+    from app.shoot.session import ShotRequest, ShotSession
+
+    session = ShotSession(station, ShotRequest(scene=scene, lens=lens, output=output, **request), gl_context=ctx)
+    started = time.perf_counter()
+    result = session.run()
+    return result, session, time.perf_counter() - started
+
+
+def _build_plates(station) -> tuple[float, float, int]:
+    from app.shoot.plates import refresh_plates_when_idle
+    from app.shoot.session import ShotRequest
+
+    device0, wall0 = station.clock.now(), time.perf_counter()
+    refresh_plates_when_idle(station, ShotRequest(scene=None).background_colours())
+    return station.clock.now() - device0, time.perf_counter() - wall0, 2 * station.plates.grid.positions_steps.size
+
+
+def _verdict(value: float, target: float, unit: str = "s", *, fmt: str = ".2f") -> str:
+    return "met" if value <= target else f"MISSED by {value - target:{fmt}} {unit}"
+
+
 def run(bench) -> None:
     from app.render.gl import create_headless_context
+    from app.shoot.station import open_virtual_station
+    from tests.bench.quality_tools import run_shot
 
     quick = bench.quick
     output = OutputFormat(300, 200) if quick else OutputFormat(1203, 800)
@@ -65,35 +127,267 @@ def run(bench) -> None:
     scene = load_scene("room-spheres")
     lens = look_lens(LOOKS[0], scene.focus_m)
     ctx = create_headless_context()
-    # Warm-up: shader compilation and first-use costs, paid once by the long-lived kiosk.
+    # Warm-up: shader compilation, numba's first calls: paid once by the long-lived kiosk.
     run_shot(ctx, scene, lens, OutputFormat(120, 80), rig=SMALL_RIG, sensor_px=SMALL_SENSOR_PX)
-    load = os.getloadavg()[0]
-    shot, session, wall = run_shot(ctx, scene, lens, output, rig=rig, sensor_px=sensor_px)
-    ctx.release()
-    record = shot.record
-    camera = f"{sensor_px[0]} × {sensor_px[1]}" if sensor_px else "3008 × 2000"
-    bench.section(f"A whole virtual shot: room-spheres, {LOOKS[0][0]}, {output.width_px} × {output.height_px}, "
-                  f"{len(session.plan.layers)} layers, {record['photos']} photos, camera {camera}")
-    groups: dict[str, list[float]] = {}
-    for timing in record["timings"]:
-        entry = groups.setdefault(_step_group(timing["step"]), [0, 0.0, 0.0])
-        entry[0] += 1
-        entry[1] += timing["wall_s"]
-        entry[2] += timing["device_s"]
-    rows = [[group, count, wall_s, device_s] for group, (count, wall_s, device_s) in groups.items()]
-    accounted = sum(r[2] for r in rows)
-    rows.append(["planning, scene gain, set-up (the rest)", 1, record["wall_time_s"] - accounted, 0.0])
-    rows.append(["whole shot", "", record["wall_time_s"], record["device_time_s"]])
-    bench.text(f"Load average when it started: {load:.1f} (2 cores). 'device' is the modelled time of each step on "
-               "the real station (display settle, motor motion, capture, download); 'wall' is this machine's.")
-    bench.table(["step", "count", "wall s", "device s (modelled)"], rows)
-    composite = session.composite_after_last_capture_s
-    verdict = "met" if composite < TARGET_COMPOSITE_S else f"MISSED by {composite - TARGET_COMPOSITE_S:.3f} s"
-    bench.text(f"Compositing after the last capture: {composite:.3f} s (target < {TARGET_COMPOSITE_S} s: {verdict}).")
-    verdict = "met" if wall < TARGET_SHOT_WALL_S else f"MISSED by {wall - TARGET_SHOT_WALL_S:.1f} s"
-    bench.text(f"Whole virtual shot: {wall:.1f} s wall (target < {TARGET_SHOT_WALL_S:g} s: {verdict}); modelled "
-               f"real-hardware time {record['device_time_s']:.1f} s.")
 
+    camera = f"{sensor_px[0]} × {sensor_px[1]}" if sensor_px else "3008 × 2000"
+    loads = []
+    runs = {}
+    with open_virtual_station("ideal", rig=rig, sensor_px=sensor_px) as station:
+        loads.append(os.getloadavg()[0])
+        runs["before"] = _shoot(ctx, station, scene, lens, output, reuse_plates=False, overlap_devices=False)
+        loads.append(os.getloadavg()[0])
+        runs["fresh"] = _shoot(ctx, station, scene, lens, output)
+        grid_device, grid_wall, grid_photos = _build_plates(station)
+        loads.append(os.getloadavg()[0])
+        runs["after"] = _shoot(ctx, station, scene, lens, output)
+    labels = {"before": "before: plates in every shot, devices one after another",
+              "fresh": "after, a fresh station's first shot: its own plates, devices overlapped",
+              "after": "after: stored plates (one check photo), devices overlapped"}
+    layers = len(runs["after"][1].plan.layers)
+    bench.section(f"A whole virtual shot, before and after: room-spheres, {LOOKS[0][0]}, {output.width_px} × "
+                  f"{output.height_px}, {layers} layers, camera {camera}, ideal rig")
+    bench.text(f"Load average at the three shots: {', '.join(f'{v:.1f}' for v in loads)} (2 cores). 'device' is the "
+               "modelled time on the real station (display settle, motor motion, exposure, download, with the "
+               "overlap where the devices allow it); 'wall' is this machine's. The issue's figures for the old code: "
+               "28 photos, 20.2 s modelled, 27.4 s wall, 0.240 s after the last capture (load about 1).")
+    rows = []
+    for key, (result, session, wall) in runs.items():
+        record = result.record
+        rows.append([labels[key], record["photos"], record["device_time_s"], wall, session.composite_after_last_capture_s,
+                     record["plates"]["source"]])
+    bench.table(["sequence", "photos", "station s (modelled)", "wall s", "after last capture s", "plates"], rows)
+    bench.text(f"Building the plate grid when idle: {grid_photos} photos, {grid_device:.1f} s modelled, {grid_wall:.1f} s "
+               f"wall (the kiosk's attract state; interrupted by a visitor).")
+    for key in ("before", "after"):
+        result, session, wall = runs[key]
+        groups: dict[str, list[float]] = {}
+        for timing in result.record["timings"]:
+            entry = groups.setdefault(_step_group(timing["step"]), [0, 0.0, 0.0])
+            entry[0] += 1
+            entry[1] += timing["wall_s"]
+            entry[2] += timing["device_s"]
+        table = [[group, count, wall_s, device_s] for group, (count, wall_s, device_s) in groups.items()]
+        accounted = sum(r[2] for r in table)
+        table.append(["planning, scene gain, set-up (the rest)", 1, result.record["wall_time_s"] - accounted, 0.0])
+        table.append(["whole shot", "", result.record["wall_time_s"], result.record["device_time_s"]])
+        bench.text(f"Breakdown, {labels[key]}:")
+        bench.table(["step", "count", "wall s", "device s (modelled)"], table)
+    after, after_session, after_wall = runs["after"]
+    photos = after.record["photos"]
+    station_s = after.record["device_time_s"]
+    composite = after_session.composite_after_last_capture_s
+    target_photos = 2 * layers          # the issue's 14 for 7 layers: the layer photos alone
+    bench.text(f"Photos per picture: {photos} = {2 * layers} layer photos + 1 check photo (target {target_photos}: "
+               f"{'met' if photos <= target_photos else f'MISSED by {photos - target_photos} (the check photo)'}).")
+    bench.text(f"Modelled station time: {station_s:.2f} s (target ≤ {TARGET_STATION_S:g} s: "
+               f"{_verdict(station_s, TARGET_STATION_S)}); before {runs['before'][0].record['device_time_s']:.2f} s.")
+    bench.text(f"Compositing after the last capture: {composite:.3f} s (target ≤ {TARGET_COMPOSITE_S} s: "
+               f"{_verdict(composite, TARGET_COMPOSITE_S, fmt='.3f')}) at load {loads[-1]:.1f}.")
+    bench.text(f"Virtual shot wall time {after_wall:.1f} s vs its modelled station time {station_s:.1f} s (target: wall ≤ "
+               f"modelled: {_verdict(after_wall, station_s, fmt='.1f')}) at load {loads[-1]:.1f}.")
+
+    _report_kernels(bench)
+    _report_grid_spacing(bench, ctx, quick)
+    _report_plate_quality(bench, ctx, quick)
+    _report_camera_timing(bench, runs["after"])
+    _report_memory(bench, output, quick)
+    ctx.release()
+
+
+def _report_kernels(bench) -> None:
+    from app.compose.blending import IncrementalCompositor
+    from app.compose.matting import matte
+
+    height, width = 800, 1203
+    rng = np.random.default_rng(0)
+    alpha = rng.random((height, width), dtype=np.float32)
+    colour = rng.random((height, width, 3), dtype=np.float32) * alpha[..., None]
+    k1, k2 = np.float32([0, 0, .3]), np.float32([0, .3, 0])
+    shots = [colour + (1 - alpha)[..., None] * k for k in (k1, k2)]
+    colour_copy, alpha_copy = np.empty_like(colour), np.empty_like(alpha)
+    compositor = IncrementalCompositor(height, width)
+    compositor.add(colour, alpha)           # compiled, accumulators touched
+    matte(shots[0], shots[1], k1, k2)
+    repeat = 5 if bench.quick else 15
+    ratios_blend, ratios_matte = [], []
+    for _ in range(3):      # interleaved: a burst of other work hits both sides alike
+        t_copy = bench.timeit(lambda: (np.copyto(colour_copy, colour), np.copyto(alpha_copy, alpha)), repeat=repeat)
+        t_blend = bench.timeit(lambda: compositor.add(colour, alpha), repeat=repeat)
+        t_matte = bench.timeit(lambda: matte(shots[0], shots[1], k1, k2), repeat=repeat)
+        ratios_blend.append(t_blend / t_copy)
+        ratios_matte.append(t_matte / t_copy)
+    blend, matte_ratio = float(np.median(ratios_blend)), float(np.median(ratios_matte))
+    bench.section("The compositor's kernels against a copy of a layer's bytes (1203 × 800, float32)")
+    bench.text(f"Load average {os.getloadavg()[0]:.1f}. Blend (eq 22, reads accumulators and layer, writes the "
+               f"accumulators: 1.5× a copy is the bandwidth bound): {blend:.2f}× (target ≤ {TARGET_BLEND_RATIO:g}: "
+               f"{_verdict(blend, TARGET_BLEND_RATIO, '×')}); matte (eq 21 with its input checks): {matte_ratio:.2f}× "
+               f"(target ≤ {TARGET_MATTE_RATIO:g}: {_verdict(matte_ratio, TARGET_MATTE_RATIO, '×')}). Runs: blend "
+               f"{', '.join(f'{r:.2f}' for r in ratios_blend)}; matte {', '.join(f'{r:.2f}' for r in ratios_matte)}.")
+
+
+def _report_grid_spacing(bench, ctx, quick: bool) -> None:
+    """Interpolation error of the stored plates against spacing, beside a plate's camera noise."""
+    from app.compose.shot_compositor import PLATE_SMOOTHING_PX, ShotCompositor
+    from app.compose.registration import warp_to_output
+    from app.optics.plan import margin_output_px
+    from app.shoot import plates as plates_module
+    from app.shoot.plates import camera_from_stored
+    from app.shoot.session import DisplayLayout, ShotRequest
+    from app.shoot.station import open_virtual_station
+
+    output = OutputFormat(300, 200) if quick else OutputFormat(1203, 800)
+    rig, sensor_px = (SMALL_RIG, SMALL_SENSOR_PX) if quick else (None, None)
+    background = ShotRequest(scene=None).background_colours()[0]
+    dense_step = 300 if quick else 150
+    with open_virtual_station("realistic", rig=rig, sensor_px=sensor_px) as station:
+        layout = DisplayLayout(output, station.rig, station.display.size, margin_output_px(40))
+        compositor = ShotCompositor(output_size=(output.width_px, output.height_px),
+                                    output_from_display=np.linalg.inv(layout.display_from_output()),
+                                    calibration=station.calibration, backgrounds=ShotRequest(scene=None).background_colours(),
+                                    use_plates=True, camera_size=station.camera_size())
+        max_steps = station.calibration.focus_map.max_steps
+        positions = np.arange(0, max_steps + 1, dense_step)
+        station.prepare()
+
+        def as_matted(stored):
+            """What the matte sees of a stored plate: registered and low-passed."""
+            h = compositor.output_from_camera(1.0) @ camera_from_stored(plates_module.STORE_FACTOR, station.camera_size(),
+                                                                       stored.shape[:2])
+            registered = warp_to_output(stored, h, (output.width_px, output.height_px))
+            return cv2.GaussianBlur(registered, (0, 0), PLATE_SMOOTHING_PX)
+
+        # Noise of one plate as a shot would photograph it (full resolution, registered, low-passed).
+        station.focus.move_and_wait(int(positions[len(positions) // 2]))
+        station.display.show(_plain(station, background))
+        noisy = [cv2.GaussianBlur(compositor.register(station.camera.capture().pixels, 1.0), (0, 0), PLATE_SMOOTHING_PX)
+                 for _ in range(2)]
+        level = float(np.mean(noisy[0][..., 2]))
+        noise = float(np.sqrt(np.mean((noisy[0][..., 2] - noisy[1][..., 2]) ** 2) / 2)) / level
+        # The truth: the camera's mean signal (irradiance times exposure), before noise and the
+        # 8-bit quantisation (a noiseless 8-bit plate is a staircase of codes, blind to slow change).
+        exposure = np.float32(station.virtual.model.sensor.exposure)
+        station.display.show(_plain(station, background))
+        truth = {}
+        station.focus.move_and_wait(0)
+        for p in positions:
+            station.focus.move_and_wait(int(p))
+            truth[int(p)] = plates_module.reduce_plate(station.virtual.irradiance()[0] * exposure)
+        matted = {p: as_matted(v)[..., 2] for p, v in truth.items()}
+    rows, chosen = [], None
+    for multiple in (1, 2, 4, 8, 16, 32, 64):
+        spacing = multiple * dense_step
+        nodes = positions[::multiple]
+        if nodes[-1] != positions[-1]:
+            nodes = np.append(nodes, positions[-1])     # the grid always ends at the travel's end
+        if nodes.size < 2:
+            break
+        worst = 0.0
+        for p in positions:
+            upper = int(np.clip(np.searchsorted(nodes, p), 1, nodes.size - 1))
+            a, b = int(nodes[upper - 1]), int(nodes[upper])
+            t = (p - a) / (b - a)
+            interpolated = as_matted(truth[a] + np.float32(t) * (truth[b] - truth[a]))[..., 2]
+            worst = max(worst, float(np.sqrt(np.mean((interpolated - matted[int(p)]) ** 2))) / level)
+        rows.append([spacing, nodes.size, 100 * worst, 100 * noise, worst / noise])
+        if worst <= noise / 3:
+            chosen = spacing
+    bench.section("How fine the stored plate grid must be (realistic rig, dark-blue plate, blue channel)")
+    bench.text(f"The camera's mean signal for a plate (before noise and 8-bit quantisation) every {dense_step} motor "
+               f"steps over the travel 0..{max_steps}; each position interpolated linearly from grid nodes 'spacing' "
+               "apart and compared, registered and low-passed as the matte sees them (σ = "
+               f"{PLATE_SMOOTHING_PX:g} output px), with the mean signal there; beside the RMS camera noise of one plate "
+               "photographed in a shot, treated the same way (from two photos at the middle of the travel).")
+    bench.table(["spacing steps", "grid positions", "worst RMS interpolation error % of level", "plate noise %",
+                 "error / noise"], rows)
+    bench.text(f"Largest spacing with the interpolation error under a third of the noise: {chosen} steps; the product "
+               f"uses {plates_module.GRID_SPACING_STEPS} steps "
+               f"({'consistent' if chosen is not None and plates_module.GRID_SPACING_STEPS <= chosen else 'TOO COARSE'}).")
+
+
+def _plain(station, background):
+    from app.shoot.session import plain_frame
+
+    return plain_frame(station.display.size, background)
+
+
+def _report_plate_quality(bench, ctx, quick: bool) -> None:
+    from app.shoot.station import open_virtual_station
+
+    output = OutputFormat(300, 200, sigma_px=2.5) if quick else OutputFormat(600, 400, sigma_px=2.5)
+    rig, sensor_px = (SMALL_RIG, SMALL_SENSOR_PX) if quick else (None, None)
+    cache = ReferenceCache(ctx, bench.out_dir / "cache")
+    rows, deltas = [], []
+    cases = [("room-spheres", LOOKS[0])] if quick else [("room-spheres", LOOKS[0]), ("fence", LOOKS[1])]
+    for name, look in cases:
+        scene = load_scene(name)
+        lens = look_lens(look, scene.focus_m)
+        reference = converged_reference(cache, name, scene, lens, output, first=32, cap=256 if quick else 512,
+                                        threshold_db=45.0)
+        reference8 = srgb8(reference.image)
+        with open_virtual_station("realistic", rig=rig, sensor_px=sensor_px) as station:
+            own_1 = _shoot(ctx, station, scene, lens, output, reuse_plates=False)[0]
+            own_2 = _shoot(ctx, station, scene, lens, output, reuse_plates=False)[0]
+            _build_plates(station)
+            stored = _shoot(ctx, station, scene, lens, output)[0]
+        db = [psnr_db(r.image, reference8) for r in (own_1, own_2, stored)]
+        delta = db[2] - (db[0] + db[1]) / 2
+        deltas.append(delta)
+        rows.append([name, look[0], stored.record["photos"], own_1.record["photos"], db[0], db[1], db[2], delta,
+                     f"{reference.samples} ({'converged' if reference.converged else 'cap'})"])
+    bench.section(f"Stored plates against plates photographed in the shot (realistic rig, {output.width_px} × "
+                  f"{output.height_px}, σ = {output.sigma_px:g} px)")
+    bench.text("Two shots photographing their own plates (their difference is the camera noise's), then the grid, then "
+               "a shot with stored plates; PSNR against the converged thin-lens reference (sRGB 8-bit).")
+    bench.table(["scene", "look", "photos (stored)", "photos (own)", "own 1 dB", "own 2 dB", "stored dB",
+                 "stored − mean(own) dB", "reference samples"], rows)
+    worst = min(deltas)
+    bench.text(f"Stored plates change PSNR by {', '.join(f'{d:+.2f}' for d in deltas)} dB (target: within "
+               f"{TARGET_PLATE_DB} dB: {'met' if worst >= -TARGET_PLATE_DB else f'MISSED by {-TARGET_PLATE_DB - worst:.2f} dB'}).")
+
+
+def _report_camera_timing(bench, after) -> None:
+    from app.hardware.camera.base import CameraTiming
+    from app.shoot.timing import PhotoStep, ShotTimer
+
+    result, session, _ = after
+    station = session.station
+    file_bytes = float(station.typical_file_bytes or 0.3e6)
+    exposure = station.virtual.model.sensor.shutter_s
+    model = CameraTiming()
+    bench.section("The camera timing model beside what gphoto2 users report")
+    bench.text(f"The model (configuration [devices] camera_*): shutter lag {model.shutter_lag_s:g} s, then the exposure "
+               f"({exposure:.3f} s), then the download {model.download_overhead_s:g} s + size / "
+               f"{model.download_bytes_per_s / 1e6:g} MB/s; a buffered body downloads while the motor and display work. "
+               f"Per photo, one after another: {model.shutter_lag_s + exposure + model.download_s(file_bytes):.2f} s for "
+               f"this shot's {file_bytes / 1e6:.2f} MB files, {model.shutter_lag_s + exposure + model.download_s(6e6):.2f} s "
+               "for a 6 MB full-size JPEG.")
+    rows = [[what, figure, source] for what, figure, _, source in REPORTED_TIMINGS]
+    bench.table(["body and method", "reported", "source"], rows)
+    # What the shot would take with the reported per-photo times (not buffered: the reports are
+    # sequential capture-and-download loops), predicted by the same model the screen uses.
+    plan_steps = session._photo_steps
+    rows = []
+    for what, _, per_photo_s, _ in REPORTED_TIMINGS:
+        if per_photo_s is None:
+            continue
+        timing = CameraTiming(shutter_lag_s=0.3, download_overhead_s=max(0.0, per_photo_s - 0.3 - exposure),
+                              download_bytes_per_s=1e12, buffered=False)
+        timer = ShotTimer(dataclasses.replace(station, camera_timing=timing), overlap=False)
+        timer.file_bytes = file_bytes
+        rows.append([what, per_photo_s, timer.remaining_s(list(plan_steps), download_pending=False)])
+    timer = ShotTimer(station, overlap=True)
+    timer.file_bytes = file_bytes
+    rows.append(["the virtual camera's model, buffered (this bench)", "",
+                 timer.remaining_s([PhotoStep(p.layer_number, p.first_of_layer, p.move_steps) for p in plan_steps],
+                                   download_pending=False)])
+    bench.table(["timing", "per photo s (capture to file, CLI wait removed)", "predicted shot s (without homing)"], rows)
+    bench.text("Reading: the model's download is optimistic against every report for a real DSLR over USB 2 (1.7–4 s per "
+               "photo against about 0.5 s); a real station's times follow from setting [devices] camera_* to the body's "
+               "measured figures, which the shooting screen's estimate then uses.")
+
+
+def _report_memory(bench, output, quick: bool) -> None:
     bench.section("Peak memory of a shot (child process, ru_maxrss)")
     with tempfile.TemporaryDirectory() as tmp:
         common = ["--scene", "room-spheres", "--lens-mm", "50", "--f-number", "1.8", "--sensor-width-mm", "23.7",

@@ -59,53 +59,46 @@ def _convolve(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 
 
 class DefocusMemo:
-    """The blurred channels of the last photos: a channel that a later photo at the same focus
-    shows unchanged is not convolved again. Both photos of a layer share their red channel (the
-    dark-blue and dark-green backgrounds have none), and a plain background's channel is a
-    constant, whose blur is that constant times the blurred screen area (cached once per PSF).
-    The convolution is linear, so the result is the same (to float rounding for the constants)."""
+    """Blur once per focus position what every plain background shares: a constant channel's
+    blur is the constant times the blurred screen area (the bezel around it is dark), so the
+    clean plates and check photos cost no convolution. The convolution is linear: the same
+    result to float rounding. (Keeping the last photo's blurred channels too, to reuse the red
+    channel both backgrounds' shots share, saved a sixth of the convolutions for 77 MiB of peak
+    memory: not done.) A frame is judged plain by its 8-bit codes."""
 
-    def __init__(self, size: int = 3):     # one photo's channels: the next photo may share them
-        self.size = size
-        self._entries: list[tuple] = []        # (psf key, source channel, blurred)
-        self._ones: dict = {}
+    def __init__(self):
+        self._ones: tuple | None = None        # (psf key, blurred screen area)
         self.reused = 0
 
-    def convolve(self, channel: np.ndarray, radius_px: float, lens: LensModel) -> np.ndarray:
-        key = (round(float(radius_px), 9), lens, channel.shape)
-        first = channel.flat[0]
-        if channel.min() == channel.max():
-            ones = self._ones.get(key)
-            if ones is None:
-                self._ones = {key: _convolve(np.ones(channel.shape, np.float32), psf_kernel(radius_px, lens))}
-                ones = self._ones[key]
-            self.reused += 1
-            return ones * np.float32(first)
-        for entry_key, source, blurred in self._entries:
-            if entry_key == key and np.array_equal(source, channel):
-                self.reused += 1
-                return blurred
-        blurred = _convolve(channel, psf_kernel(radius_px, lens))
-        self._entries = [*self._entries[-(self.size - 1):], (key, channel.copy(), blurred)]
-        return blurred
+    def blur_constant(self, value, shape: tuple[int, int], radius_px: float, lens: LensModel) -> np.ndarray:
+        key = (round(float(radius_px), 9), lens, shape)
+        if self._ones is None or self._ones[0] != key:
+            self._ones = (key, _convolve(np.ones(shape, np.float32), psf_kernel(radius_px, lens)))
+        self.reused += 1
+        return self._ones[1] * np.float32(value)
 
 
 def defocus_screen(radiance: np.ndarray, blur_px: tuple[float, float, float], lens: LensModel,
-                   memo: DefocusMemo | None = None) -> np.ndarray:
+                   memo: DefocusMemo | None = None, codes: np.ndarray | None = None) -> np.ndarray:
     """Convolve the screen's radiance with the PSF, per channel when the radii differ
     (longitudinal colour), and varying over the field when the lens has cat's eye. With a
-    ``memo``, channels seen before at this blur are not convolved again."""
+    ``memo`` and the frame's 8-bit ``codes`` (one sample per pixel), a plain frame is not
+    convolved (:class:`DefocusMemo`)."""
     same = max(blur_px) - min(blur_px) < 1e-6
     if lens.cats_eye:
         return _defocus_field_varying(radiance, blur_px, lens)
-    if same and memo is None:
+    plain = (memo is not None and codes is not None and codes.shape == radiance.shape
+             and all(codes[..., c].min() == codes[..., c].max() for c in range(3)))
+    if same and not plain:
         return _convolve(radiance, psf_kernel(blur_px[1], lens))
     out = np.empty_like(radiance)
     for c in range(3):
         channel = np.ascontiguousarray(radiance[..., c])
         radius = blur_px[1] if same else blur_px[c]
-        out[..., c] = (memo.convolve(channel, radius, lens) if memo is not None
-                       else _convolve(channel, psf_kernel(radius, lens)))
+        if plain:
+            out[..., c] = memo.blur_constant(channel.flat[0], channel.shape, radius, lens)
+        else:
+            out[..., c] = _convolve(channel, psf_kernel(radius, lens))
     return out
 
 
@@ -130,14 +123,15 @@ def _defocus_field_varying(radiance, blur_px, lens):
 
 def image_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, sensor_to_screen_mm: float,
                  pitch_mm: float, sensor: SensorModel, oversample: int = 1, standard_magnification: float | None = None,
-                 misalignment: np.ndarray | None = None, memo: DefocusMemo | None = None) -> np.ndarray:
+                 misalignment: np.ndarray | None = None, memo: DefocusMemo | None = None,
+                 codes: np.ndarray | None = None) -> np.ndarray:
     """The irradiance on the sensor (relative, H_c×W_c×3 float32) for the screen's radiance
     (display samples, ``oversample`` per pixel) with the lens at ``extension_mm``."""
     radiance = np.ascontiguousarray(radiance, dtype=np.float32)
     h_s, w_s, _ = radiance.shape
     blur_px = tuple(lens.screen_blur_mm(extension_mm, sensor_to_screen_mm, channel_offset_mm=offset)
                     / pitch_mm * oversample for offset in lens.channel_offsets_mm())
-    blurred = defocus_screen(radiance, blur_px, lens, memo)
+    blurred = defocus_screen(radiance, blur_px, lens, memo, codes)
     m = lens.magnification(extension_mm, sensor_to_screen_mm)
     # A sensor pixel integrates over its area (and the camera's anti-aliasing filter spreads it a
     # little more): in display samples its footprint is p_c / (m pitch / oversample).

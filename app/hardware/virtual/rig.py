@@ -255,16 +255,7 @@ class VirtualStation:
         """What the camera records now; ``exposure_scale`` multiplies the sensor's nominal exposure
         (a longer or shorter shutter time)."""
         model = self.model
-        self.helicoid.follow(self.tic.true_position_steps)
-        extension = self.helicoid.extension_mm
-        misalignment = None if model.misalignment is None else np.array(model.misalignment)
-        oversample = 3 if model.display.subpixel_stripes else 1
-        radiance = (model.display.radiance_with_stripes(self.display.frame, oversample) if oversample > 1
-                    else self.display.emitted_radiance())
-        irradiance = image_screen(radiance, lens=model.lens, extension_mm=extension,
-                                  sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
-                                  sensor=model.sensor, oversample=oversample, misalignment=misalignment,
-                                  standard_magnification=self.standard_magnification, memo=self._defocus_memo)
+        irradiance, extension = self.irradiance()
         if exposure_scale != 1.0:
             irradiance *= np.float32(exposure_scale)
         if model.noise:
@@ -276,6 +267,24 @@ class VirtualStation:
         return rgb, {"extension_mm": extension, "screen_blur_mm": blur_mm,
                      "focus_from_sensor_mm": _focus_from_sensor(model.lens, extension),
                      "motor_steps": self.tic.true_position_steps, "time_s": self.clock.now()}
+
+    def irradiance(self) -> tuple[np.ndarray, float]:
+        """The sensor's irradiance now (relative to the display's peak white, before exposure,
+        noise and the tone curve: the camera's mean signal divided by its exposure), and the
+        lens's extension in mm."""
+        model = self.model
+        self.helicoid.follow(self.tic.true_position_steps)
+        extension = self.helicoid.extension_mm
+        misalignment = None if model.misalignment is None else np.array(model.misalignment)
+        oversample = 3 if model.display.subpixel_stripes else 1
+        radiance = (model.display.radiance_with_stripes(self.display.frame, oversample) if oversample > 1
+                    else self.display.emitted_radiance())
+        irradiance = image_screen(radiance, lens=model.lens, extension_mm=extension,
+                                  sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
+                                  sensor=model.sensor, oversample=oversample, misalignment=misalignment,
+                                  standard_magnification=self.standard_magnification, memo=self._defocus_memo,
+                                  codes=None if oversample > 1 else self.display.frame)
+        return irradiance, extension
 
     def describe(self) -> dict:
         m = self.model
