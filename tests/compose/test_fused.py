@@ -1,0 +1,86 @@
+"""The fused kernels (issue 13) against the numpy steps they replace, value for value."""
+
+import numpy as np
+import pytest
+
+from app.compose import kernels
+from app.compose.blending import IncrementalCompositor, normalise
+from app.compose.colour import linear_to_srgb8, srgb8_boundaries
+from app.compose.matting import matte
+from app.compose.photometry import CameraResponse, scene_from_camera
+from app.errors import InvalidParameterError
+
+
+def test_the_srgb_boundaries_reproduce_linear_to_srgb8_exactly():
+    boundaries = srgb8_boundaries()
+    assert boundaries.shape == (255,) and (np.diff(boundaries) > 0).all()
+    # Every code's boundary and its float32 neighbours on both sides.
+    values = np.concatenate([boundaries, np.nextafter(boundaries, 0), np.nextafter(boundaries, 2),
+                             np.float32([0, 1e-9, 0.5, 1.0, 1.5])]).astype(np.float32)
+    codes = np.searchsorted(boundaries, values, side="right")
+    np.testing.assert_array_equal(codes, linear_to_srgb8(values))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_picture_kernel_is_eq_23_and_its_srgb8(seed):
+    rng = np.random.default_rng(seed)
+    alpha = rng.random((120, 170), dtype=np.float32)
+    alpha[:5] = 0.0                                            # uncovered pixels
+    colour = (rng.random((120, 170, 3), dtype=np.float32) * 1.3 - 0.1) * alpha[..., None]
+    linear, srgb = kernels.picture(colour, alpha, srgb8_boundaries())
+    expected = np.clip(normalise(colour, alpha), 0.0, None)
+    np.testing.assert_array_equal(linear, expected)
+    np.testing.assert_array_equal(srgb, linear_to_srgb8(expected))
+
+
+@pytest.mark.parametrize("plates", [False, True])
+@pytest.mark.parametrize("gain_map", [False, True])
+def test_matte_scene_under_equals_matte_then_scene_colour_then_blend(plates, gain_map):
+    rng = np.random.default_rng(3)
+    h, w = 90, 130
+    k1, k2 = np.float32([0.01, 0.02, 0.2]), np.float32([0.01, 0.2, 0.02])
+    if plates:
+        vignette = (0.8 + 0.2 * rng.random((h, w, 1))).astype(np.float32)
+        k1, k2 = k1 * vignette, k2 * vignette
+    alpha = rng.random((h, w), dtype=np.float32)
+    seen = rng.random((h, w, 3), dtype=np.float32) * 0.5 * alpha[..., None]
+    shots = [seen + (1 - alpha)[..., None] * k + rng.normal(0, 0.003, (h, w, 3)).astype(np.float32) for k in (k1, k2)]
+    gain = (0.7 + 0.2 * rng.random((h, w))).astype(np.float32) if gain_map else np.float32(0.85)
+    black, scale = 1 / 350, 1 / 1.7
+    before = IncrementalCompositor(h, w)
+    before.add(rng.random((h, w, 3), dtype=np.float32) * 0.3, rng.random((h, w), dtype=np.float32) * 0.6)
+    after = IncrementalCompositor(h, w)
+    after.colour[:], after.alpha[:] = before.colour, before.alpha
+
+    colour, alpha_ref = matte(shots[0], shots[1], k1, k2)
+    premultiplied = scene_from_camera(colour, alpha_ref, gain=gain, black_level=black) * np.float32(scale)
+    before.add(premultiplied, alpha_ref)
+
+    as_k = (lambda k: k if k.ndim == 3 else k.reshape(1, 1, 3))
+    gain_2d = gain if gain_map else np.full((1, 1), gain, np.float32)
+    fused_colour, fused_alpha = kernels.matte_scene_under(
+        shots[0], shots[1], np.ascontiguousarray(as_k(k1)), np.ascontiguousarray(as_k(k2)), gain_2d,
+        black_level=black, scale=scale, min_separation=1e-4, acc_colour=after.colour, acc_alpha=after.alpha)
+    np.testing.assert_allclose(fused_alpha, alpha_ref, atol=2e-6)
+    np.testing.assert_allclose(fused_colour, premultiplied, atol=2e-6)
+    np.testing.assert_allclose(after.colour, before.colour, atol=2e-6)
+    np.testing.assert_allclose(after.alpha, before.alpha, atol=2e-6)
+
+
+def test_linearise_is_the_response_table():
+    response = CameraResponse.gamma(2.2)
+    pixels = np.random.default_rng(0).integers(0, 256, (70, 90, 3)).astype(np.uint8)
+    np.testing.assert_array_equal(kernels.linearise(pixels, response.lut), response.linearise(pixels))
+    # A view (a crop) works as well.
+    np.testing.assert_array_equal(kernels.linearise(pixels[5:50, 7:80], response.lut),
+                                  response.linearise(np.ascontiguousarray(pixels[5:50, 7:80])))
+
+
+def test_matte_still_refuses_nan_and_infinity():
+    shot = np.zeros((8, 8, 3), np.float32)
+    for bad in (np.nan, np.inf, -np.inf):
+        broken = shot.copy()
+        broken[7, 7, 2] = bad
+        with pytest.raises(InvalidParameterError, match="NaN or infinity"):
+            matte(broken, shot, (0, 0, 0.2), (0, 0.2, 0))
+    assert kernels.all_finite(shot)
