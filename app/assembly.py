@@ -35,6 +35,7 @@ def shot_request(config: Config, *, scene, lens=None, output: OutputFormat | Non
     caller leaves out (``None``): output format, backgrounds and clean plates."""
     from app.shoot.session import ShotRequest
 
+    options.setdefault("reuse_plates", config.get("shot", "reuse_plates"))
     return ShotRequest(scene=scene, lens=lens, output=output_format(config) if output is None else output,
                        backgrounds=shot_backgrounds(config) if backgrounds is None else tuple(backgrounds),
                        clean_plates=config.get("shot", "clean_plates") if clean_plates is None else clean_plates,

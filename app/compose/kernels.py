@@ -198,7 +198,7 @@ def _picture(acc_colour, acc_alpha, min_alpha, boundaries, linear_out, srgb_out)
 def picture(acc_colour, acc_alpha, boundaries, *, min_alpha: float = 1e-6):
     """Eq 23 with the accumulators' uncovered pixels black, clipped at 0, and its 8-bit sRGB
     encoding, in one pass: ``(linear, srgb8)``. ``boundaries[k]`` is the smallest linear value
-    that encodes to code ``k + 1`` (:func:`app.compose.colour.srgb8_boundaries`)."""
+    that encodes to code ``k + 1`` (:func:`app.colour.srgb8_boundaries`)."""
     height, width = acc_alpha.shape
     linear = np.empty((height, width, 3), np.float32)
     srgb = np.empty((height, width, 3), np.uint8)

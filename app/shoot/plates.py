@@ -167,7 +167,7 @@ def _fingerprint(calibration_id: str, camera_size) -> str:
 
 def save_grid(folder: Path | str, grid: PlateGrid) -> Path:
     """Write ``grid`` into ``folder`` atomically; returns the JSON file's path."""
-    from app.gallery.atomic import storage_error_from_os_error, write_bytes_atomic, write_json_atomic
+    from app.io.atomic import storage_error_from_os_error, write_bytes_atomic, write_json_atomic
 
     folder = Path(folder)
     try:
@@ -305,10 +305,18 @@ class PlateKeeper:
         return grid
 
 
+def plain_frame(display_size: tuple[int, int], background_linear) -> np.ndarray:
+    """A whole display frame of one linear colour, encoded for the display."""
+    from app.colour import linear_to_srgb8
+
+    dw, dh = display_size
+    frame = np.empty((dh, dw, 3), np.uint8)
+    frame[:] = linear_to_srgb8(np.asarray(background_linear, np.float32))
+    return frame
+
+
 def photograph_plate(station, background_linear) -> np.ndarray:
     """One plain-background photo at the current focus: linear, reduced as stored."""
-    from app.shoot.session import plain_frame
-
     station.display.show(plain_frame(station.display.size, background_linear))
     pixels = station.camera.capture().pixels
     return reduce_plate(station.calibration.response.linearise(pixels))

@@ -27,13 +27,13 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import app
-from app.colour import linear_to_srgb8
 from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
 from app.compose.shot_compositor import ShotCompositor
 from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError, StationBusyError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.optics.plan import LayerPlan, margin_output_px, plan_layers
 from app.io.images import write_image
+from app.shoot.plates import plain_frame
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 
 if TYPE_CHECKING:
@@ -118,13 +118,6 @@ class DisplayLayout:
     def plain(self, background_linear) -> np.ndarray:
         return plain_frame(self.display_size, background_linear)
 
-
-def plain_frame(display_size: tuple[int, int], background_linear) -> np.ndarray:
-    """A whole display frame of one linear colour, encoded for the display."""
-    dw, dh = display_size
-    frame = np.empty((dh, dw, 3), np.uint8)
-    frame[:] = linear_to_srgb8(np.asarray(background_linear, np.float32))
-    return frame
 
 
 class ShotSession:

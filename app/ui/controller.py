@@ -622,11 +622,7 @@ class KioskController(QObject):
         if self.state is not State.ATTRACT or self._plates is not None or self._shot is not None \
                 or self._calibration is not None:
             return
-        c = self.config
-        from app.shoot.session import ShotRequest
-
-        backgrounds = ShotRequest(scene=None, backgrounds=(c.get("shot", "background_1"),
-                                                           c.get("shot", "background_2"))).background_colours()
+        backgrounds = assembly.shot_request(self.config, scene=None).background_colours()
         keeper = getattr(self.station, "plates", None)
         if keeper is None or keeper.needs_refresh(self.station, backgrounds) is None:
             return

@@ -306,7 +306,7 @@ def _report_grid_spacing(bench, ctx, quick: bool) -> None:
 
 
 def _plain(station, background):
-    from app.shoot.session import plain_frame
+    from app.shoot.plates import plain_frame
 
     return plain_frame(station.display.size, background)
 

@@ -5,7 +5,7 @@ import pytest
 
 from app.compose import kernels
 from app.compose.blending import IncrementalCompositor, normalise
-from app.compose.colour import linear_to_srgb8, srgb8_boundaries
+from app.colour import linear_to_srgb8, srgb8_boundaries
 from app.compose.matting import matte
 from app.compose.photometry import CameraResponse, scene_from_camera
 from app.errors import InvalidParameterError
@@ -56,7 +56,9 @@ def test_matte_scene_under_equals_matte_then_scene_colour_then_blend(plates, gai
     premultiplied = scene_from_camera(colour, alpha_ref, gain=gain, black_level=black) * np.float32(scale)
     before.add(premultiplied, alpha_ref)
 
-    as_k = (lambda k: k if k.ndim == 3 else k.reshape(1, 1, 3))
+    def as_k(k):
+        return k if k.ndim == 3 else k.reshape(1, 1, 3)
+
     gain_2d = gain if gain_map else np.full((1, 1), gain, np.float32)
     fused_colour, fused_alpha = kernels.matte_scene_under(
         shots[0], shots[1], np.ascontiguousarray(as_k(k1)), np.ascontiguousarray(as_k(k2)), gain_2d,
