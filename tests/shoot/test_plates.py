@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from app.compose.colour import linear_to_srgb8
+from app.colour import linear_to_srgb8
 from app.errors import CalibrationError
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.render.scene import load_scene
