@@ -230,7 +230,7 @@ def _report_grid_spacing(bench, ctx, quick: bool) -> None:
     """Interpolation error of the stored plates against spacing, beside a plate's camera noise."""
     from app.compose.shot_compositor import PLATE_SMOOTHING_PX, ShotCompositor
     from app.compose.registration import warp_to_output
-    from app.optics.plan import margin_output_px
+    from app.optics.plan import fit_screen_px_per_output_px, margin_output_px
     from app.shoot import plates as plates_module
     from app.shoot.plates import camera_from_stored
     from app.shoot.session import DisplayLayout, ShotRequest
@@ -241,7 +241,12 @@ def _report_grid_spacing(bench, ctx, quick: bool) -> None:
     background = ShotRequest(scene=None).background_colours()[0]
     dense_step = 300 if quick else 150
     with open_virtual_station("realistic", rig=rig, sensor_px=sensor_px) as station:
-        layout = DisplayLayout(output, station.rig, station.display.size, margin_output_px(40))
+        # The rig as a shot fits it to this picture (screen pixels per output pixel), with the
+        # margin of the look's largest blur.
+        margin = margin_output_px(40)
+        fitted = dataclasses.replace(station.rig, screen_px_per_output_px=fit_screen_px_per_output_px(
+            station.rig, output, margin)) if station.rig.screen_px_per_output_px == 0 else station.rig
+        layout = DisplayLayout(output, fitted, station.display.size, margin)
         compositor = ShotCompositor(output_size=(output.width_px, output.height_px),
                                     output_from_display=np.linalg.inv(layout.display_from_output()),
                                     calibration=station.calibration, backgrounds=ShotRequest(scene=None).background_colours(),
