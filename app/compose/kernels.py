@@ -172,8 +172,9 @@ def matte_scene_under(c1, c2, k1, k2, gain, *, black_level: float, scale: float,
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)   # no fastmath: the codes must match linear_to_srgb8 exactly
-def _picture(acc_colour, acc_alpha, min_alpha, boundaries, linear_out, srgb_out):
+def _picture(acc_colour, acc_alpha, min_alpha, boundaries, start_codes, linear_out, srgb_out):
     height, width = acc_alpha.shape
+    buckets = start_codes.size - 1
     for y in numba.prange(height):
         for x in range(width):
             a = acc_alpha[y, x]
@@ -184,15 +185,13 @@ def _picture(acc_colour, acc_alpha, min_alpha, boundaries, linear_out, srgb_out)
                 if linear_out[y, x, c] < 0:
                     linear_out[y, x, c] = 0
                 v = linear_out[y, x, c]
-                # The 8-bit code: how many decision boundaries lie at or below v (8 halvings).
-                low, high = 0, 255
-                while low < high:
-                    mid = (low + high) // 2
-                    if boundaries[mid] <= v:
-                        low = mid + 1
-                    else:
-                        high = mid
-                srgb_out[y, x, c] = low
+                # The 8-bit code: the number of decision boundaries at or below v. A table over
+                # [0, 1] gives a code at most that (the bucket below v's), the boundaries the rest.
+                bucket = min(np.int64(v * buckets), buckets)
+                code = start_codes[max(bucket - 1, 0)]
+                while code < 255 and boundaries[code] <= v:
+                    code += 1
+                srgb_out[y, x, c] = code
 
 
 def picture(acc_colour, acc_alpha, boundaries, *, min_alpha: float = 1e-6):
@@ -202,5 +201,19 @@ def picture(acc_colour, acc_alpha, boundaries, *, min_alpha: float = 1e-6):
     height, width = acc_alpha.shape
     linear = np.empty((height, width, 3), np.float32)
     srgb = np.empty((height, width, 3), np.uint8)
-    _picture(acc_colour, acc_alpha, np.float32(min_alpha), boundaries, linear, srgb)
+    _picture(acc_colour, acc_alpha, np.float32(min_alpha), boundaries, _start_codes(boundaries), linear, srgb)
     return linear, srgb
+
+
+_START_CODES: dict = {}
+
+
+def _start_codes(boundaries: np.ndarray, buckets: int = 16384) -> np.ndarray:
+    """``table[i]``: the code of the value ``i / buckets`` (a lower bound for any larger value).
+    The buckets (6e-5) are narrower than the closest two boundaries (3e-4, on the linear toe),
+    so at most two comparisons remain per value."""
+    key = boundaries.tobytes()
+    if key not in _START_CODES:
+        edges = (np.arange(buckets + 1, dtype=np.float64) / buckets).astype(np.float32)
+        _START_CODES[key] = np.searchsorted(boundaries, edges, side="right").astype(np.int64)
+    return _START_CODES[key]

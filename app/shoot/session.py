@@ -119,7 +119,6 @@ class DisplayLayout:
         return plain_frame(self.display_size, background_linear)
 
 
-
 class ShotSession:
     """Runs one shot on a station. ``run()`` blocks; call it in a worker thread."""
 
@@ -234,13 +233,13 @@ class ShotSession:
         if targets != sorted(targets):
             raise InvalidParameterError(f"layer focus positions are not monotonic front to back: {targets}")
         worker.start(layout)
+        grid = self._choose_plates(backgrounds)      # while still planning: the progress says which plates
         self._timed(None, "homing", lambda: station.prepare(cancel=self.cancel), phase="homing")
         # Take up the backlash once: come to the first position from below.
         first = max(0, targets[0] - focus_map.approach_margin_steps)
         if station.focus.position > first:
             self._timed(None, "approach", lambda: station.focus.move_and_wait(first, cancel=self.cancel), phase="focusing")
 
-        grid = self._choose_plates(backgrounds)
         start_steps = station.focus.position
         self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens)
