@@ -285,8 +285,8 @@ def _report_grid_spacing(bench, ctx, quick: bool) -> None:
         nodes = positions[::multiple]
         if nodes[-1] != positions[-1]:
             nodes = np.append(nodes, positions[-1])     # the grid always ends at the travel's end
-        if nodes.size < 2:
-            break
+        if nodes.size < 2 or (rows and rows[-1][1] == nodes.size):
+            break                                        # the travel's two ends: no coarser grid
         worst = 0.0
         for p in positions:
             upper = int(np.clip(np.searchsorted(nodes, p), 1, nodes.size - 1))
