@@ -234,6 +234,7 @@ class ShotSession:
             raise InvalidParameterError(f"layer focus positions are not monotonic front to back: {targets}")
         worker.start(layout)
         grid = self._choose_plates(backgrounds)      # while still planning: the progress says which plates
+        self._schedule(targets, station.focus.position, self._photos_per_layer(grid is not None))
         self._timed(None, "homing", lambda: station.prepare(cancel=self.cancel), phase="homing")
         # Take up the backlash once: come to the first position from below.
         first = max(0, targets[0] - focus_map.approach_margin_steps)
