@@ -111,10 +111,10 @@ def test_every_event_of_the_flow_has_a_handler_in_the_kiosk(kiosk):
 def test_every_worker_callback_and_visitor_action_is_routed_through_the_flow():
     cls = controller_module.KioskController
     callbacks = [name for name in dir(cls) if name.startswith("_on_")]
-    assert len(callbacks) == 17
+    assert len(callbacks) == 19            # with the clean-plate worker's two (issue 13)
     actions = ["go_home", "start_visit", "back", "choose_scene", "choose_look", "focus_at", "take_picture",
                "cancel_shot", "new_picture", "open_gallery", "export_pictures", "refresh_sticks", "run_calibration",
                "request_operator", "submit_pin", "operator_logout", "change_pin", "save_settings", "request_quit",
-               "idle_timeout", "note_activity", "_leave_failsafe"]
+               "idle_timeout", "note_activity", "_leave_failsafe", "_refresh_plates"]
     unrouted = [name for name in callbacks + actions if not hasattr(getattr(cls, name), "flow_event")]
     assert unrouted == []
