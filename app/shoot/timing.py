@@ -59,7 +59,15 @@ class ShotTimer:
         from app.hardware.camera.base import CameraTiming
 
         self.timing = timing or CameraTiming()
-        self.overlap = overlap and self.timing.buffered
+        # Overlap only where the devices do it: a camera that implements the buffered capture
+        # (the virtual one; the gphoto2 and libcamera backends capture one after another) and a
+        # display that says when it will have settled without waiting.
+        from app.hardware.camera.base import Camera
+        from app.hardware.display.base import Display
+
+        camera_overlaps = type(station.camera).capture_overlapped is not Camera.capture_overlapped
+        display_overlaps = type(station.display).show_nowait is not Display.show_nowait
+        self.overlap = overlap and self.timing.buffered and camera_overlaps and display_overlaps
         display = station.display
         model = getattr(display, "model", None)
         self.settle_s = (model.frame_s + model.settle_s) if model is not None else float(
