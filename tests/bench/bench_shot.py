@@ -386,7 +386,7 @@ def _report_camera_timing(bench, after) -> None:
     rows.append(["the virtual camera's model, buffered (this bench)", "",
                  timer.remaining_s([PhotoStep(p.layer_number, p.first_of_layer, p.move_steps) for p in plan_steps],
                                    download_pending=False)])
-    bench.table(["timing", "per photo s (capture to file, CLI wait removed)", "predicted shot s (without homing)"], rows)
+    bench.table(["timing", "per photo s (capture to file, CLI wait removed)", "predicted shot s (after homing and the backlash approach)"], rows)
     bench.text("Reading: the model's download is optimistic against every report for a real DSLR over USB 2 (1.7–4 s per "
                "photo against about 0.5 s); a real station's times follow from setting [devices] camera_* to the body's "
                "measured figures, which the shooting screen's estimate then uses.")
