@@ -97,14 +97,28 @@ class VirtualCamera(Camera):
         self.fail_at_capture: int | None = None      # fault injection: capture number k (0-based) fails
         self.hang_at_capture: int | None = None      # fault injection: capture k never returns in time
         self.last_jpeg: bytes | None = None
+        self._ready_at = 0.0                         # station clock: the last download is done
         self._closed = False
 
     def configure(self, settings: CameraSettings) -> None:
         self.settings = settings
 
     def capture(self, *, timeout_s: float = 20.0) -> CameraFrame:
+        frame = self.capture_overlapped(timeout_s=timeout_s)
+        self.wait_idle()
+        return frame
+
+    def wait_idle(self) -> None:
+        self.station.clock.wait_until(self._ready_at)
+
+    def capture_overlapped(self, *, timeout_s: float = 20.0) -> CameraFrame:
+        """Exposure now; the download's modelled time runs on after the return when the body
+        buffers its captures (``SensorModel.buffered``): the next capture first waits for it. The
+        pixels are what the camera will deliver (computed now, from what the display shows
+        during the exposure)."""
         if self._closed:
             raise CameraError("the camera is closed")
+        self.wait_idle()
         k = self.captures
         self.captures += 1
         if self.fail_at_capture is not None and k == self.fail_at_capture:
@@ -126,7 +140,9 @@ class VirtualCamera(Camera):
         metadata["shutter_s"] = shutter_s
         jpeg = model.sensor.encode_jpeg(rgb)
         self.last_jpeg = jpeg
-        clock.sleep(model.sensor.download_s(len(jpeg)))
+        self._ready_at = clock.now() + model.sensor.download_s(len(jpeg))
+        if not model.sensor.buffered:
+            self.wait_idle()
         pixels = decode_jpeg(jpeg)
         metadata.update(file_bytes=len(jpeg), camera=self.name)
         return CameraFrame(pixels=pixels, linear=False, metadata=metadata)
@@ -205,6 +221,9 @@ class VirtualStation:
         self.model = model or VirtualRigModel.preset("ideal")
         self.clock = clock or VirtualClock()
         self.display = VirtualDisplay(self.model.display, self.clock)
+        from app.hardware.virtual.imaging import DefocusMemo
+
+        self._defocus_memo = DefocusMemo()
         self.helicoid = Helicoid(self.model.lens)
         lens = self.model.lens
         # The drive may go a little past the close-focus stop (the ring then stops, the motor
@@ -244,16 +263,7 @@ class VirtualStation:
         """What the camera records now; ``exposure_scale`` multiplies the sensor's nominal exposure
         (a longer or shorter shutter time)."""
         model = self.model
-        self.helicoid.follow(self.tic.true_position_steps)
-        extension = self.helicoid.extension_mm
-        misalignment = None if model.misalignment is None else np.array(model.misalignment)
-        oversample = 3 if model.display.subpixel_stripes else 1
-        radiance = (model.display.radiance_with_stripes(self.display.frame, oversample) if oversample > 1
-                    else self.display.emitted_radiance())
-        irradiance = image_screen(radiance, lens=model.lens, extension_mm=extension,
-                                  sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
-                                  sensor=model.sensor, oversample=oversample, misalignment=misalignment,
-                                  standard_magnification=self.standard_magnification)
+        irradiance, extension = self.irradiance()
         if exposure_scale != 1.0:
             irradiance *= np.float32(exposure_scale)
         if model.noise:
@@ -265,6 +275,24 @@ class VirtualStation:
         return rgb, {"extension_mm": extension, "screen_blur_mm": blur_mm,
                      "focus_from_sensor_mm": _focus_from_sensor(model.lens, extension),
                      "motor_steps": self.tic.true_position_steps, "time_s": self.clock.now()}
+
+    def irradiance(self) -> tuple[np.ndarray, float]:
+        """The sensor's irradiance now (relative to the display's peak white, before exposure,
+        noise and the tone curve: the camera's mean signal divided by its exposure), and the
+        lens's extension in mm."""
+        model = self.model
+        self.helicoid.follow(self.tic.true_position_steps)
+        extension = self.helicoid.extension_mm
+        misalignment = None if model.misalignment is None else np.array(model.misalignment)
+        oversample = 3 if model.display.subpixel_stripes else 1
+        radiance = (model.display.radiance_with_stripes(self.display.frame, oversample) if oversample > 1
+                    else self.display.emitted_radiance())
+        irradiance = image_screen(radiance, lens=model.lens, extension_mm=extension,
+                                  sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
+                                  sensor=model.sensor, oversample=oversample, misalignment=misalignment,
+                                  standard_magnification=self.standard_magnification, memo=self._defocus_memo,
+                                  codes=None if oversample > 1 else self.display.frame)
+        return irradiance, extension
 
     def describe(self) -> dict:
         m = self.model
