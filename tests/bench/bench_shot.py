@@ -178,8 +178,12 @@ def run(bench) -> None:
     station_s = after.record["device_time_s"]
     composite = after_session.composite_after_last_capture_s
     target_photos = 2 * layers          # the issue's 14 for 7 layers: the layer photos alone
-    bench.text(f"Photos per picture: {photos} = {2 * layers} layer photos + 1 check photo (target {target_photos}: "
-               f"{'met' if photos <= target_photos else f'MISSED by {photos - target_photos} (the check photo)'}).")
+    # Issue 12's fidelity (on by default): a digital layer takes no photo, a bracketed one two more.
+    digital, bracketed = len(after.record["digital_layers"]), len(after.record["highlight_layers"])
+    bench.text(f"Photos per picture: {photos} = {2 * (layers - digital)} layer photos ({layers} layers, {digital} "
+               f"digital) + {2 * bracketed} highlight frames ({bracketed} bracketed layers) + 1 check photo "
+               f"(target {target_photos}: "
+               f"{'met' if photos <= target_photos else f'MISSED by {photos - target_photos}'}).")
     bench.text(f"Modelled station time: {station_s:.2f} s (target ≤ {TARGET_STATION_S:g} s: "
                f"{_verdict(station_s, TARGET_STATION_S)}); before {runs['before'][0].record['device_time_s']:.2f} s.")
     bench.text(f"Compositing after the last capture: {composite:.3f} s (target ≤ {TARGET_COMPOSITE_S} s: "
