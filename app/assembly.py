@@ -32,10 +32,11 @@ def shot_backgrounds(config: Config) -> tuple[str, str]:
 def shot_request(config: Config, *, scene, lens=None, output: OutputFormat | None = None,
                  backgrounds: tuple[str, str] | None = None, clean_plates: bool | None = None, **options):
     """A :class:`app.shoot.session.ShotRequest` with the configuration's defaults for whatever the
-    caller leaves out (``None``): output format, backgrounds, clean plates and the fidelity options."""
+    caller leaves out (``None``): output format, backgrounds, clean plates, the plates' reuse and the fidelity options."""
     from app.shoot.session import ShotRequest
 
     options.setdefault("fidelity", fidelity_options(config))
+    options.setdefault("reuse_plates", config.get("shot", "reuse_plates"))
     return ShotRequest(scene=scene, lens=lens, output=output_format(config) if output is None else output,
                        backgrounds=shot_backgrounds(config) if backgrounds is None else tuple(backgrounds),
                        clean_plates=config.get("shot", "clean_plates") if clean_plates is None else clean_plates,

@@ -9,11 +9,14 @@ remain:
 2. register: warp into the output frame with ``output_from_display @ display_from_camera``, where
    the camera-from-display homography is the calibrated one at the standard focus composed with
    the focus's magnification change about the optical centre (eq 17–18: a scale of ``1/lambda``);
-3. when the layer is complete, matte (eq 21) against the plates, or against the backgrounds as the
-   calibration predicts the camera sees them; convert to the scene's linear premultiplied colour
-   (black level and gain, :func:`app.compose.photometry.scene_from_camera`), undo the scene gain the
-   layers were shown with (headroom for scenes brighter than the display's white); blend under the
-   layers before it (eq 22).
+3. when the layer is complete, matte (eq 21) against the plates (photographed in the shot or
+   stored by the station, :meth:`ShotCompositor.add_stored_plates`), or against the backgrounds as
+   the calibration predicts the camera sees them; convert to the scene's linear premultiplied
+   colour (black level and gain, as :func:`app.compose.photometry.scene_from_camera`), undo the
+   scene gain the layers were shown with (headroom for scenes brighter than the display's white);
+   blend under the layers before it (eq 22). The three are one fused pass
+   (:func:`app.compose.kernels.matte_scene_under`), and the picture and its sRGB encoding another
+   (:func:`app.compose.kernels.picture`): the work left after the last capture.
 
 Memory: only registered, output-sized float images are kept (at most four per layer), never the
 camera-sized ones.
@@ -24,15 +27,16 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from app.compose import kernels
 from app.compose.blending import IncrementalCompositor
-from app.colour import linear_to_srgb8
+from app.colour import srgb8_boundaries
 from app.compose.brackets import merge_highlight
-from app.compose.matting import matte
-from app.compose.photometry import camera_from_display_value, scene_from_camera
+from app.compose.photometry import camera_from_display_value
 from app.compose.registration import scale_about, warp_to_output
 from app.errors import CameraError, InvalidParameterError
 
 PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight_1", "highlight_2")
+MIN_SEPARATION = 1e-4      # squared linear distance of the backgrounds below which alpha is undetermined (matting)
 PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's scale, averages ~200 px of noise
 
 
@@ -45,6 +49,10 @@ class ShotCompositor:
         self.output_from_display = np.asarray(output_from_display, np.float64)
         self.calibration = calibration
         self.backgrounds = tuple(np.asarray(b, np.float32).reshape(3) for b in backgrounds)
+        if float(np.sum((self.backgrounds[0] - self.backgrounds[1]) ** 2)) < MIN_SEPARATION:
+            raise InvalidParameterError(
+                f"the two backgrounds are too alike to matte against ({self.backgrounds[0].tolist()} and "
+                f"{self.backgrounds[1].tolist()}): choose backgrounds that differ")
         self.use_plates = use_plates
         if not scene_gain > 0:
             raise InvalidParameterError(f"scene_gain must be positive, got {scene_gain!r}")
@@ -54,6 +62,7 @@ class ShotCompositor:
         self._pending: dict[int, dict[str, np.ndarray]] = {}
         self._gain_cache: dict[float, np.ndarray | float] = {}
         self.last_alpha: np.ndarray | None = None
+        self._picture: tuple[np.ndarray, np.ndarray] | None = None
 
     # -- geometry ------------------------------------------------------------------------
     def output_from_camera(self, scale: float) -> np.ndarray:
@@ -82,7 +91,10 @@ class ShotCompositor:
                 f"a photo of shape {pixels.shape} does not come from this camera "
                 f"({self.camera_width}x{self.camera_height} RGB)",
                 remedy="check the camera's image size setting, or recalibrate after changing it")
-        linear = self.calibration.response.linearise(pixels)
+        # One fused pass (numpy's per-channel lookup makes three). The whole frame is linearised:
+        # cropping it to the picture's footprint would move the area reduction's sampling grid,
+        # which measurably changes the sharpest layers (35.5 -> 32.9 dB in the all-sharp test).
+        linear = kernels.linearise(pixels, self.calibration.response.lut)
         return warp_to_output(linear, self.output_from_camera(scale), (self.width, self.height))
 
     def add_photo(self, layer_key: int, role: str, pixels: np.ndarray, scale: float, *, highlight=None,
@@ -119,6 +131,20 @@ class ShotCompositor:
         del self._pending[layer_key]
         return self._matte_and_blend(photos, scale)
 
+    def add_stored_plates(self, layer_key: int, plate_1: np.ndarray, plate_2: np.ndarray,
+                          camera_from_stored: np.ndarray, scale: float) -> None:
+        """A layer's two clean plates from the station's store (:mod:`app.shoot.plates`): linear
+        camera frames sampled coarser than the photos (``camera_from_stored`` maps their pixels to
+        camera pixels). Registered and low-passed as a photographed plate is, ahead of the layer's
+        shots (the worker does it while the camera works)."""
+        if self._pending.get(layer_key, {}).keys() & {"plate_1", "plate_2"}:
+            raise InvalidParameterError(f"layer {layer_key} already has clean plates")
+        output_from_stored = self.output_from_camera(scale) @ np.asarray(camera_from_stored, np.float64)
+        photos = self._pending.setdefault(layer_key, {})
+        for role, plate in (("plate_1", plate_1), ("plate_2", plate_2)):
+            registered = warp_to_output(np.asarray(plate, np.float32), output_from_stored, (self.width, self.height))
+            photos[role] = cv2.GaussianBlur(registered, (0, 0), PLATE_SMOOTHING_PX)
+
     def _matte_and_blend(self, photos: dict, scale: float):
         gain = self._gain(scale)
         black = self.calibration.black_level
@@ -133,19 +159,25 @@ class ShotCompositor:
                 k1, k2 = (np.ascontiguousarray(np.broadcast_to(k, photos["shot_1"].shape)) for k in (k1, k2))
         shots = [photos["shot_1"], photos["shot_2"]]
         if "_highlight" in photos:
+            # The highlight frames merged into the shots before matting (the fused pass mattes
+            # the merged shots).
             weight, exposure = photos["_highlight"]
             black_camera = camera_from_display_value(0.0, gain=gain, black_level=black)
-            shots = [merge_highlight(shot, photos[f"highlight_{n}"], weight=weight, exposure=exposure,
-                                     black_camera=black_camera) for n, shot in ((1, shots[0]), (2, shots[1]))]
-        colour, alpha = matte(shots[0], shots[1], k1, k2)
-        if "_support" in photos:
-            support = np.asarray(photos["_support"], np.float32)
-            alpha = alpha * support
-            colour = colour * support[..., None]
-        premultiplied = scene_from_camera(colour, alpha, gain=gain, black_level=black)
-        if self.scene_gain != 1.0:
-            premultiplied *= np.float32(1.0 / self.scene_gain)
-        self.blend.add(premultiplied, alpha)
+            shots = [np.ascontiguousarray(merge_highlight(shot, photos[f"highlight_{n}"], weight=weight,
+                                                          exposure=exposure, black_camera=black_camera), np.float32)
+                     for n, shot in ((1, shots[0]), (2, shots[1]))]
+        # Eq 21, the scene's colour (scene_from_camera, the scene gain undone, the support mask
+        # applied) and eq 22 in one pass: this is the work left after the last capture.
+        k1, k2 = (np.ascontiguousarray(np.asarray(k, np.float32).reshape(-1, 1, 3) if np.ndim(k) == 1 else k)
+                  for k in (k1, k2))
+        gain_map = np.ascontiguousarray(np.asarray(gain, np.float32).reshape(1, 1) if np.ndim(gain) == 0
+                                        else np.asarray(gain, np.float32)[..., 0])
+        premultiplied, alpha = kernels.matte_scene_under(
+            shots[0], shots[1], k1, k2, gain_map, black_level=black, scale=1.0 / self.scene_gain,
+            min_separation=MIN_SEPARATION, acc_colour=self.blend.colour, acc_alpha=self.blend.alpha,
+            support=photos.get("_support"))
+        self.blend.layers_added += 1
+        self._picture = None
         self.last_alpha = alpha
         return premultiplied, alpha
 
@@ -159,12 +191,20 @@ class ShotCompositor:
                 f"a digital layer must be {self.height}x{self.width} (colour and alpha), got {premultiplied.shape} "
                 f"and {alpha.shape}")
         self.blend.add(premultiplied, alpha)
+        self._picture = None     # the cached picture is the one before this layer
         self.last_alpha = alpha
         return premultiplied, alpha
 
     # -- results -------------------------------------------------------------------------
+    def picture(self) -> tuple[np.ndarray, np.ndarray]:
+        """The picture so far (eq 23, uncovered pixels black, clipped at 0) and its 8-bit sRGB
+        encoding, from one pass; computed once per layer added. Do not modify them."""
+        if self._picture is None:
+            self._picture = kernels.picture(self.blend.colour, self.blend.alpha, srgb8_boundaries())
+        return self._picture
+
     def linear_image(self) -> np.ndarray:
-        return self.blend.image()
+        return self.picture()[0]
 
     def srgb_image(self) -> np.ndarray:
-        return linear_to_srgb8(self.linear_image())
+        return self.picture()[1]
