@@ -10,8 +10,9 @@ dark gap between them, which is what makes a sharp photo of a screen show moiré
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from app.colour import srgb_to_linear
@@ -32,6 +33,8 @@ class DisplayModel:
     stripe_fill: float = 0.8           # fraction of each sub-pixel column that emits
     settle_s: float = 0.1              # after the swap: the panel's response and a frame of latency
     frame_s: float = 1.0 / 60.0
+    brightness: float = 1.0            # output relative to the white it had at calibration (ageing, warm-up)
+    _table: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if self.width_px <= 0 or self.height_px <= 0:
@@ -40,6 +43,8 @@ class DisplayModel:
             raise InvalidParameterError(f"display contrast must exceed 1, got {self.contrast!r}")
         if not (self.transfer == "srgb" or (isinstance(self.transfer, (int, float)) and self.transfer > 0)):
             raise InvalidParameterError(f"display transfer must be 'srgb' or a positive gamma, got {self.transfer!r}")
+        if not self.brightness > 0:
+            raise InvalidParameterError(f"display brightness must be positive, got {self.brightness!r}")
         if not 0 < self.stripe_fill <= 1:
             raise InvalidParameterError(f"stripe_fill must be in (0, 1], got {self.stripe_fill!r}")
 
@@ -54,9 +59,21 @@ class DisplayModel:
         return (np.asarray(codes, np.float32) / 255.0) ** np.float32(self.transfer)
 
     def radiance(self, frame: np.ndarray) -> np.ndarray:
-        """Relative radiance (float32 H×W×3) the screen emits for ``frame``."""
+        """Relative radiance (float32 H×W×3) the screen emits for ``frame``: for 8-bit frames
+        one table lookup per value (the same float32 arithmetic per code as below)."""
+        frame = np.asarray(frame)
+        if frame.dtype == np.uint8:
+            if self._table is None:
+                object.__setattr__(self, "_table", self.radiance_per_code(np.arange(256, dtype=np.uint8)).reshape(256, 1))
+            return cv2.LUT(frame, self._table)
+        return self.radiance_per_code(frame)
+
+    def radiance_per_code(self, frame: np.ndarray) -> np.ndarray:
         black = np.float32(self.black_level)
-        return black + (1.0 - black) * self.eotf(frame)
+        radiance = black + (1.0 - black) * self.eotf(frame)
+        if self.brightness != 1.0:
+            radiance *= np.float32(self.brightness)
+        return radiance
 
     def radiance_with_stripes(self, frame: np.ndarray, oversample: int = 3) -> np.ndarray:
         """The radiance at ``oversample`` samples per pixel in x (and y), with the sub-pixel stripes:
@@ -97,6 +114,11 @@ class VirtualDisplay(Display):
         return self.model.width_px, self.model.height_px
 
     def show(self, frame: np.ndarray, *, timeout_s: float = 5.0) -> None:
+        self.clock.sleep(self.show_nowait(frame) - self.clock.now())
+
+    def show_nowait(self, frame: np.ndarray) -> float:
+        """The frame is on the glass at once; it has settled a frame and ``settle_s`` later (the
+        panel's response does not need the rest of the rig, so the motor may turn meanwhile)."""
         if self._closed:
             raise DisplayError("the secondary display is closed")
         if self.fail_after is not None and self.frames_shown >= self.fail_after:
@@ -109,7 +131,7 @@ class VirtualDisplay(Display):
                 f"a display frame must be uint8 {expected} (pixel for pixel, no scaling), got {frame.dtype} {frame.shape}")
         self._frame = frame.copy()
         self.frames_shown += 1
-        self.clock.sleep(self.model.frame_s + self.model.settle_s)
+        return self.clock.now() + self.model.frame_s + self.model.settle_s
 
     @property
     def frame(self) -> np.ndarray:
