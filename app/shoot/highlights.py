@@ -153,6 +153,22 @@ def light_energies(shot_linear: np.ndarray, reference_linear: np.ndarray, pinhol
     return result
 
 
+def layers_expected_to_bracket(pinhole_linear: np.ndarray, depth_mm: np.ndarray,
+                               ranges_mm: list[tuple[float, float]]) -> list[bool]:
+    """Before a layer is rendered, whether it will likely need highlight frames: the scene's
+    all-in-focus image (linear, H×W×3) exceeds white at a depth (mm, ``inf`` for the background)
+    within the layer's ``[front, end)`` range (its front end to the end of its dissolve, eq 6).
+
+    An estimate for the shot's time only (the shooting screen's remaining time): a light hidden
+    behind nearer geometry in the pin-hole image, or spread under white by the layer's own render,
+    is decided when the layer is rendered (:func:`bracket_frames`)."""
+    if pinhole_linear.ndim != 3 or pinhole_linear.shape[:2] != depth_mm.shape:
+        raise InvalidParameterError(f"the image {pinhole_linear.shape} and depth map {depth_mm.shape} differ in size")
+    bright = pinhole_linear.max(axis=2) > 1.0 + EXCESS_THRESHOLD
+    depths = depth_mm[bright]
+    return [bool(np.any((depths >= front) & (depths < end))) for front, end in ranges_mm]
+
+
 def base_shutter_s(camera) -> float | None:
     """The shot's exposure time: the camera's fixed setting, or the virtual camera's nominal one;
     ``None`` where it is not known (brackets then fall back to the scene gain)."""
@@ -182,4 +198,4 @@ def capture_with_exposure(camera, base_s: float, factor: float):
     return frame, taken / base_s
 
 
-__all__ = ["base_shutter_s", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]
+__all__ = ["base_shutter_s", "layers_expected_to_bracket", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]

@@ -142,7 +142,11 @@ class ShotSession:
         self.scene_gain = 1.0
         self.highlight_layers: list[dict] = []
         self._bracket_shutter_s = None
-        self._bracketed_layers: set[int] = set()    # layer numbers with highlight frames (2 photos more)
+        # Layer numbers with highlight frames (2 photos more, sequential) and their exposure factor T.
+        self._bracketed_layers: dict[int, float] = {}
+        # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
+        self._expected_brackets: set[int] = set()
+        self._rendered_layers: set[int] = set()
         self.plates_info: dict = {}
         self._timer = None
         self._photo_steps = None
@@ -217,7 +221,24 @@ class ShotSession:
         if request.fidelity.highlight_brackets and self._bracket_shutter_s is None:
             log.warning("highlight brackets off: the camera's exposure time is not known; the scene is dimmed instead")
         self.scene_gain = 1.0 if self._bracket_shutter_s is not None else self._scene_gain(ctx, scene, lens, request)
+        if self._bracket_shutter_s is not None:
+            self._expected_brackets = self._expect_brackets(ctx, scene, plan)
         return scene, plan
+
+    @staticmethod
+    def _expect_brackets(ctx, scene, plan: LayerPlan) -> set[int]:
+        """The layer numbers (from 1) that will likely take highlight frames, for the time estimate
+        until each is rendered (:func:`app.shoot.highlights.layers_expected_to_bracket`)."""
+        from app.render.layers import LayerRenderer
+        from app.shoot.highlights import layers_expected_to_bracket
+
+        with LayerRenderer(ctx, scene, plan.output, plan.lens) as renderer:
+            pinhole, depth = renderer.render_pinhole(depth=True)
+        assert depth is not None
+        expected = layers_expected_to_bracket(pinhole, depth, [(layer.front_mm, layer.transitive_end_mm)
+                                                               for layer in plan.layers])
+        return {number for number, (layer, bright) in enumerate(zip(plan.layers, expected), start=1)
+                if bright and not layer.digital}
 
     @staticmethod
     def _scene_gain(ctx, scene, lens, request) -> float:
@@ -270,6 +291,7 @@ class ShotSession:
                     worker.put(layer, "digital", (colour, alpha))
                     continue
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
+                self._rendered_layers.add(number)
                 images = brackets.base if brackets is not None else self._timed(
                     layer.index, "render", lambda: renderer.render_layer(
                         plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither),
@@ -295,8 +317,11 @@ class ShotSession:
                                ("highlight_2", layout.canvas(brackets.highlight[1], black))]
                     highlight = (brackets.weight, brackets.exposure)
                     # Two photos more for this layer: the count and the time estimate follow.
-                    self._bracketed_layers.add(number)
+                    self._bracketed_layers[number] = float(brackets.exposure)
                     self._photo_count = sum(self._photos_per_layer(grid is not None))
+                    self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
+                elif number in self._expected_brackets:
+                    # Expected highlight frames that the render did not need: the estimate follows.
                     self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
                 # The first frame goes up while the motor turns (the display needs no focus).
                 settled_at = self._show(layer, frames[0])
@@ -520,8 +545,11 @@ class ShotSession:
                 download_pending=False, homing=not getattr(self.station, "_homed", True))
         steps = self._photo_steps[self._photos_taken:]
         if steps and steps[0].first_of_layer and self._moved_to_layer >= steps[0].layer_number:
-            steps = [PhotoStep(steps[0].layer_number, True, 0.0), *steps[1:]]
-        return timer.remaining_s(steps, download_pending=self._photos_taken > 0)
+            steps = [dataclasses.replace(steps[0], move_steps=0.0), *steps[1:]]
+        # Homing is part of what is left until the station has homed (the schedule made before it
+        # starts from the motor's position then; the approach is the move to the first layer).
+        return timer.remaining_s(steps, download_pending=self._photos_taken > 0,
+                                 homing=not getattr(self.station, "_homed", True))
 
     def _schedule(self, targets: list[int], start_steps: float, photos_per_layer: list[int]) -> None:
         from app.shoot.timing import PhotoStep
@@ -530,7 +558,16 @@ class ShotSession:
         for number, (target, count) in enumerate(zip(targets, photos_per_layer), start=1):
             if count == 0:
                 continue     # a digital layer: the motor does not stop there
-            steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0) for k in range(count)]
+            # A bracketed layer's last two photos are its highlight frames: longer and sequential.
+            bracket = self._bracketed_layers.get(number)
+            if bracket is None and number in self._expected_brackets and number not in self._rendered_layers:
+                # Expected, not yet rendered: two photos more, at the base exposure until T is known.
+                bracket, count = 1.0, count + 2
+            highlights = range(count - 2, count) if bracket is not None else range(0)
+            steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0,
+                                exposure_factor=bracket if k in highlights else 1.0,
+                                overlapped=k not in highlights)
+                      for k in range(count)]
             previous = target
         self._photo_steps = steps
 

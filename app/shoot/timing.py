@@ -8,7 +8,11 @@ costs (HARDWARE-NOTES, :class:`~app.hardware.camera.base.CameraTiming`)
 - with overlap (a buffered camera body, a display that says when it has settled, the focus
   motor independent of both): shutter lag + exposure + the longest of the previous photo's
   download, the display's settle and, at a layer's first photo, the focus move; the last photo's
-  download is waited for at the end.
+  download is waited for at the end;
+- a highlight bracket frame (issue 12, :mod:`app.shoot.highlights`) is taken at ``T`` times the
+  exposure and sequentially: it waits for the previous download and its frame's settle, then
+  costs shutter lag + ``T`` x exposure + its own download, so nothing overlaps it. Each scheduled
+  :class:`PhotoStep` carries that exposure factor and whether it overlaps.
 
 Focus moves are the Tic's trapezoidal profile (its configured speed and acceleration) over the
 known distances between the layers' positions; the download is the configured overhead plus the
@@ -48,6 +52,8 @@ class PhotoStep:
     layer_number: int
     first_of_layer: bool
     move_steps: float            # the focus move before it (first of a layer)
+    exposure_factor: float = 1.0  # times the shot's exposure (a highlight bracket's T)
+    overlapped: bool = True       # False: taken after the previous download, its own download waited for
 
 
 class ShotTimer:
@@ -108,7 +114,7 @@ class ShotTimer:
                     approach_steps: float = 0.0) -> float:
         """The time from now to the end of the last download, for ``photos`` still to take.
         ``download_pending``: the previous photo is still downloading (its time is counted once)."""
-        lag = self.timing.shutter_lag_s + self.exposure_s
+        lag = self.timing.shutter_lag_s
         download = self.download_s()
         host = (sum(self.host_render_s) / len(self.host_render_s)) if (self.realtime and self.host_render_s) else 0.0
         total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
@@ -116,14 +122,23 @@ class ShotTimer:
         for photo in photos:
             move = self.move_s(photo.move_steps) if photo.first_of_layer else 0.0
             render = host if photo.first_of_layer else 0.0
-            if self.overlap:
+            exposure = lag + photo.exposure_factor * self.exposure_s
+            if self.overlap and not photo.overlapped:
+                # Sequential (a highlight bracket): the previous download and the frame's settle
+                # (and a layer's focus move) first, then the exposure and its own download.
                 waits = [self.settle_s + render, move + render]
                 if pending:
                     waits.append(download)
-                total += lag + max(waits)
+                total += max(waits) + exposure + download
+                pending = False
+            elif self.overlap:
+                waits = [self.settle_s + render, move + render]
+                if pending:
+                    waits.append(download)
+                total += exposure + max(waits)
                 pending = True
             else:
-                total += render + move + self.settle_s + lag + download
+                total += render + move + self.settle_s + exposure + download
         if pending:
             total += download
         return total

@@ -357,7 +357,7 @@ def _report_plate_quality(bench, ctx, quick: bool) -> None:
 
 def _report_camera_timing(bench, after) -> None:
     from app.hardware.camera.base import CameraTiming
-    from app.shoot.timing import PhotoStep, ShotTimer
+    from app.shoot.timing import ShotTimer
 
     result, session, _ = after
     station = session.station
@@ -388,8 +388,7 @@ def _report_camera_timing(bench, after) -> None:
     timer = ShotTimer(station, overlap=True)
     timer.file_bytes = file_bytes
     rows.append(["the virtual camera's model, buffered (this bench)", "",
-                 timer.remaining_s([PhotoStep(p.layer_number, p.first_of_layer, p.move_steps) for p in plan_steps],
-                                   download_pending=False)])
+                 timer.remaining_s(list(plan_steps), download_pending=False)])
     bench.table(["timing", "per photo s (capture to file, CLI wait removed)", "predicted shot s (after homing and the backlash approach)"], rows)
     bench.text("Reading: the model's download is optimistic against every report for a real DSLR over USB 2 (1.7–4 s per "
                "photo against about 0.5 s); a real station's times follow from setting [devices] camera_* to the body's "

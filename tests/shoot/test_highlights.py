@@ -112,3 +112,21 @@ def test_a_light_of_known_energy_keeps_it_in_the_blur(gl_context):
     assert bracketed_record["scene_gain"] == 1.0 and bracketed_record["photos"] == dimmed_record["photos"] + 2
     assert bracketed == pytest.approx(under_white, rel=0.02)
     assert bracketed > 0.9
+
+
+def test_the_layers_expected_to_bracket_are_those_with_light_above_white_in_their_depth_range():
+    from app.errors import BokehBoothError
+    from app.shoot.highlights import layers_expected_to_bracket
+
+    image = np.full((4, 6, 3), 0.5, np.float32)
+    depth = np.full((4, 6), np.inf, np.float32)
+    depth[:, :3] = 1000.0
+    depth[:, 3:] = 3000.0
+    image[1, 4] = (0.2, 3.0, 0.2)            # one light above white, at 3 m
+    image[2, 1] = (1.0, 1.0, 1.0)            # white exactly: fits on the display
+    ranges = [(500.0, 2000.0), (2000.0, 4000.0), (4000.0, np.inf)]
+    assert layers_expected_to_bracket(image, depth, ranges) == [False, True, False]
+    image[0, 0] = 1.5                        # and one at 1 m
+    assert layers_expected_to_bracket(image, depth, ranges) == [True, True, False]
+    with pytest.raises(BokehBoothError, match="differ in size"):
+        layers_expected_to_bracket(image, depth[:2], ranges)

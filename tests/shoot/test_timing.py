@@ -62,6 +62,28 @@ def test_a_photo_costs_its_exposure_plus_the_longest_wait_when_the_camera_buffer
         assert took == pytest.approx(settle + exposure + download, abs=1e-6)
 
 
+def test_a_highlight_frame_is_costed_long_and_sequential():
+    """The model's arithmetic for issue 12's highlight frames against the sum written out: the frame
+    waits for the previous download, is exposed T times longer and downloads before the next."""
+    from app.shoot.timing import PhotoStep
+
+    timing = CameraTiming(shutter_lag_s=0.12, download_overhead_s=0.35, download_bytes_per_s=12e6, buffered=True)
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, camera_timing=timing) as station:
+        timer = ShotTimer(station, overlap=True)
+        timer.file_bytes = 0.3e6
+        lag, exposure, download, settle = 0.12, timer.exposure_s, timer.download_s(), timer.settle_s
+        plain = [PhotoStep(1, True, 0.0), PhotoStep(1, False, 0.0)]
+        highlight = [PhotoStep(1, False, 0.0, exposure_factor=4.0, overlapped=False)]
+        assert download > settle
+        overlapped = (lag + exposure + settle) + (lag + exposure + download) + download
+        assert timer.remaining_s(plain, download_pending=False) == pytest.approx(overlapped)
+        assert timer.remaining_s(plain + highlight, download_pending=False) == pytest.approx(
+            overlapped - download + download + lag + 4.0 * exposure + download)
+        # Sequential devices: the same frame costs settle, lag, T x exposure and its download.
+        timer.overlap = False
+        assert timer.remaining_s(highlight, download_pending=False) == pytest.approx(settle + lag + 4.0 * exposure + download)
+
+
 def run_and_check_estimate(station, scene, gl_context, **request):
     events = []
     session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, 2.8, scene.focus_m, 23.7),
@@ -104,3 +126,38 @@ def test_realtime_waits_overlap_the_hosts_work():
 
 
 BACKGROUNDS = ShotRequest(scene=None).background_colours()
+
+
+@pytest.mark.parametrize("brackets", [True, False])
+def test_the_estimate_counts_highlight_brackets_as_long_sequential_photos(scene, gl_context, brackets):
+    """Issue 12's highlight frames are exposed T times longer and taken one after another; the
+    estimate (whole schedule, and along the way) stays within the tolerance with them on and off."""
+    from app.shoot.fidelity import FidelityOptions
+
+    fidelity = FidelityOptions(highlight_brackets=brackets)
+    with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        events = []
+        session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, 1.8, scene.focus_m, 23.7),
+                                                   output=OUTPUT, fidelity=fidelity),
+                              on_event=events.append, gl_context=gl_context)
+        start = station.clock.now()
+        session.run()
+        duration = station.clock.now() - start
+        bracketed = [step for step in session._photo_steps if not step.overlapped]
+        assert bool(bracketed) == brackets          # room-spheres' lights exceed the display's white
+        assert all(step.exposure_factor >= 1.0 for step in bracketed)      # T is at least the base exposure
+        # The whole schedule as the model sees it once every layer is known (from the start of
+        # the first layer's photos: homing and the approach are measured apart).
+        timer = ShotTimer(station, overlap=True)
+        timer.file_bytes = station.typical_file_bytes
+        homing_and_approach = sum(t.device_s for t in session.timings if t.step in ("homing", "approach"))
+        predicted = timer.remaining_s(list(session._photo_steps), download_pending=False)
+        # The model and the virtual devices share their figures: 2 % leaves room for the motor's
+        # polling (the old model, highlight frames as ordinary photos, was 7 % low here).
+        assert predicted == pytest.approx(duration - homing_and_approach, rel=0.02)
+        progress = [e for e in events if isinstance(e, ShotProgress)]
+        # Along the way, from the first capture on: layers not yet rendered count the highlight
+        # frames the scene's all-in-focus image predicts for them.
+        first = next(i for i, e in enumerate(progress) if e.photo_number >= 1)
+        worst = max(abs(e.elapsed_s + e.remaining_s - duration) / duration for e in progress[first:])
+        assert worst <= ESTIMATE_TOLERANCE, (worst, duration)
