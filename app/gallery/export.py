@@ -453,12 +453,7 @@ def export(
                 _unlink_quietly(folder_fd, current)
             raise
         finally:
-            for fd in (folder_fd, mount_fd):
-                if fd >= 0:
-                    try:
-                        os.close(fd)
-                    except OSError:
-                        pass
+            _close_quietly(folder_fd, mount_fd)
 
         notify(ExportProgress("unmounting", files_total, files_total, bytes_total, bytes_total))
         try:
@@ -542,12 +537,7 @@ def export_document(media: RemovableMedia, name: str, data: bytes, *, folder: st
                 _unlink_quietly(folder_fd, current)
             raise
         finally:
-            for fd in (folder_fd, mount_fd):
-                if fd >= 0:
-                    try:
-                        os.close(fd)
-                    except OSError:
-                        pass
+            _close_quietly(folder_fd, mount_fd)
         media.unmount()
         released = True
     finally:
@@ -681,6 +671,17 @@ def _verify_written(folder_fd: int, name: str, expected_bytes: int, expected_sha
             f"verification failed for {where / name}: read back {size} bytes with SHA-256 {digest.hexdigest()}, "
             f"wrote {expected_bytes} bytes with SHA-256 {expected_sha256}",
             remedy="the stick may be faulty or fake; use another one")
+
+
+def _close_quietly(*fds: int) -> None:
+    """Close the descriptors that were opened (-1: not opened); a failure here must not hide the
+    error that is already on its way out."""
+    for fd in fds:
+        if fd >= 0:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
 
 def _unlink_quietly(folder_fd: int, name: str) -> None:
