@@ -237,6 +237,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("highlight_brackets", bool, True, "Light above the display's white shown as extra frames with longer exposure"),
         Setting("max_highlight_exposure", float, 64.0, "Longest highlight exposure, times the shot's", 1.0, 1024.0),
         Setting("layer_support", bool, True, "Zero each layer's matte where the renderer drew nothing of it (no matting leak)"),
+        Setting("seamless_preview", bool, True, "Focus preview by the seamless layered gather (off: the plain gather, which shows contour rings)"),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),

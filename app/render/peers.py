@@ -165,7 +165,8 @@ def scatter_bokeh(image_linear, depth_mm, lens: VirtualLens, output: OutputForma
 
 def gather_bokeh(image_linear, depth_mm, lens: VirtualLens, output: OutputFormat, *,
                  node_ratio: float = DEFAULT_NODE_RATIO,
-                 surface_tolerance_px: float = DEFAULT_SURFACE_TOLERANCE_PX) -> np.ndarray:
+                 surface_tolerance_px: float = DEFAULT_SURFACE_TOLERANCE_PX,
+                 seamless: bool = False) -> np.ndarray:
     """Layered gather in the manner of Kraus & Strengert [KS07]; H×W×3 ``float32`` linear.
 
     1. Matting: each pixel belongs to the sub-image of its nearest radius node ``ρ_n``
@@ -180,13 +181,22 @@ def gather_bokeh(image_linear, depth_mm, lens: VirtualLens, output: OutputFormat
     4. Blend: KS07 composite back to front with "over"; the same sum is taken front to back here
        ("under", :class:`_FrontToBackCompositor`), so that a slice occludes only what lies more
        than the tolerance behind it. The result is ``C / A``.
+
+    ``seamless`` (off for the benchmark peer, which stays KS07's; on for the focus preview) removes
+    the two places where this cuts one smooth surface into pieces whose blurred coverages do not
+    add up to one, so that the disoccluded background behind it shows through as contour rings:
+    a pixel is split between its two neighbouring nodes with weights linear in its radius (as the
+    scatter does) instead of going to the nearest, so neighbouring sub-images overlap smoothly; and
+    slices occlude what lies behind them by their *summed* coverage (clamped to one) instead of
+    the product of their transmittances: the slices of one surface are disjoint pieces, whose
+    coverages add (two halves of 0.5 each at a seam cover it, the product lets 25 % through).
     """
     image, radius, nodes, tolerance = _validated_inputs(
         image_linear, depth_mm, lens, output, node_ratio, surface_tolerance_px)
     height, width = radius.shape
     slice_index = _slice_of(radius)
     max_abs_radius = float(np.abs(radius).max())
-    compositor = _FrontToBackCompositor(height, width, tolerance)
+    compositor = _FrontToBackCompositor(height, width, tolerance, additive=seamless)
     for v, rows, cols in _groups(slice_index):             # nearest slice first
         slice_near = v * SLICE_WIDTH_PX
         node_lo = int(nodes.nearest(np.float32(slice_near)))
@@ -203,12 +213,20 @@ def gather_bokeh(image_linear, depth_mm, lens: VirtualLens, output: OutputFormat
             in_slice = _slice_of(radius_box) == v          # known pixels keep their radius
         else:
             in_slice = slice_index[window] == v
-        node_box = nodes.nearest(radius_box)
         premultiplied = np.concatenate([colour_box, np.ones(colour_box.shape[:2] + (1,), np.float32)], axis=2)
         terms = []
-        for n in np.unique(node_box[in_slice]):
-            matte = (in_slice & (node_box == n)).astype(np.float32)
-            terms.append((premultiplied * matte[..., None], abs(nodes.radius(int(n)))))
+        if seamless:
+            lower, toward_upper = nodes.bracket(radius_box)
+            for n in np.unique(np.r_[lower[in_slice], lower[in_slice] + 1]):
+                matte = (np.where(in_slice & (lower == n), 1.0 - toward_upper, 0.0)
+                         + np.where(in_slice & (lower + 1 == n), toward_upper, 0.0)).astype(np.float32)
+                if matte.any():
+                    terms.append((premultiplied * matte[..., None], abs(nodes.radius(int(n)))))
+        else:
+            node_box = nodes.nearest(radius_box)
+            for n in np.unique(node_box[in_slice]):
+                matte = (in_slice & (node_box == n)).astype(np.float32)
+                terms.append((premultiplied * matte[..., None], abs(nodes.radius(int(n)))))
         blurred = _blur_sum(terms)
         compositor.add(v, box, blurred[..., :3], blurred[..., 3])
     return compositor.result(image)
@@ -229,17 +247,24 @@ class _FrontToBackCompositor:
     within the tolerance overlap.
     """
 
-    def __init__(self, height: int, width: int, tolerance_px: float):
+    def __init__(self, height: int, width: int, tolerance_px: float, *, additive: bool = False):
         self.colour = np.zeros((height, width, 3), np.float32)
         self.coverage = np.zeros((height, width), np.float32)
         self.transmittance = np.ones((height, width), np.float32)
         self.lag = 1 + int(math.ceil(tolerance_px / SLICE_WIDTH_PX - 1e-9))
         self.pending: deque = deque()
+        # ``additive``: occluders cover by their summed coverage (see gather_bokeh's ``seamless``).
+        self.occluded = np.zeros((height, width), np.float32) if additive else None
 
     def add(self, slice_index: int, box, colour_premultiplied: np.ndarray, coverage: np.ndarray) -> None:
         while self.pending and self.pending[0][0] <= slice_index - self.lag:
             _, occluder_box, alpha = self.pending.popleft()
-            self.transmittance[occluder_box[0]:occluder_box[1], occluder_box[2]:occluder_box[3]] *= 1.0 - alpha
+            occluder = np.s_[occluder_box[0]:occluder_box[1], occluder_box[2]:occluder_box[3]]
+            if self.occluded is None:
+                self.transmittance[occluder] *= 1.0 - alpha
+            else:
+                self.occluded[occluder] += alpha
+                self.transmittance[occluder] = 1.0 - np.minimum(self.occluded[occluder], 1.0)
         window = np.s_[box[0]:box[1], box[2]:box[3]]
         seen = self.transmittance[window]
         self.colour[window] += colour_premultiplied * seen[..., None]

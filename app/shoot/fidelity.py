@@ -14,6 +14,10 @@
   matte is zero instead of the matting's error (camera quantisation and noise over two dark
   backgrounds, ~1 % of alpha): with M layers that leak adds up M times, and it is what made more
   layers (smaller σ) worse.
+- ``seamless_preview``: the focus screen's blur preview is the layered gather made seamless (soft
+  node weights, summed coverage) instead of the plain gather, whose seams within a curved surface
+  show as contour rings
+  (:mod:`app.ui.focus_preview`; not a shot option, kept here with the other issue-12 switches).
 - ``highlight_brackets``: a layer whose light exceeds the display's white is shown as a base
   frame (clipped at white) and highlight frames (the excess scaled into range) photographed with
   proportionally longer exposure, merged in linear light before matting; the scene gain is then 1
@@ -42,6 +46,7 @@ class FidelityOptions:
     highlight_brackets: bool = True
     max_highlight_exposure: float = 64.0
     layer_support: bool = True
+    seamless_preview: bool = True
 
     def __post_init__(self):
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:
@@ -56,7 +61,8 @@ class FidelityOptions:
     @classmethod
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
-        return cls(dither=False, scene_seams=False, digital_in_focus=False, highlight_brackets=False, layer_support=False)
+        return cls(dither=False, scene_seams=False, digital_in_focus=False, highlight_brackets=False, layer_support=False,
+                   seamless_preview=False)
 
     @classmethod
     def from_config(cls, config) -> "FidelityOptions":

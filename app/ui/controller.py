@@ -426,7 +426,8 @@ class KioskController(QObject):
         if check.feasible:
             choice = FocusChoice(lens.focus_m, True, check.layer_count)
             self.focus = choice
-            self._preview_worker.request_blur(self._preview_token, lens)
+            self._preview_worker.request_blur(self._preview_token, lens,
+                                              seamless=bool(self.config.get("fidelity", "seamless_preview")))
         else:
             log.info("focus %.2f m with look %s is not feasible on this rig: %s", lens.focus_m, self.look.id,
                      "; ".join(check.reasons))

@@ -9,11 +9,19 @@ approximate blur preview and the feasibility check.
   fingertip covers several preview pixels and an edge between near and far should not flip the
   focus by a pixel's difference. A tap on the open background (no finite depth there) focuses
   on the farthest visible surface.
-- The blur preview is :func:`app.render.peers.gather_bokeh` (a layered gather) of the pin-hole
-  preview at the chosen focus, at the preview size: the COC is computed for that size (eq 3 in
-  output pixels scales with the width), so it looks like the picture scaled down. It keeps the
-  pin-hole image of the first focus (focus breathing, a few per cent, is ignored): approximate by
-  design, it shows the visitor *what* will be sharp.
+- The blur preview is an image-space bokeh of the pin-hole preview at the chosen focus, at the
+  preview size: the COC is computed for that size (eq 3 in output pixels scales with the width),
+  so it looks like the picture scaled down. It keeps the pin-hole image of the first focus (focus
+  breathing, a few per cent, is ignored): approximate by design, it shows the visitor *what* will
+  be sharp. It is the layered gather :func:`app.render.peers.gather_bokeh` with ``seamless``:
+  the plain gather (the preview until issue 12) cuts a curved surface that spans several radius
+  nodes (a sphere near focus) into rings blurred by different discs, whose blurred coverages do
+  not add up to one at each seam, and the disoccluded background behind shows through as light
+  contour rings; ``seamless`` splits pixels between neighbouring nodes and lets a surface's
+  slices occlude by their summed coverage. ``[fidelity] seamless_preview = false`` brings the
+  plain gather back for comparison (``make bench`` section "Focus preview" measures the plain
+  and the seamless gather and the scatter). The gather, not the scatter, because only it
+  estimates what lies behind a blurred foreground (a fence over a sharp subject).
 - Feasibility: the layer plan (:func:`app.optics.plan.plan_layers`) for the real output size over
   the depth range visible in the preview says whether the rig can make the look at that focus.
 
@@ -111,14 +119,15 @@ def check_feasible(lens: VirtualLens, output: OutputFormat, rig: Rig, depth_rang
 
 
 def blur_preview_srgb8(pinhole_linear: np.ndarray, depth_mm: np.ndarray, lens: VirtualLens,
-                       preview: OutputFormat) -> np.ndarray:
-    """The approximate picture at ``lens``'s focus: a layered gather of the pin-hole preview, sRGB 8-bit."""
+                       preview: OutputFormat, *, seamless: bool = True) -> np.ndarray:
+    """The approximate picture at ``lens``'s focus, sRGB 8-bit: a layered gather of the pin-hole
+    preview, ``seamless`` unless asked otherwise (see the module docstring)."""
     from app.colour import linear_to_srgb8
     from app.render.peers import gather_bokeh
 
-    # At the preview's size COCs stay far below the peer's limit (160 px) for every bundled look;
+    # At the preview's size COCs stay far below the gather's limit (160 px) for every bundled look;
     # beyond it gather_bokeh raises InvalidParameterError and the worker shows the pin-hole image.
-    return linear_to_srgb8(gather_bokeh(pinhole_linear, depth_mm, lens, preview))
+    return linear_to_srgb8(gather_bokeh(pinhole_linear, depth_mm, lens, preview, seamless=seamless))
 
 
 class PreviewRenderer:

@@ -179,9 +179,10 @@ class PreviewWorker(_Threaded):
             self._blur_job = None
             self._lock.notify()
 
-    def request_blur(self, token: int, lens) -> None:
+    def request_blur(self, token: int, lens, *, seamless: bool = True) -> None:
+        """The blur preview at ``lens``'s focus (``seamless``: ``[fidelity] seamless_preview``)."""
         with self._lock:
-            self._blur_job = (token, lens)
+            self._blur_job = (token, lens, seamless)
             self._lock.notify()
 
     def stop(self) -> None:
@@ -225,11 +226,12 @@ class PreviewWorker(_Threaded):
                     self._linear, self._depth, self._preview_format, self._token = linear, depth, preview_format, token
                     self.pinhole_ready.emit(PinholePreview(token, linear_to_srgb8(linear), depth, preview_format))
                 else:
-                    token, lens = args
+                    token, lens, seamless = args
                     if token != self._token or self._linear is None:
                         continue  # for a scene that is no longer shown
                     try:
-                        image = blur_preview_srgb8(self._linear, self._depth, lens, self._preview_format)
+                        image = blur_preview_srgb8(self._linear, self._depth, lens, self._preview_format,
+                                                   seamless=seamless)
                         self.blur_ready.emit(BlurPreview(token, lens.focus_m, image))
                     except BokehBoothError as e:
                         log.warning("blur preview at %.2f m failed: %s", lens.focus_m, e)

@@ -66,3 +66,47 @@ def test_feasibility_is_the_layer_plan_verdict():
         assert check.layer_count == len(plan.layers)
     # A long lens wide open with a very near foreground needs more blur than the rig's lens gives.
     assert not check_feasible(lens, OutputFormat(1203, 800), rig, (0.72, 25.0)).feasible
+
+
+# ------------------------------------------------------------------ the blur preview's rings (issue 12)
+
+def _sphere_before_a_far_wall(size=160, radius_px=60.0, sphere_mm=300.0, front_mm=1000.0):
+    """A red sphere (constant colour, depth rising smoothly from ``front_mm`` at its centre to
+    ``front_mm + sphere_mm`` at its rim) in front of a light wall at 20 m: the shape on which a
+    layered gather rings (the sphere spans several radius nodes)."""
+    y, x = np.mgrid[0:size, 0:size] + 0.5
+    r = np.hypot(x - size / 2, y - size / 2)
+    inside = r < radius_px
+    depth = np.full((size, size), 20000.0, np.float32)
+    depth[inside] = front_mm + sphere_mm * (1.0 - np.sqrt(1.0 - (r[inside] / radius_px) ** 2))
+    red = (0.6, 0.05, 0.03)
+    image = np.empty((size, size, 3), np.float32)
+    image[:] = (0.9, 0.9, 0.95)
+    image[inside] = red
+    return image, depth, r, red
+
+
+@pytest.mark.parametrize("focus_m", [0.8, 0.7, 1.6])   # the sphere behind focus, further behind, in front
+def test_blur_preview_keeps_a_smooth_surface_smooth(focus_m):
+    from app.colour import linear_to_srgb8
+    from app.render.peers import coc_px_from_depth
+    from app.ui.focus_preview import blur_preview_srgb8
+
+    image, depth, r, red = _sphere_before_a_far_wall()
+    lens = VirtualLens(50.0, 1.8, focus_m, 36.0)
+    output = OutputFormat(160, 160, sigma_px=2.0)
+    coc = np.abs(coc_px_from_depth(depth, lens, output))
+    inside = r < 60.0
+    assert coc[inside].max() - coc[inside].min() > 0.7        # the sphere spans several radius nodes
+    # Well inside the sphere (beyond the largest disc from its rim) a constant colour blurred by
+    # any discs of its own is that colour: the known answer.
+    core = r < 60.0 - 6.0
+    red8 = linear_to_srgb8(np.array([[red]], np.float32))[0, 0].astype(int)
+    # 0–1 code behind focus; up to 3 in front, where the rim is within half a pixel of focus
+    # (no blur) and the centre blurred: a blurred and an unblurred disc of one surface meet there.
+    seamless = blur_preview_srgb8(image, depth, lens, output).astype(int)
+    assert np.abs(seamless[core] - red8).max() <= 3
+    # The plain gather (the switch's other side) rings there: light contours of the wall (70–80
+    # codes off where it was written; each of its two causes alone leaves 13–25).
+    plain = blur_preview_srgb8(image, depth, lens, output, seamless=False).astype(int)
+    assert np.abs(plain[core] - red8).max() > 20
