@@ -22,6 +22,10 @@ import time
 class Clock(ABC):
     """Interface: ``now()`` in seconds (monotonic) and ``sleep(seconds)``."""
 
+    #: ``now()`` is the host's time (a real station); False where it is modelled (the virtual clock,
+    #: in real time or not: it reports the modelled time while the host may take longer).
+    host_time = True
+
     @abstractmethod
     def now(self) -> float:
         ...
@@ -53,6 +57,8 @@ class VirtualClock(Clock):
     ``realtime=True`` makes it also wait for that duration on the host (demos), while still
     reporting the modelled time, so the two kinds of run record the same timings.
     """
+
+    host_time = False
 
     def __init__(self, start: float = 0.0, *, realtime: bool = False):
         self._now = float(start)

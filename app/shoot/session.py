@@ -147,6 +147,7 @@ class ShotSession:
         # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
         self._expected_brackets: set[int] = set()
         self._rendered_layers: set[int] = set()
+        self._digital_done: set[int] = set()     # digital layers already composited
         self.plates_info: dict = {}
         self._timer = None
         self._photo_steps = None
@@ -288,6 +289,8 @@ class ShotSession:
 
                     colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
                         digital_renderer, plan, layer), phase="rendering")
+                    self._timer_for().saw_digital_render(self.timings[-1].wall_s)
+                    self._digital_done.add(number)
                     worker.put(layer, "digital", (colour, alpha))
                     continue
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
@@ -343,6 +346,7 @@ class ShotSession:
                                             phase="capturing")
                     self._photos_taken += 1
                     self._timer_for().saw_photo(photo)
+                    self._measure_host_excess()
                     if role == "check":
                         if self._check_plates(grid, photo.pixels, steps, worker.compositor, layer.focus.scale):
                             worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
@@ -512,11 +516,36 @@ class ShotSession:
         if self.cancel.is_set():
             raise CancelledError("the shot was cancelled")
 
+    def _host_lags_model(self) -> bool:
+        """The virtual rig in real time: the visitor waits for the host too, not just the model."""
+        clock = self.station.clock
+        return not getattr(clock, "host_time", True) and bool(getattr(clock, "realtime", False))
+
+    def _measure_host_excess(self) -> None:
+        """After each photo, on a virtual rig in real time: how much longer than modelled the photos
+        since the first took on the host, less the layers' rendering (the estimate adds that per
+        layer, :meth:`app.shoot.timing.ShotTimer.saw_render`):
+        :meth:`app.shoot.timing.ShotTimer.saw_host_excess`."""
+        if not self._host_lags_model():
+            return
+        host_now, modelled_now = time.perf_counter(), self.station.clock.now()
+        if self._host_anchor is None:
+            self._host_anchor = (host_now, modelled_now, self._photos_taken, len(self.timings))
+            return
+        host0, modelled0, photos0, steps0 = self._host_anchor
+        rendering = sum(t.wall_s for t in self.timings[steps0:] if t.step.startswith("render"))
+        self._timer_for().saw_host_excess(host_now - host0 - rendering, modelled_now - modelled0,
+                                          self._photos_taken - photos0)
+
+    _host_anchor: tuple[float, float, int, int] | None = None
+
     def _enter(self, phase: str, layer_number: int, message: str = ""):
         self._check_cancel()
         plan = self.plan
         count = len(plan.layers) if plan else 0
-        elapsed = self.station.clock.now() - self._started_device
+        # What the visitor has waited: the host's time on a virtual rig in real time.
+        elapsed = (time.perf_counter() - self._started_wall if self._host_lags_model()
+                   else self.station.clock.now() - self._started_device)
         self.on_event(ShotProgress(phase=phase, layer_number=layer_number, layer_count=count,
                                    photo_number=self._photo_number, photo_count=self._photo_count,
                                    elapsed_s=elapsed, remaining_s=self._remaining_s(), message=message))
@@ -537,19 +566,22 @@ class ShotSession:
         from app.shoot.timing import PhotoStep
 
         timer = self._timer_for()
+        digital_left = sum(1 for number, layer in enumerate(plan.layers, start=1)
+                           if layer.digital and number not in self._digital_done)
         if self._photo_steps is None:
             per_layer = 4 if self.request.clean_plates else 2
             return timer.remaining_s(
                 [PhotoStep(i, k == 0, 0.0) for i, layer in enumerate(plan.layers) if not layer.digital
                  for k in range(per_layer)],
-                download_pending=False, homing=not getattr(self.station, "_homed", True))
+                download_pending=False, homing=not getattr(self.station, "_homed", True),
+                digital_layers=digital_left)
         steps = self._photo_steps[self._photos_taken:]
         if steps and steps[0].first_of_layer and self._moved_to_layer >= steps[0].layer_number:
             steps = [dataclasses.replace(steps[0], move_steps=0.0), *steps[1:]]
         # Homing is part of what is left until the station has homed (the schedule made before it
         # starts from the motor's position then; the approach is the move to the first layer).
         return timer.remaining_s(steps, download_pending=self._photos_taken > 0,
-                                 homing=not getattr(self.station, "_homed", True))
+                                 homing=not getattr(self.station, "_homed", True), digital_layers=digital_left)
 
     def _schedule(self, targets: list[int], start_steps: float, photos_per_layer: list[int]) -> None:
         from app.shoot.timing import PhotoStep

@@ -43,6 +43,8 @@ class Station:
     plates: PlateKeeper | None = None       # clean plates kept between shots
     camera_timing: CameraTiming | None = None  # for the time estimate
     typical_file_bytes: float | None = None  # the last photo's file size (the next shot's first estimate)
+    host_excess_per_photo: float | None = None  # virtual rig in real time: the last shot's host lag per photo
+    digital_render_s: float | None = None       # the last digital in-focus layer's render (host s)
     lock: threading.Lock = field(default_factory=threading.Lock)
     _homed: bool = False
 

@@ -19,6 +19,17 @@ known distances between the layers' positions; the download is the configured ov
 file size over the rate, the size being the last photo's (or the previous shot's, or an estimate
 per pixel before any). On a clock that runs in real time the host's rendering between layers is
 added where it is not hidden behind the download.
+
+On the virtual rig in real time the visitor waits for the host as well as for the modelled devices:
+where the host's work (the camera simulation, rendering) takes longer than the device time it runs
+behind, the shot takes longer than modelled (69 s instead of 21 s at full size on a loaded 2-core
+machine). The session then measures, from the photos taken so far, how much longer than modelled
+each photo took on the host beyond its layer's rendering (:meth:`ShotTimer.saw_host_excess`: the
+camera simulation, compositing beside it) and the estimate adds that to every photo still to take,
+the rendering per layer as before, and the render of each digital in-focus layer still to come
+(issue 12: at twice the output's size, several times a photographed layer's render: 8.8 s against
+2.0 s measured at 1203 × 800 under load; :data:`DIGITAL_RENDER_FACTOR` until one is measured); the
+next shot starts from the last one's figures.
 """
 
 from __future__ import annotations
@@ -30,6 +41,8 @@ DEFAULT_BYTES_PER_PX = 0.08      # a JPEG of the dark, blurred layer photos, bef
 DEFAULT_SETTLE_S = 0.117         # a frame at 60 Hz and 0.1 s of panel response
 DEFAULT_MOVE_S = 0.25            # a focus drive without a motion model (the libcamera lens)
 HOMING_ESTIMATE_S = 0.6          # homing depends on where the motor stood: a typical figure
+PRIOR_PHOTOS = 4                 # the last shot's host lag counts as this many of this shot's photos
+DIGITAL_RENDER_FACTOR = 4.0      # a digital in-focus layer's render against a photographed one's (measured 4.4x)
 
 
 def trapezoid_move_s(distance_steps: float, *, max_speed_steps_s: float, max_accel_steps_s2: float,
@@ -83,6 +96,10 @@ class ShotTimer:
         self.file_bytes = getattr(station, "typical_file_bytes", None)
         self.realtime = getattr(station.clock, "realtime", True)
         self.host_render_s: list[float] = []
+        # Until this shot has measured its own, the last shot's (virtual rig in real time only).
+        self.host_excess_per_photo: float | None = getattr(station, "host_excess_per_photo", None)
+        self._prior_excess = self.host_excess_per_photo
+        self.digital_render_s: float | None = getattr(station, "digital_render_s", None)
 
     # -- what is measured along the way ---------------------------------------------------
     def saw_photo(self, frame) -> None:
@@ -93,6 +110,22 @@ class ShotTimer:
 
     def saw_render(self, wall_s: float) -> None:
         self.host_render_s.append(wall_s)
+
+    def saw_digital_render(self, wall_s: float) -> None:
+        self.digital_render_s = wall_s
+        self.station.digital_render_s = wall_s
+
+    def saw_host_excess(self, host_s: float, modelled_s: float, photos: int) -> None:
+        """A virtual rig in real time took ``host_s`` on the host (its rendering left out) for
+        ``photos`` photos that the model says take ``modelled_s``: the excess per photo is added to
+        those still to take."""
+        if photos > 0:
+            # One photo's lag swings with the load; the last shot's figure steadies the first few.
+            excess, weight = host_s - modelled_s, float(photos)
+            if self._prior_excess is not None:
+                excess, weight = excess + PRIOR_PHOTOS * self._prior_excess, weight + PRIOR_PHOTOS
+            self.host_excess_per_photo = max(0.0, excess / weight)
+            self.station.host_excess_per_photo = self.host_excess_per_photo
 
     # -- the model ------------------------------------------------------------------------
     def download_s(self) -> float:
@@ -111,13 +144,19 @@ class ShotTimer:
                                 poll_interval_s=getattr(self.station.focus, "_poll_interval_s", 0.0))
 
     def remaining_s(self, photos: list[PhotoStep], *, download_pending: bool, homing: bool = False,
-                    approach_steps: float = 0.0) -> float:
-        """The time from now to the end of the last download, for ``photos`` still to take.
+                    approach_steps: float = 0.0, digital_layers: int = 0) -> float:
+        """The time from now to the end of the last download, for ``photos`` still to take and
+        ``digital_layers`` still to render (host time, counted on a clock that runs in real time).
         ``download_pending``: the previous photo is still downloading (its time is counted once)."""
         lag = self.timing.shutter_lag_s
         download = self.download_s()
         host = (sum(self.host_render_s) / len(self.host_render_s)) if (self.realtime and self.host_render_s) else 0.0
         total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
+        if self.host_excess_per_photo is not None:
+            total += self.host_excess_per_photo * len(photos)
+        if self.realtime and digital_layers:
+            digital = self.digital_render_s if self.digital_render_s is not None else DIGITAL_RENDER_FACTOR * host
+            total += digital_layers * digital
         pending = download_pending and self.overlap
         for photo in photos:
             move = self.move_s(photo.move_steps) if photo.first_of_layer else 0.0

@@ -11,7 +11,7 @@ from app.shoot.events import ShotProgress
 from app.shoot.plates import refresh_plates_when_idle
 from app.shoot.session import ShotRequest, ShotSession
 from app.shoot.station import open_virtual_station
-from app.shoot.timing import ShotTimer, trapezoid_move_s
+from app.shoot.timing import PhotoStep, ShotTimer, trapezoid_move_s
 
 OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
 SENSOR = (600, 400)
@@ -161,3 +161,48 @@ def test_the_estimate_counts_highlight_brackets_as_long_sequential_photos(scene,
         first = next(i for i, e in enumerate(progress) if e.photo_number >= 1)
         worst = max(abs(e.elapsed_s + e.remaining_s - duration) / duration for e in progress[first:])
         assert worst <= ESTIMATE_TOLERANCE, (worst, duration)
+
+
+def test_a_host_slower_than_the_model_is_added_to_every_photo_left():
+    """Virtual rig in real time: the measured host lag per photo is added to each photo left, beside
+    the rendering per layer."""
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        timer = ShotTimer(station, overlap=True)
+        timer.realtime = True
+        photos = [PhotoStep(1, True, 0.0), PhotoStep(1, False, 0.0), PhotoStep(2, True, 100.0)]
+        plain = timer.remaining_s(photos, download_pending=False)
+        timer.saw_render(0.8)                       # rendering not hidden: added at each layer
+        with_render = timer.remaining_s(photos, download_pending=False)
+        assert with_render > plain
+        timer.saw_host_excess(host_s=10.0, modelled_s=4.0, photos=4)      # 1.5 s a photo beyond the model
+        assert timer.remaining_s(photos, download_pending=False) == pytest.approx(with_render + 3 * 1.5)
+        assert station.host_excess_per_photo == pytest.approx(1.5)        # the next shot starts from it
+        following = ShotTimer(station, overlap=True)
+        assert following.host_excess_per_photo == pytest.approx(1.5)
+        following.saw_host_excess(host_s=2.0, modelled_s=1.0, photos=1)     # one photo: the prior weighs 4
+        assert following.host_excess_per_photo == pytest.approx((4 * 1.5 + 1.0) / 5)
+        timer.saw_host_excess(host_s=3.0, modelled_s=4.0, photos=4)       # a host faster than the model adds nothing
+        assert timer.remaining_s(photos, download_pending=False) == pytest.approx(with_render)
+        # A digital in-focus layer still to render: several layer renders until one is measured.
+        from app.shoot.timing import DIGITAL_RENDER_FACTOR
+
+        assert timer.remaining_s(photos, download_pending=False, digital_layers=1) == pytest.approx(
+            with_render + DIGITAL_RENDER_FACTOR * 0.8)
+        timer.saw_digital_render(2.5)
+        assert timer.remaining_s(photos, download_pending=False, digital_layers=1) == pytest.approx(with_render + 2.5)
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_the_session_measures_the_host_lag_only_in_real_time(scene, gl_context, realtime):
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=realtime) as station:
+        events = []
+        ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, 2.8, scene.focus_m, 23.7), output=OUTPUT),
+                    on_event=events.append, gl_context=gl_context).run()
+        progress = [e for e in events if isinstance(e, ShotProgress)]
+        if realtime:
+            # Measured (≥ 0 by construction; its size depends on the host), and the screen's elapsed
+            # time is the host's, which is at least the modelled time of the shot so far.
+            assert station.host_excess_per_photo is not None and station.host_excess_per_photo >= 0.0
+        else:
+            assert station.host_excess_per_photo is None
+        assert all(b.elapsed_s >= a.elapsed_s for a, b in zip(progress, progress[1:]))
