@@ -37,6 +37,7 @@ def shot_request(config: Config, *, scene, lens=None, output: OutputFormat | Non
 
     options.setdefault("fidelity", fidelity_options(config))
     options.setdefault("reuse_plates", config.get("shot", "reuse_plates"))
+    options.setdefault("check_plates_in_layer", config.get("shot", "plate_check_in_layer"))
     return ShotRequest(scene=scene, lens=lens, output=output_format(config) if output is None else output,
                        backgrounds=shot_backgrounds(config) if backgrounds is None else tuple(backgrounds),
                        clean_plates=config.get("shot", "clean_plates") if clean_plates is None else clean_plates,

@@ -221,6 +221,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("background_2", str, DEFAULT_BACKGROUNDS[1], "Second matting background", choices=tuple(BACKGROUNDS)),
         Setting("clean_plates", bool, CLEAN_PLATES_BY_DEFAULT, "Photograph clean background plates at each focus (twice the photos; measured better mattes)"),
         Setting("reuse_plates", bool, True, "Reuse clean plates photographed while idle (checked at each shot; half the photos)"),
+        Setting("plate_check_in_layer", bool, True, "Check stored plates on the first layer's empty area (a check photo only where it has too little)"),
         Setting("plate_max_age_h", float, 4.0, "Photograph the stored clean plates again after this long (h)", 0.01, 10_000),
         Setting("sigma_px", float, _OUTPUT.sigma_px, "COC step between layers (output px)", 0.5, 50),
         Setting("ldot", float, _OUTPUT.ldot, "Dissolve width between layers (layers)", 0.0, 1.0),
@@ -238,6 +239,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("max_highlight_exposure", float, 64.0, "Longest highlight exposure, times the shot's", 1.0, 1024.0),
         Setting("layer_support", bool, True, "Zero each layer's matte where the renderer drew nothing of it (no matting leak)"),
         Setting("seamless_preview", bool, True, "Focus preview by the seamless layered gather (off: the plain gather, which shows contour rings)"),
+        Setting("shared_highlight", bool, True, "One highlight frame per bracketed layer (the layer's own excess), not one per background"),
+        Setting("highlight_gain_max_excess", float, 3.0, "Layers at most this far over white (x white) shown at their own gain, not bracketed (0: always bracket)", 0.0, 64.0),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),

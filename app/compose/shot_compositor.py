@@ -35,7 +35,7 @@ from app.compose.photometry import camera_from_display_value
 from app.compose.registration import scale_about, warp_to_output
 from app.errors import CameraError, InvalidParameterError
 
-PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight_1", "highlight_2")
+PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight", "highlight_1", "highlight_2")
 MIN_SEPARATION = 1e-4      # squared linear distance of the backgrounds below which alpha is undetermined (matting)
 PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's scale, averages ~200 px of noise
 
@@ -98,12 +98,16 @@ class ShotCompositor:
         return warp_to_output(linear, self.output_from_camera(scale), (self.width, self.height))
 
     def add_photo(self, layer_key: int, role: str, pixels: np.ndarray, scale: float, *, highlight=None,
-                  support=None):
+                  support=None, layer_gain: float = 1.0):
         """Take one photo; when its layer is complete, matte and blend it.
 
         ``highlight=(weight, exposure)`` on a layer's photos says it has highlight frames
         (``highlight_1``, ``highlight_2``, taken at ``exposure`` times the shot's exposure), merged
-        into its shots before matting (:func:`app.compose.brackets.merge_highlight`). ``support``
+        into its shots before matting (:func:`app.compose.brackets.merge_highlight`);
+        ``(weight, exposure, True)``: one frame, ``highlight``, shared by both shots (the excess
+        split off the layer's own light, independent of the background). ``layer_gain``: the
+        layer was shown that much dimmer than the scene (its own highlights under white); it is
+        divided out with the scene gain. ``support``
         (H×W in the output frame, 0..1) is where the layer can have content: its matte is zeroed
         elsewhere (the matting's error where the layer is empty would otherwise add up over layers).
 
@@ -115,6 +119,10 @@ class ShotCompositor:
         photos = self._pending.setdefault(layer_key, {})
         if highlight is not None:
             photos["_highlight"] = highlight
+        if layer_gain != 1.0:
+            if not layer_gain > 0:
+                raise InvalidParameterError(f"layer_gain must be positive, got {layer_gain!r}")
+            photos["_gain"] = float(layer_gain)
         if support is not None:
             photos["_support"] = support
         registered = self.register(pixels, scale)
@@ -125,7 +133,7 @@ class ShotCompositor:
             registered = cv2.GaussianBlur(registered, (0, 0), PLATE_SMOOTHING_PX)
         photos[role] = registered
         needed = ["shot_1", "shot_2"] + (["plate_1", "plate_2"] if self.use_plates else []) \
-            + (["highlight_1", "highlight_2"] if "_highlight" in photos else [])
+            + (_highlight_roles(photos["_highlight"]) if "_highlight" in photos else [])
         if not all(r in photos for r in needed):
             return None
         del self._pending[layer_key]
@@ -161,11 +169,12 @@ class ShotCompositor:
         if "_highlight" in photos:
             # The highlight frames merged into the shots before matting (the fused pass mattes
             # the merged shots).
-            weight, exposure = photos["_highlight"]
+            weight, exposure = photos["_highlight"][:2]
             black_camera = camera_from_display_value(0.0, gain=gain, black_level=black)
-            shots = [np.ascontiguousarray(merge_highlight(shot, photos[f"highlight_{n}"], weight=weight,
+            frames = [photos[role] for role in _highlight_roles(photos["_highlight"])]
+            shots = [np.ascontiguousarray(merge_highlight(shot, frames[min(n, len(frames) - 1)], weight=weight,
                                                           exposure=exposure, black_camera=black_camera), np.float32)
-                     for n, shot in ((1, shots[0]), (2, shots[1]))]
+                     for n, shot in enumerate(shots)]
         # Eq 21, the scene's colour (scene_from_camera, the scene gain undone, the support mask
         # applied) and eq 22 in one pass: this is the work left after the last capture.
         k1, k2 = (np.ascontiguousarray(np.asarray(k, np.float32).reshape(-1, 1, 3) if np.ndim(k) == 1 else k)
@@ -173,7 +182,7 @@ class ShotCompositor:
         gain_map = np.ascontiguousarray(np.asarray(gain, np.float32).reshape(1, 1) if np.ndim(gain) == 0
                                         else np.asarray(gain, np.float32)[..., 0])
         premultiplied, alpha = kernels.matte_scene_under(
-            shots[0], shots[1], k1, k2, gain_map, black_level=black, scale=1.0 / self.scene_gain,
+            shots[0], shots[1], k1, k2, gain_map, black_level=black, scale=1.0 / (self.scene_gain * photos.get("_gain", 1.0)),
             min_separation=MIN_SEPARATION, acc_colour=self.blend.colour, acc_alpha=self.blend.alpha,
             support=photos.get("_support"))
         self.blend.layers_added += 1
@@ -208,3 +217,9 @@ class ShotCompositor:
 
     def srgb_image(self) -> np.ndarray:
         return self.picture()[1]
+
+
+def _highlight_roles(highlight) -> list[str]:
+    """The highlight photos a layer's ``highlight`` tuple asks for (see :meth:`ShotCompositor.add_photo`)."""
+    shared = len(highlight) > 2 and bool(highlight[2])
+    return ["highlight"] if shared else ["highlight_1", "highlight_2"]

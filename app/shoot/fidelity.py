@@ -21,7 +21,11 @@
 - ``highlight_brackets``: a layer whose light exceeds the display's white is shown as a base
   frame (clipped at white) and highlight frames (the excess scaled into range) photographed with
   proportionally longer exposure, merged in linear light before matting; the scene gain is then 1
-  (:mod:`app.shoot.highlights`).
+  (:mod:`app.shoot.highlights`). ``shared_highlight``: one highlight frame per bracketed layer,
+  the excess of the layer's own light (the same over both backgrounds), instead of one per
+  background. ``highlight_gain_max_excess``: a layer whose light exceeds white by at most this
+  (times white) is shown at its own gain (matted, then scaled back) instead of bracketed: no
+  photo more (0: every such layer is bracketed).
 
 Defaults are what measured best (see the issue-12 note).
 """
@@ -47,6 +51,9 @@ class FidelityOptions:
     max_highlight_exposure: float = 64.0
     layer_support: bool = True
     seamless_preview: bool = True
+    shared_highlight: bool = True
+    highlight_gain_max_excess: float = 3.0
+
 
     def __post_init__(self):
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:
@@ -54,6 +61,9 @@ class FidelityOptions:
                 f"seam_tolerance_layers must be between 0 and 0.5 layers, got {self.seam_tolerance_layers!r}")
         if not 0.0 <= self.digital_coc_px <= 5.0:
             raise InvalidParameterError(f"digital_coc_px must be between 0 and 5 px, got {self.digital_coc_px!r}")
+        if not 0.0 <= self.highlight_gain_max_excess <= 64.0:
+            raise InvalidParameterError(
+                f"highlight_gain_max_excess must be 0..64 times the display's white, got {self.highlight_gain_max_excess!r}")
         if not 1.0 <= self.max_highlight_exposure <= 1024.0:
             raise InvalidParameterError(
                 f"max_highlight_exposure must be 1..1024 times the shot's exposure, got {self.max_highlight_exposure!r}")

@@ -20,8 +20,13 @@ black level, ``base = g (b + (1 − b) x_b)`` and ``highlight = T g (b + (1 − 
 ``base + (E / T)(highlight − T g b) = g (b + (1 − b)(x_b + E x_h))``: the photo of a display that
 could show ``x_b + E x_h`` — the layer's light, unclipped.
 
-Only layers with such light pay (two more photos: one highlight frame per background); the
-frames and their exposure are chosen here, numpy only.
+Only layers with such light pay, and since issue 13 one photo, not two: the excess is split off
+the layer's own premultiplied light ``F`` (``h = max(F − α, 0)``, the same over either
+background) instead of off ``c`` over each background, so one highlight frame serves both shots
+(:func:`bracket_frames`, ``shared``). A layer whose excess is small is not bracketed at all but
+shown at its own gain (the compositor divides it out): measured in ``tests/bench/bench_fidelity.py``
+(the highlight policies), switchable in ``[fidelity]`` (``shared_highlight``,
+``highlight_gain_max_excess``). The frames and their exposure are chosen here, numpy only.
 """
 
 from __future__ import annotations
@@ -46,9 +51,16 @@ CAMERA_HEADROOM = 0.7
 @dataclass(frozen=True)
 class Brackets:
     base: tuple[np.ndarray, np.ndarray]         # uint8 frames over background 1 and 2
-    highlight: tuple[np.ndarray, np.ndarray] | None   # uint8 excess frames (black around); None: fits under white
+    highlight: tuple[np.ndarray, ...] | None    # uint8 excess frames (black around): one per background, or one
+                                                # shared by both; None: no highlight frame
     excess_scale: float                         # E: display value 1 in a highlight frame = E over white
     exposure: float                             # T: the highlight frames' exposure, multiples of the shot's
+    gain: float = 1.0                           # the layer shown this much dimmer (its own gain, no frames)
+
+    @property
+    def shared(self) -> bool:
+        """One highlight frame for both backgrounds (:func:`bracket_frames`' ``shared``)."""
+        return self.highlight is not None and len(self.highlight) == 1
 
     @property
     def weight(self) -> float:
@@ -86,31 +98,88 @@ def blurred_peak(frame_linear: np.ndarray, blur_radius_px: float) -> float:
     return float(cv2.blur(peak_map, (side, side), borderType=cv2.BORDER_CONSTANT).max())
 
 
+def split_layer(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> tuple[np.ndarray, np.ndarray]:
+    """The layer's premultiplied light ``F`` and coverage ``α`` (H×W×3, H×W×1) from its linear
+    renders over the two backgrounds: eq 21 on exact values (``c_k = F + (1 − α) B_k``, eq 6 and 19)."""
+    b1, b2 = (np.asarray(b, np.float32).reshape(3) for b in backgrounds)
+    separation = b1 - b2
+    norm = float(separation @ separation)
+    if norm < 1e-8:
+        raise InvalidParameterError(f"the backgrounds {b1.tolist()} and {b2.tolist()} are too alike to split a layer")
+    uncovered = np.clip(((over_1 - over_2) @ separation) / np.float32(norm), 0.0, 1.0)[..., None]
+    premultiplied = np.maximum(0.5 * ((over_1 + over_2) - uncovered * (b1 + b2)), 0.0)
+    return premultiplied.astype(np.float32), (1.0 - uncovered).astype(np.float32)
+
+
+def layer_gain_to_fit(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> float:
+    """The largest gain ``g ≤ 1`` on the layer's own light with ``g F + (1 − α) B_k ≤ 1`` over both
+    backgrounds (the backgrounds are shown as they are, so the matte is unchanged)."""
+    premultiplied, alpha = split_layer(over_1, over_2, backgrounds)
+    gain = 1.0
+    for background in backgrounds:
+        room = 1.0 - (1.0 - alpha) * np.asarray(background, np.float32).reshape(1, 1, 3)
+        lit = premultiplied > 1e-6
+        if lit.any():
+            gain = min(gain, float((room[lit] / premultiplied[lit]).min()))
+    return max(gain, 1e-3)
+
+
 def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: float, max_exposure: float,
-                   dither: bool) -> Brackets | None:
+                   dither: bool, backgrounds=None, shared: bool = False, gain_max_excess: float = 0.0) -> Brackets | None:
     """The frames for a layer whose light over the two backgrounds is ``over_1``, ``over_2``
     (linear float, H×W×3, at the display's resolution); ``highlight`` is ``None`` where it fits
     under white (the base frames are then the layer as it is).
 
     ``blur_radius_px``: the layer's blur on the display, display pixels (for the exposure);
     ``max_exposure``: the longest highlight exposure, multiples of the shot's.
+
+    ``shared`` (needs ``backgrounds``, the two linear colours): one highlight frame for both
+    backgrounds. The layer's own light is split, not its light over each background: with
+    ``c_k = F + (1 − α) B_k``, ``h = max(F − α, 0)`` (per channel) does not depend on the
+    background and ``base_k = c_k − h = min(F, α) + (1 − α) B_k ≤ α + (1 − α) = 1``, so the base
+    frames fit under white and ``base_k + h = c_k`` exactly. The one photo of ``h / E`` (over
+    black) is merged into both shots.
+
+    ``gain_max_excess`` (needs ``backgrounds``): a layer whose peak excess ``E`` (of ``h``) is at
+    most this is not bracketed but shown at its own gain (:func:`layer_gain_to_fit`, in
+    ``Brackets.gain``; the compositor divides it out): no photo more, at the cost of
+    ``log2(1 + E)`` bits of its 8 that the dither and the lens's blur mostly hide.
     """
     if over_1.shape != over_2.shape or over_1.ndim != 3:
         raise InvalidParameterError(f"the two renders differ in shape: {over_1.shape} vs {over_2.shape}")
     if not max_exposure >= 1.0:
         raise InvalidParameterError(f"max_exposure must be at least 1, got {max_exposure!r}")
+    if (shared or gain_max_excess > 0.0) and backgrounds is None:
+        raise InvalidParameterError("a shared highlight frame or a layer's own gain needs the two backgrounds")
     pattern = dither_pattern(*over_1.shape[:2]) if dither else None
     peak = max(float(over_1.max()), float(over_2.max()))
     if peak <= 1.0 + EXCESS_THRESHOLD:
         return Brackets(base=(encode8(over_1, pattern), encode8(over_2, pattern)), highlight=None, excess_scale=0.0,
                         exposure=1.0)
-    excess_scale = peak - 1.0
-    highlight = [np.maximum(over - 1.0, 0.0) * np.float32(1.0 / excess_scale) for over in (over_1, over_2)]
-    spread = max(blurred_peak(h, blur_radius_px) for h in highlight)
+    if shared or gain_max_excess > 0.0:
+        premultiplied, alpha = split_layer(over_1, over_2, backgrounds)
+        excess = np.maximum(premultiplied - alpha, 0.0)
+        excess_scale = float(excess.max())
+        if excess_scale <= gain_max_excess:
+            gain = layer_gain_to_fit(over_1, over_2, backgrounds)
+            base = tuple(encode8(np.minimum(gain * premultiplied + (1.0 - alpha) * np.asarray(b, np.float32), 1.0),
+                                 pattern) for b in backgrounds)
+            return Brackets(base=base, highlight=None, excess_scale=0.0, exposure=1.0, gain=gain)
+    if shared:
+        if excess_scale <= EXCESS_THRESHOLD:     # over white only by the split's rounding
+            return Brackets(base=tuple(encode8(np.minimum(over, 1.0), pattern) for over in (over_1, over_2)),
+                            highlight=None, excess_scale=0.0, exposure=1.0)
+        highlights = [excess * np.float32(1.0 / excess_scale)]
+        base_linear = [np.clip(over - excess, 0.0, 1.0) for over in (over_1, over_2)]
+    else:
+        excess_scale = peak - 1.0
+        highlights = [np.maximum(over - 1.0, 0.0) * np.float32(1.0 / excess_scale) for over in (over_1, over_2)]
+        base_linear = [np.minimum(over, 1.0) for over in (over_1, over_2)]
+    spread = max(blurred_peak(h, blur_radius_px) for h in highlights)
     # The camera records about T × spread of what it records of the display's white: under the headroom.
     exposure = float(np.clip(CAMERA_HEADROOM / max(spread, 1e-9), 1.0, max(1.0, min(excess_scale, max_exposure))))
-    base = tuple(encode8(np.minimum(over, 1.0), pattern) for over in (over_1, over_2))
-    frames = tuple(encode8(h, pattern) for h in highlight)
+    base = tuple(encode8(b, pattern) for b in base_linear)
+    frames = tuple(encode8(h, pattern) for h in highlights)
     return Brackets(base=base, highlight=frames, excess_scale=excess_scale, exposure=exposure)
 
 
@@ -154,17 +223,18 @@ def light_energies(shot_linear: np.ndarray, reference_linear: np.ndarray, pinhol
 
 
 def layers_expected_to_bracket(pinhole_linear: np.ndarray, depth_mm: np.ndarray,
-                               ranges_mm: list[tuple[float, float]]) -> list[bool]:
+                               ranges_mm: list[tuple[float, float]], *, min_excess: float = 0.0) -> list[bool]:
     """Before a layer is rendered, whether it will likely need highlight frames: the scene's
     all-in-focus image (linear, H×W×3) exceeds white at a depth (mm, ``inf`` for the background)
     within the layer's ``[front, end)`` range (its front end to the end of its dissolve, eq 6).
 
     An estimate for the shot's time only (the shooting screen's remaining time): a light hidden
     behind nearer geometry in the pin-hole image, or spread under white by the layer's own render,
-    is decided when the layer is rendered (:func:`bracket_frames`)."""
+    is decided when the layer is rendered (:func:`bracket_frames`). ``min_excess``: light at most
+    this far over white is shown at the layer's own gain (``bracket_frames``' ``gain_max_excess``)."""
     if pinhole_linear.ndim != 3 or pinhole_linear.shape[:2] != depth_mm.shape:
         raise InvalidParameterError(f"the image {pinhole_linear.shape} and depth map {depth_mm.shape} differ in size")
-    bright = pinhole_linear.max(axis=2) > 1.0 + EXCESS_THRESHOLD
+    bright = pinhole_linear.max(axis=2) > 1.0 + max(EXCESS_THRESHOLD, float(min_excess))
     depths = depth_mm[bright]
     return [bool(np.any((depths >= front) & (depths < end))) for front, end in ranges_mm]
 
@@ -198,4 +268,4 @@ def capture_with_exposure(camera, base_s: float, factor: float):
     return frame, taken / base_s
 
 
-__all__ = ["base_shutter_s", "layers_expected_to_bracket", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]
+__all__ = ["split_layer", "layer_gain_to_fit", "base_shutter_s", "layers_expected_to_bracket", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]

@@ -20,10 +20,14 @@ When stored plates may no longer describe the rig, the shot photographs its own:
 - no grid yet (a fresh station), or one made for another calibration, camera size or
   backgrounds;
 - the grid is older than ``max_age_s`` (the display ages and warms up);
-- the check photo at the start of every shot that uses the grid (background 1 at the first
-  layer's position) differs from the stored plate there by more than ``DRIFT_TOLERANCE`` in any
-  block of the frame (display brightness, warm-up, ambient light): the check photo then serves as
-  that layer's first plate, so falling back costs no extra photo.
+- the check at the start of every shot that uses the grid differs from the stored plate there
+  by more than ``DRIFT_TOLERANCE`` in any block of the frame (display brightness, warm-up,
+  ambient light). The check is the first photographed layer's own photo over background 1,
+  compared where the layer shows nothing but the background (beyond its content's blur,
+  :func:`empty_area_for_check`): no photo is taken for it. Only where that area is too small
+  (a layer that fills the frame) is a check photo of the plain background taken first; it then
+  serves as that layer's first plate if the check fails, and in either case falling back costs
+  no photo beyond the plates themselves.
 
 Each reason is a sentence for the operator screen and the shot record; the grid is then rebuilt
 the next time the station is idle. Files: ``plates.json`` and ``plates-<sha256 prefix>.npz`` in
@@ -59,6 +63,12 @@ DRIFT_TOLERANCE = 0.01           # largest relative block difference of a check 
 CHECK_BLOCKS = (4, 3)            # the check compares block means over the picture (x, y): each averages
                                  # so many pixels that camera noise stays far below the tolerance
 DEFAULT_MAX_AGE_S = 4 * 3600.0
+# Checking on a layer's own photo (no check photo): its empty area must cover so much of the
+# picture, and so many of the blocks at least so much of each (a drift of the display or the light
+# is broad: a few well-covered blocks see it; noise in a block's mean stays far under the tolerance).
+MIN_EMPTY_SHARE = 0.1
+MIN_BLOCK_SHARE = 0.25
+MIN_CHECK_BLOCKS = 3
 
 
 def reduce_plate(linear: np.ndarray, factor: int = STORE_FACTOR) -> np.ndarray:
@@ -139,11 +149,15 @@ def grid_positions(max_steps: int, *, spacing_steps: int = GRID_SPACING_STEPS) -
 
 
 def drift(check: np.ndarray, stored: np.ndarray, *, output_from_stored: np.ndarray,
-          output_size: tuple[int, int]) -> float:
+          output_size: tuple[int, int], where: np.ndarray | None = None) -> float:
     """The largest relative difference between block means of a check plate and the stored plate
     (both reduced as stored) over the part of the frame the picture covers (``output_from_stored``
     maps it onto the output frame of ``output_size``): the channel sum, since a dark channel of
-    a background is mostly black level and quantisation."""
+    a background is mostly black level and quantisation.
+
+    ``where`` (output frame, bool): compare only there (a layer's photo where it shows nothing but
+    the background, :func:`empty_area_for_check`); blocks with less than
+    :data:`MIN_BLOCK_SHARE` of it are left out."""
     from app.compose.registration import warp_to_output
 
     if check.shape != stored.shape:
@@ -152,11 +166,45 @@ def drift(check: np.ndarray, stored: np.ndarray, *, output_from_stored: np.ndarr
     small = (max(CHECK_BLOCKS[0], width // 4), max(CHECK_BLOCKS[1], height // 4))
     # Warped at a quarter of the output's size: the blocks average far more than that anyway.
     quarter = np.diag([small[0] / width, small[1] / height, 1.0]) @ np.asarray(output_from_stored, np.float64)
-    a, b = (cv2.resize(warp_to_output(np.ascontiguousarray(p.sum(axis=2), np.float32), quarter, small), CHECK_BLOCKS,
-                       interpolation=cv2.INTER_AREA) for p in (check, stored))
-    if not (b > 0).all():
+    a, b = (warp_to_output(np.ascontiguousarray(p.sum(axis=2), np.float32), quarter, small) for p in (check, stored))
+    if where is None:
+        use = np.ones(CHECK_BLOCKS[::-1], bool)
+    else:
+        if where.shape != (height, width):
+            raise InvalidParameterError(f"the check area {where.shape} is not the output frame's ({height}, {width})")
+        # A quarter pixel counts only if all of it is in the area.
+        inside = (cv2.resize(where.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 1.0 - 1e-6).astype(np.float32)
+        a, b = a * inside, b * inside
+        use = cv2.resize(inside, CHECK_BLOCKS, interpolation=cv2.INTER_AREA) >= MIN_BLOCK_SHARE
+        if not use.any():
+            return float("inf")
+    a, b = (cv2.resize(p, CHECK_BLOCKS, interpolation=cv2.INTER_AREA) for p in (a, b))
+    if not (b[use] > 0).all():
         return float("inf")
-    return float(np.max(np.abs(a / b - 1.0)))
+    return float(np.max(np.abs(a[use] / b[use] - 1.0)))
+
+
+def empty_area_for_check(support: np.ndarray, *, camera_px_per_output_px: float,
+                         factor: int = STORE_FACTOR) -> np.ndarray | None:
+    """Where a layer's photo shows only its background, far enough from the layer's content
+    (``support``: output frame, nonzero where the layer can have light, its blur included,
+    :func:`app.shoot.fidelity.layer_support_mask`) that the stored plates' area average over
+    ``factor`` camera pixels and the check's warp do not reach it: a bool mask, or None where it
+    covers less than :data:`MIN_EMPTY_SHARE` of the picture or fewer than
+    :data:`MIN_CHECK_BLOCKS` blocks (a check photo is then needed)."""
+    height, width = support.shape
+    # The reduction spreads content by half its block (factor camera px), the quarter-size warp
+    # by 4 output px: both, and a pixel more, away from anything the layer shows.
+    margin = int(np.ceil(factor / max(camera_px_per_output_px, 1e-6) + 4 + 1))
+    content = (np.asarray(support) > 0).astype(np.uint8)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin + 1,) * 2)
+    empty = cv2.dilate(content, kernel) == 0
+    if empty.mean() < MIN_EMPTY_SHARE:
+        return None
+    small = (max(CHECK_BLOCKS[0], width // 4), max(CHECK_BLOCKS[1], height // 4))
+    inside = (cv2.resize(empty.astype(np.float32), small, interpolation=cv2.INTER_AREA) > 1.0 - 1e-6).astype(np.float32)
+    blocks = cv2.resize(inside, CHECK_BLOCKS, interpolation=cv2.INTER_AREA) >= MIN_BLOCK_SHARE
+    return empty if int(blocks.sum()) >= MIN_CHECK_BLOCKS else None
 
 
 # --------------------------------------------------------------------------- persistence
@@ -378,4 +426,4 @@ def refresh_plates_when_idle(station, backgrounds, *, cancel: threading.Event | 
 
 
 __all__ = ["PlateGrid", "PlateKeeper", "refresh_plates_when_idle", "photograph_grid", "save_grid", "load_grid",
-           "drift", "reduce_plate", "grid_positions", "DRIFT_TOLERANCE", "GRID_SPACING_STEPS", "STORE_FACTOR"]
+           "drift", "empty_area_for_check", "reduce_plate", "grid_positions", "DRIFT_TOLERANCE", "GRID_SPACING_STEPS", "STORE_FACTOR"]

@@ -55,6 +55,7 @@ class ShotRequest:
     backgrounds: tuple[str, str] = DEFAULT_BACKGROUNDS
     clean_plates: bool = CLEAN_PLATES_BY_DEFAULT   # measured: the mattes need them (see the issue-4 note)
     reuse_plates: bool = True                 # the station's stored plates (app.shoot.plates) where they are fresh
+    check_plates_in_layer: bool = True        # stored plates checked on the first layer's empty area (no check photo)
     overlap_devices: bool = True              # motor and display work while the last photo downloads
     near_m: float | None = None              # None: from the scene
     far_m: float | None = None
@@ -142,8 +143,13 @@ class ShotSession:
         self.scene_gain = 1.0
         self.highlight_layers: list[dict] = []
         self._bracket_shutter_s = None
-        # Layer numbers with highlight frames (2 photos more, sequential) and their exposure factor T.
+        # Layer numbers with highlight frames (1 or 2 photos more, sequential) and their exposure factor T.
         self._bracketed_layers: dict[int, float] = {}
+        self._bracket_frames: dict[int, int] = {}
+        self.layer_gains: list[dict] = []
+        # Stored plates: whether the first photographed layer takes a check photo (None: not yet known,
+        # assumed not: its empty area serves, app.shoot.plates.drift_outside).
+        self._check_photo: bool | None = None
         # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
         self._expected_brackets: set[int] = set()
         self._rendered_layers: set[int] = set()
@@ -226,8 +232,7 @@ class ShotSession:
             self._expected_brackets = self._expect_brackets(ctx, scene, plan)
         return scene, plan
 
-    @staticmethod
-    def _expect_brackets(ctx, scene, plan: LayerPlan) -> set[int]:
+    def _expect_brackets(self, ctx, scene, plan: LayerPlan) -> set[int]:
         """The layer numbers (from 1) that will likely take highlight frames, for the time estimate
         until each is rendered (:func:`app.shoot.highlights.layers_expected_to_bracket`)."""
         from app.render.layers import LayerRenderer
@@ -237,7 +242,8 @@ class ShotSession:
             pinhole, depth = renderer.render_pinhole(depth=True)
         assert depth is not None
         expected = layers_expected_to_bracket(pinhole, depth, [(layer.front_mm, layer.transitive_end_mm)
-                                                               for layer in plan.layers])
+                                                               for layer in plan.layers],
+                                              min_excess=self.request.fidelity.highlight_gain_max_excess)
         return {number for number, (layer, bright) in enumerate(zip(plan.layers, expected), start=1)
                 if bright and not layer.digital}
 
@@ -302,25 +308,39 @@ class ShotSession:
                 self._timer_for().saw_render(self.timings[-1].wall_s)
                 first_photographed = number == self._first_photographed_layer()
                 frames: list[tuple[str, np.ndarray]] = []
+                support = self._support(images, layer, layout, backgrounds)
+                empty = None      # stored plates checked on this layer's empty area (its first shot)
                 if request.clean_plates and grid is None:
                     # Plates first: their low-pass is then done while the shots are taken, and only
                     # the last shot's work is left after the last capture.
                     frames += [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))]
                 elif grid is not None and first_photographed:
-                    frames.append(("check", layout.plain(backgrounds[0])))
+                    empty = (self._empty_area(images, layer, layout, backgrounds, worker.compositor)
+                             if request.check_plates_in_layer else None)
+                    self._check_photo = empty is None
+                    if empty is None:
+                        frames.append(("check", layout.plain(backgrounds[0])))
+                    self._photo_count = sum(self._photos_per_layer(True))
+                    self._schedule(targets, start_steps, self._photos_per_layer(True))
                 elif grid is not None:
                     worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
                 frames += [("shot_1", layout.canvas(images[0], backgrounds[0])),
                            ("shot_2", layout.canvas(images[1], backgrounds[1]))]
-                support = self._support(images, layer, layout, backgrounds)
                 highlight = None
+                gain = brackets.gain if brackets is not None else 1.0
+                if gain != 1.0:
+                    self.layer_gains.append({"layer": layer.index, "gain": round(gain, 5)})
                 if brackets is not None and brackets.highlight is not None:
                     black = (0.0, 0.0, 0.0)    # no excess around the layer
-                    frames += [("highlight_1", layout.canvas(brackets.highlight[0], black)),
-                               ("highlight_2", layout.canvas(brackets.highlight[1], black))]
-                    highlight = (brackets.weight, brackets.exposure)
-                    # Two photos more for this layer: the count and the time estimate follow.
+                    if brackets.shared:
+                        frames.append(("highlight", layout.canvas(brackets.highlight[0], black)))
+                    else:
+                        frames += [("highlight_1", layout.canvas(brackets.highlight[0], black)),
+                                   ("highlight_2", layout.canvas(brackets.highlight[1], black))]
+                    highlight = (brackets.weight, brackets.exposure, brackets.shared)
+                    # One or two photos more for this layer: the count and the time estimate follow.
                     self._bracketed_layers[number] = float(brackets.exposure)
+                    self._bracket_frames[number] = len(brackets.highlight)
                     self._photo_count = sum(self._photos_per_layer(grid is not None))
                     self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
                 elif number in self._expected_brackets:
@@ -340,7 +360,7 @@ class ShotSession:
                     if role.startswith("highlight"):
                         photo, used = self._timed(layer.index, f"capture {role}", lambda: self._capture_bracket(
                             settled_at, brackets.exposure), phase="capturing")
-                        highlight = (brackets.excess_scale / used, used)
+                        highlight = (brackets.excess_scale / used, used, brackets.shared)
                     else:
                         photo = self._timed(layer.index, f"capture {role}", lambda: self._capture(settled_at),
                                             phase="capturing")
@@ -357,8 +377,22 @@ class ShotSession:
                             frames.insert(index + 1, ("plate_2", layout.plain(backgrounds[1])))
                             self._photo_count = sum(self._photos_per_layer(False))
                             self._schedule(targets, start_steps, self._photos_per_layer(False))
+                    elif role == "shot_1" and empty is not None:
+                        if self._check_plates(grid, photo.pixels, steps, worker.compositor, layer.focus.scale,
+                                              empty=empty):
+                            worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
+                        else:
+                            # This layer's plates are photographed after its shots (before its
+                            # highlight frames, which the schedule costs last), and every later
+                            # layer's with them.
+                            grid = None
+                            at = next((i for i, (r, _) in enumerate(frames) if r.startswith("highlight")), len(frames))
+                            frames[at:at] = [("plate_1", layout.plain(backgrounds[0])),
+                                             ("plate_2", layout.plain(backgrounds[1]))]
+                            self._photo_count = sum(self._photos_per_layer(False))
+                            self._schedule(targets, start_steps, self._photos_per_layer(False))
                     if role != "check":
-                        worker.put(layer, role, photo.pixels, (highlight, support))
+                        worker.put(layer, role, photo.pixels, (highlight, support, gain))
                     worker.raise_if_failed()
                     index += 1
         finally:
@@ -423,16 +457,19 @@ class ShotSession:
 
     def _photos_per_layer(self, stored_plates: bool) -> list[int]:
         """Photos at each layer: none at a digital layer; two shots, and two plates where the shot
-        photographs them (stored plates: one check photo at the first photographed layer); two
-        highlight frames more at a layer known to have them (known once it is rendered)."""
+        photographs them (stored plates: one check photo at the first photographed layer, unless
+        its own empty area checks them: assumed so until it is rendered); its highlight frames
+        (one or two) at a layer known to have them (known once it is rendered)."""
         first = self._first_photographed_layer()
         counts = []
         for number, layer in enumerate(self.plan.layers, start=1):
             if layer.digital:
                 counts.append(0)
                 continue
-            plates = 0 if not self.request.clean_plates else (int(number == first) if stored_plates else 2)
-            counts.append(2 + plates + (2 if number in self._bracketed_layers else 0))
+            check = number == first and (self._check_photo or (self._check_photo is None
+                                                               and not self.request.check_plates_in_layer))
+            plates = 0 if not self.request.clean_plates else (int(check) if stored_plates else 2)
+            counts.append(2 + plates + self._bracket_frames.get(number, 0))
         return counts
 
     def _first_photographed_layer(self) -> int:
@@ -458,7 +495,11 @@ class ShotSession:
             self._timer = ShotTimer(self.station, overlap=self.request.overlap_devices)
         return self._timer
 
-    def _check_plates(self, grid, pixels: np.ndarray, steps: int, compositor, scale: float) -> bool:
+    def _check_plates(self, grid, pixels: np.ndarray, steps: int, compositor, scale: float, *,
+                      empty: np.ndarray | None = None) -> bool:
+        """Whether the stored plates still hold: a check photo of the plain background 1 (``empty``
+        None), or the first layer's photo over background 1 where ``empty`` (output frame) says
+        it shows nothing but the background."""
         from app.shoot.plates import DRIFT_TOLERANCE, camera_from_stored, drift, reduce_plate
 
         check = reduce_plate(self.station.calibration.response.linearise(pixels), grid.factor)
@@ -466,11 +507,13 @@ class ShotSession:
         output_from_stored = compositor.output_from_camera(scale) @ camera_from_stored(
             grid.factor, grid.camera_size, stored.shape[:2])
         deviation = drift(check, stored, output_from_stored=output_from_stored,
-                          output_size=(compositor.width, compositor.height))
+                          output_size=(compositor.width, compositor.height), where=empty)
         self.plates_info["check_deviation"] = round(deviation, 5)
+        self.plates_info["checked_on"] = "check photo" if empty is None else "first layer's empty area"
         if deviation <= DRIFT_TOLERANCE:
             return True
-        reason = (f"the check photo differs from the stored clean plate by {100 * deviation:.1f} % (more than "
+        seen = "the check photo" if empty is None else "the first layer's photo, where it shows only the background,"
+        reason = (f"{seen} differs from the stored clean plate by {100 * deviation:.1f} % (more than "
                   f"{100 * DRIFT_TOLERANCE:g} %: the display or the light has changed)")
         self.plates_info.update(source="photographed", reason=reason)
         keeper = getattr(self.station, "plates", None)
@@ -479,9 +522,20 @@ class ShotSession:
         self._enter("capturing", self._layer_number, f"clean plates photographed in this shot: {reason}")
         return False
 
-    def _support(self, images, layer, layout, backgrounds):
+    def _empty_area(self, images, layer, layout, backgrounds, compositor) -> np.ndarray | None:
+        """Where the layer's photo over background 1 shows only that background (output frame,
+        bool), grown away from its content by the stored plates' sampling; None where that is too
+        little to check the plates on (:func:`app.shoot.plates.empty_area_for_check`)."""
+        from app.shoot.plates import empty_area_for_check
+
+        support = self._support(images, layer, layout, backgrounds, always=True)
+        output_from_camera = compositor.output_from_camera(layer.focus.scale)
+        output_px_per_camera_px = math.sqrt(abs(np.linalg.det(output_from_camera[:2, :2] / output_from_camera[2, 2])))
+        return empty_area_for_check(support, camera_px_per_output_px=1.0 / max(output_px_per_camera_px, 1e-6))
+
+    def _support(self, images, layer, layout, backgrounds, *, always: bool = False):
         """Where the layer can have content in the output frame (None where that is off)."""
-        if not self.request.fidelity.layer_support:
+        if not (always or self.request.fidelity.layer_support):
             return None
         from app.shoot.fidelity import layer_support_mask
 
@@ -501,12 +555,13 @@ class ShotSession:
         over = self._timed(layer.index, "render", lambda: renderer.render_layer(
             plan, layer, backgrounds, margin=layout.margin, encode=False), phase="rendering")
         blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
-        brackets = bracket_frames(*over, blur_radius_px=blur_display_px,
-                                  max_exposure=self.request.fidelity.max_highlight_exposure,
-                                  dither=self.request.fidelity.dither)
+        fidelity = self.request.fidelity
+        brackets = bracket_frames(*over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
+                                  dither=fidelity.dither, backgrounds=backgrounds, shared=fidelity.shared_highlight,
+                                  gain_max_excess=fidelity.highlight_gain_max_excess)
         if brackets.highlight is not None:
             self.highlight_layers.append({"layer": layer.index, "excess_scale": round(brackets.excess_scale, 4),
-                                          "exposure": round(brackets.exposure, 4)})
+                                          "exposure": round(brackets.exposure, 4), "frames": len(brackets.highlight)})
         return brackets
 
     # -- bookkeeping --------------------------------------------------------------------
@@ -590,12 +645,14 @@ class ShotSession:
         for number, (target, count) in enumerate(zip(targets, photos_per_layer), start=1):
             if count == 0:
                 continue     # a digital layer: the motor does not stop there
-            # A bracketed layer's last two photos are its highlight frames: longer and sequential.
+            # A bracketed layer's last one or two photos are its highlight frames: longer and sequential.
             bracket = self._bracketed_layers.get(number)
+            frames = self._bracket_frames.get(number, 0)
             if bracket is None and number in self._expected_brackets and number not in self._rendered_layers:
-                # Expected, not yet rendered: two photos more, at the base exposure until T is known.
-                bracket, count = 1.0, count + 2
-            highlights = range(count - 2, count) if bracket is not None else range(0)
+                # Expected, not yet rendered: its frames more, at the base exposure until T is known.
+                frames = 1 if self.request.fidelity.shared_highlight else 2
+                bracket, count = 1.0, count + frames
+            highlights = range(count - frames, count) if bracket is not None else range(0)
             steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0,
                                 exposure_factor=bracket if k in highlights else 1.0,
                                 overlapped=k not in highlights)
@@ -616,7 +673,7 @@ class ShotSession:
             "plates": dict(self.plates_info), "overlap_devices": self.request.overlap_devices,
             "scene_gain": self.scene_gain,
             "fidelity": dataclasses.asdict(self.request.fidelity),
-            "highlight_layers": self.highlight_layers,
+            "highlight_layers": self.highlight_layers, "layer_gains": self.layer_gains,
             "digital_layers": [layer.index for layer in plan.layers if layer.digital],
             "station": station.describe(),
             "calibration_id": station.calibration.calibration_id,
@@ -708,9 +765,9 @@ class _CompositorWorker:
                 else:
                     if layers_dir is not None:
                         write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
-                    highlight, support = extra or (None, None)
+                    highlight, support, gain = extra or (None, None, 1.0)
                     done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale, highlight=highlight,
-                                                     support=support)
+                                                     support=support, layer_gain=gain)
                 if done is None:
                     continue
                 self._layers_done += 1

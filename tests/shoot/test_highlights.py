@@ -48,6 +48,119 @@ def test_frames_split_the_light_and_the_merge_restores_it():
     assert np.allclose(merged, expected, rtol=0.02, atol=2e-3)
 
 
+BACKGROUNDS = ((0.0, 0.0, 0.2158605), (0.0, 0.2158605, 0.0))
+
+
+def layer_with_soft_edged_light(size=64):
+    """A layer's premultiplied light ``F`` and coverage ``α`` (a partly transparent, 9× white disc
+    with a soft rim, a dim opaque square, a half-transparent white veil) and its light over the two
+    backgrounds, eq 6/19: ``c_k = F + (1 − α) B_k``."""
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32)
+    r = np.hypot(x - 20.0, y - 24.0)
+    alpha = np.clip((8.0 - r) / 3.0, 0.0, 1.0)                   # a soft rim: α from 0 to 1 over 3 px
+    colour = np.zeros((size, size, 3), np.float32)
+    colour[...] = (9.0, 6.0, 2.0)                               # above white in two channels
+    square = (x >= 40) & (x < 56) & (y >= 36) & (y < 52)
+    alpha = np.where(square, 1.0, alpha)
+    colour[square] = (0.3, 0.5, 0.2)
+    veil = (y >= 4) & (y < 12)
+    alpha = np.where(veil, 0.5, alpha)
+    colour[veil] = (1.0, 1.0, 1.0)
+    premultiplied = colour * alpha[..., None]
+    over = [premultiplied + (1.0 - alpha[..., None]) * np.asarray(b, np.float32) for b in BACKGROUNDS]
+    return premultiplied, alpha, over
+
+
+def matte(c1, c2, k1, k2):
+    """Eq 21 on per-pixel photos and plates (independent of the code under test)."""
+    d = k1 - k2
+    alpha = 1.0 - np.sum((c1 - c2) * d, axis=2) / np.sum(d * d, axis=2)
+    colour = 0.5 * ((c1 + c2) - (1.0 - alpha[..., None]) * (k1 + k2))
+    return colour, alpha
+
+
+def photograph(frame8, *, exposure=1.0, blur_px=0.0, gain=0.85):
+    """What the camera records of a display frame (linear, the display model's light), blurred by
+    a disc of ``blur_px`` (the lens's blur is linear: a merge before or after it is the same)."""
+    import cv2
+
+    from app.shoot.fidelity import disc_kernel
+
+    light = exposure * gain * DisplayModel().radiance(frame8).astype(np.float32)
+    return cv2.filter2D(light, -1, disc_kernel(blur_px), borderType=cv2.BORDER_REPLICATE) if blur_px else light
+
+
+@pytest.mark.parametrize("blur_px", [0.0, 4.0])
+def test_one_shared_highlight_frame_restores_the_layer_over_both_backgrounds(blur_px):
+    premultiplied, alpha, over = layer_with_soft_edged_light()
+    brackets = bracket_frames(*over, blur_radius_px=blur_px, max_exposure=64.0, dither=False,
+                              backgrounds=BACKGROUNDS, shared=True)
+    # One frame for both backgrounds; its scale is the peak of max(F − α, 0): 9 − 1 at the opaque
+    # centre of the disc (its rim has less: F − α = α (c − 1)).
+    assert brackets.shared and len(brackets.highlight) == 1
+    assert brackets.excess_scale == pytest.approx(8.0, rel=1e-4)
+    display = DisplayModel()
+    # Neither base frame clips: every pixel of both is under the display's white before encoding.
+    from app.shoot.highlights import split_layer
+
+    f, a = split_layer(*over, BACKGROUNDS)
+    assert np.allclose(f, premultiplied, atol=1e-5) and np.allclose(a[..., 0], alpha, atol=1e-6)
+    for b in BACKGROUNDS:
+        assert float((np.minimum(f, a) + (1.0 - a) * np.asarray(b, np.float32)).max()) <= 1.0 + 1e-6
+    gain, black = 0.85, display.black_level
+    high = photograph(brackets.highlight[0], exposure=brackets.exposure, blur_px=blur_px, gain=gain)
+    merged = [merge_highlight(photograph(base, blur_px=blur_px, gain=gain), high, weight=brackets.weight,
+                              exposure=brackets.exposure, black_camera=gain * black) for base in brackets.base]
+    plates = [photograph(display_plate(b, brackets.base[0].shape), blur_px=blur_px, gain=gain) for b in BACKGROUNDS]
+    colour, coverage = matte(*merged, *plates)
+    # The camera's light of F is gain (1 − black) F (eq 19 with the display's black under it).
+    expected_colour = gain * (1 - black) * premultiplied
+    expected_alpha = alpha
+    if blur_px:
+        import cv2
+
+        from app.shoot.fidelity import disc_kernel
+
+        kernel = disc_kernel(blur_px)
+        expected_colour = cv2.filter2D(expected_colour, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        expected_alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+    # 8-bit frames: within a code of sRGB near white, scaled by E in the highlight.
+    assert np.allclose(coverage, expected_alpha, atol=0.03)
+    assert np.allclose(colour, expected_colour, rtol=0.03, atol=0.02 * gain * 8.0 / 255 * 8)
+    # The light's energy (the sum over the disc) within 1 %.
+    assert colour.sum() == pytest.approx(expected_colour.sum(), rel=0.01)
+
+
+def display_plate(background, shape):
+    """A display frame of one background colour, 8-bit as the display gets it."""
+    from app.shoot.highlights import encode8
+
+    return encode8(np.broadcast_to(np.asarray(background, np.float32), shape).copy(), None)
+
+
+def test_a_small_excess_is_shown_at_the_layer_s_own_gain_and_restored_after_matting():
+    premultiplied, alpha, over = layer_with_soft_edged_light()
+    over = [np.where(np.asarray(o) > 1.0, 1.0 + (np.asarray(o) - 1.0) * 0.1, o) for o in over]   # peak 1.8
+    brackets = bracket_frames(*over, blur_radius_px=0.0, max_exposure=64.0, dither=False, backgrounds=BACKGROUNDS,
+                              gain_max_excess=1.0)
+    from app.shoot.highlights import split_layer
+
+    f, a = split_layer(*over, BACKGROUNDS)
+    assert brackets.highlight is None and 1 / 1.9 < brackets.gain < 1.0
+    # The largest gain that fits: some pixel of one frame is at white, none above.
+    shown = [brackets.gain * f + (1.0 - a) * np.asarray(b, np.float32) for b in BACKGROUNDS]
+    assert max(float(x.max()) for x in shown) == pytest.approx(1.0, abs=1e-5)
+    display = DisplayModel()
+    colour, coverage = matte(*(photograph(base) for base in brackets.base),
+                             *(photograph(display_plate(b, brackets.base[0].shape)) for b in BACKGROUNDS))
+    restored = colour / (0.85 * (1 - display.black_level) * brackets.gain)
+    assert np.allclose(coverage, a[..., 0], atol=0.03)
+    assert restored.sum() == pytest.approx(f.sum(), rel=0.01)
+    # Over the threshold it is bracketed instead.
+    assert bracket_frames(*over, blur_radius_px=0.0, max_exposure=64.0, dither=False, backgrounds=BACKGROUNDS,
+                          gain_max_excess=0.5).highlight is not None
+
+
 def test_a_large_bright_area_keeps_the_exposure_under_the_camera_s_range():
     over = np.full((64, 64, 3), 6.0, np.float32)
     brackets = bracket_frames(over, over, blur_radius_px=2.0, max_exposure=64.0, dither=False)
@@ -81,7 +194,7 @@ def light_scene(radiance=RADIANCE):
                               quad_part((0.0, 0.0, -6.0), 20.0, 20.0, material=wall)], name="light")
 
 
-def shot_energy(gl_context, radiance, brackets):
+def shot_energy(gl_context, radiance, brackets, shared=True):
     """(light in the shot's disc / the light's known energy, the shot's record)."""
     scene = light_scene(radiance)
     with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
@@ -92,7 +205,8 @@ def shot_energy(gl_context, radiance, brackets):
     side_px = 0.02 * pixel_focal_length_px(LENS, OUTPUT) / 2.2
     known = 3 * (radiance - WALL) * side_px ** 2
     with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=(600, 400)) as station:
-        request = ShotRequest(scene=scene, lens=LENS, output=OUTPUT, fidelity=FidelityOptions(highlight_brackets=brackets))
+        request = ShotRequest(scene=scene, lens=LENS, output=OUTPUT,
+                              fidelity=FidelityOptions(highlight_brackets=brackets, shared_highlight=shared))
         result = ShotSession(station, request, gl_context=gl_context).run()
     found = light_energies(result.linear - WALL, pinhole - WALL, pinhole, depth, LENS, OUTPUT, margin_px=8.0)
     assert len(found) == 1
@@ -102,16 +216,20 @@ def shot_energy(gl_context, radiance, brackets):
 
 def test_a_light_of_known_energy_keeps_it_in_the_blur(gl_context):
     dimmed, dimmed_record = shot_energy(gl_context, RADIANCE, brackets=False)
-    bracketed, bracketed_record = shot_energy(gl_context, RADIANCE, brackets=True)
     under_white, _ = shot_energy(gl_context, 0.9, brackets=True)
     # Dimmed to fit (gain 1/8), the light clips at 8× white: more than half its energy is lost.
     assert dimmed < 0.5 and dimmed_record["scene_gain"] == pytest.approx(1 / 8)
-    # Bracketed: scene gain 1, two more photos, and the light keeps its energy as well as a light
-    # that fits under white does through the same rig (both lose the same few per cent on this
-    # small rig, measured 7 %, brackets or not: a loss of the layered pipeline itself).
-    assert bracketed_record["scene_gain"] == 1.0 and bracketed_record["photos"] == dimmed_record["photos"] + 2
-    assert bracketed == pytest.approx(under_white, rel=0.02)
-    assert bracketed > 0.9
+    for shared, frames in ((True, 1), (False, 2)):
+        bracketed, bracketed_record = shot_energy(gl_context, RADIANCE, brackets=True, shared=shared)
+        # Bracketed: scene gain 1, one photo more (one frame per background without ``shared``),
+        # and the light keeps its energy as well as a light that fits under white does through
+        # the same rig (both lose the same few per cent on this small rig, measured 7 %, brackets
+        # or not: a loss of the layered pipeline itself).
+        assert bracketed_record["scene_gain"] == 1.0
+        assert bracketed_record["photos"] == dimmed_record["photos"] + frames
+        assert [h["frames"] for h in bracketed_record["highlight_layers"]] == [frames]
+        assert bracketed == pytest.approx(under_white, rel=0.02), shared
+        assert bracketed > 0.9
 
 
 def test_the_layers_expected_to_bracket_are_those_with_light_above_white_in_their_depth_range():

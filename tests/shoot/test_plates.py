@@ -41,9 +41,11 @@ def psnr_db(a, b) -> float:
 
 def photographed_layers(record) -> tuple[int, int]:
     """``(layers the camera photographs, layers with highlight frames)``: with issue 12's fidelity
-    defaults a digital layer takes no photo and a bracketed one two more, so the photo counts
+    defaults a digital layer takes no photo and a bracketed one its highlight frames more (the
+    second number: frames, not layers), so the photo counts
     below depend on the combination of both features."""
-    return len(record["plan"]["layers"]) - len(record["digital_layers"]), len(record["highlight_layers"])
+    return (len(record["plan"]["layers"]) - len(record["digital_layers"]),
+            sum(h["frames"] for h in record["highlight_layers"]))
 
 
 def test_a_fresh_station_photographs_its_own_plates_then_builds_the_grid_when_idle(scene, gl_context):
@@ -52,7 +54,7 @@ def test_a_fresh_station_photographs_its_own_plates_then_builds_the_grid_when_id
         layers, bracketed = photographed_layers(first.record)     # issue 12 with issue 13: see the helper
         assert first.record["plates"]["source"] == "photographed"
         assert "no clean plates" in first.record["plates"]["reason"]
-        assert first.record["photos"] == 4 * layers + 2 * bracketed
+        assert first.record["photos"] == 4 * layers + bracketed
         # The operator sees why, while it happens.
         assert any("clean plates photographed in this shot" in getattr(e, "message", "") for e in events)
 
@@ -65,8 +67,19 @@ def test_a_fresh_station_photographs_its_own_plates_then_builds_the_grid_when_id
         session, second, _ = shoot(station, scene, gl_context)
         assert second.record["plates"]["source"] == "stored"
         layers, bracketed = photographed_layers(second.record)
-        assert second.record["photos"] == 2 * layers + 1 + 2 * bracketed   # the shots and one check photo
+        # At f/2.8 the first photographed layer (the room behind focus) fills the frame: no empty
+        # area to check the plates on, so one check photo before the shots.
+        assert second.record["photos"] == 2 * layers + 1 + bracketed
+        assert second.record["plates"]["checked_on"] == "check photo"
         assert second.record["plates"]["check_deviation"] < 0.01
+        # At f/1.8 the first photographed layer (in front of focus) leaves most of the frame empty:
+        # the shots alone, the plates checked on that layer's own photo.
+        session, third, _ = shoot(station, scene, gl_context, lens=VirtualLens(50.0, 1.8, scene.focus_m, 23.7))
+        layers, bracketed = photographed_layers(third.record)
+        assert third.record["plates"]["source"] == "stored"
+        assert third.record["photos"] == 2 * layers + bracketed
+        assert third.record["plates"]["checked_on"] == "first layer's empty area"
+        assert third.record["plates"]["check_deviation"] < 0.01
 
 
 def test_reused_plates_give_the_same_picture_within_the_noise(scene, gl_context):
@@ -82,24 +95,62 @@ def test_reused_plates_give_the_same_picture_within_the_noise(scene, gl_context)
     assert reused > noise_floor - 0.5, (reused, noise_floor)
 
 
-def test_a_drifted_display_is_detected_and_the_shot_photographs_its_plates(scene, gl_context):
+@pytest.mark.parametrize("in_layer", [True, False], ids=["on the first layer's photo", "by a check photo"])
+def test_a_drifted_display_is_detected_and_the_shot_photographs_its_plates(scene, gl_context, in_layer):
     with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=SENSOR) as station:
         refresh_plates_when_idle(station, BACKGROUNDS)
         display = station.display
         display.model = dataclasses.replace(display.model, brightness=0.96)   # the panel dimmed by 4 %
-        session, shot, events = shoot(station, scene, gl_context)
+        lens = VirtualLens(50.0, 1.8, scene.focus_m, 23.7)     # its first layer leaves the frame empty enough
+        session, shot, events = shoot(station, scene, gl_context, check_plates_in_layer=in_layer, lens=lens)
         layers, bracketed = photographed_layers(shot.record)      # issue 12 with issue 13: see the helper
         plates = shot.record["plates"]
+        said = "differs from the stored clean plate"
         assert plates["source"] == "photographed"
-        assert "check photo differs" in plates["reason"] and 0.03 < plates["check_deviation"] < 0.05
-        # The check photo became the first layer's plate: no photo wasted.
-        assert shot.record["photos"] == 4 * layers + 2 * bracketed
-        assert any("check photo differs" in getattr(e, "message", "") for e in events)
+        assert said in plates["reason"] and 0.03 < plates["check_deviation"] < 0.05
+        assert plates["checked_on"] == ("first layer's empty area" if in_layer else "check photo")
+        # Either way no photo is wasted: the layer's own photo checked, or the check photo became
+        # the first layer's plate.
+        assert shot.record["photos"] == 4 * layers + bracketed
+        assert any(said in getattr(e, "message", "") for e in events)
         # The grid is rebuilt when idle, and then serves again.
-        assert "check photo differs" in station.plates.needs_refresh(station, BACKGROUNDS)
+        assert said in station.plates.needs_refresh(station, BACKGROUNDS)
         assert refresh_plates_when_idle(station, BACKGROUNDS).startswith("refreshed")
-        _, again, _ = shoot(station, scene, gl_context)
+        _, again, _ = shoot(station, scene, gl_context, check_plates_in_layer=in_layer, lens=lens)
         assert again.record["plates"]["source"] == "stored"
+
+
+def test_the_empty_area_must_be_large_enough_to_check_on():
+    from app.shoot.plates import MIN_EMPTY_SHARE, empty_area_for_check
+
+    support = np.zeros((160, 240), np.float32)
+    support[60:100, 100:140] = 1.0                       # a small object
+    empty = empty_area_for_check(support, camera_px_per_output_px=2.5)
+    assert empty is not None and not empty[60:100, 100:140].any()
+    # Kept away from the content by the stored plates' sampling (8 camera px) and the warp.
+    assert not empty[52:108, 100:140].any() and not empty[60:100, 92:148].any() and empty[:40].all()
+    support[:, :] = 1.0
+    support[:8, :8] = 0.0                                 # a layer that fills the frame
+    assert empty_area_for_check(support, camera_px_per_output_px=2.5) is None
+    support[:] = 1.0
+    support[:, :int(240 * MIN_EMPTY_SHARE * 0.8)] = 0.0  # a strip under the minimum share
+    assert empty_area_for_check(support, camera_px_per_output_px=2.5) is None
+
+
+def test_the_check_on_an_empty_area_sees_a_drift_and_ignores_the_content():
+    from app.shoot.plates import drift
+
+    rng = np.random.default_rng(1)
+    stored = np.full((50, 75, 3), 0.2, np.float32) * (1 + 0.002 * rng.standard_normal((50, 75, 1))).astype(np.float32)
+    output_from_stored = np.diag([240 / 75, 160 / 50, 1.0])
+    photo = stored.copy()
+    photo[15:35, 25:50] = 3.0                            # the layer's content: far brighter than the plate
+    where = np.ones((160, 240), bool)
+    where[40:120, 70:170] = False
+    assert drift(photo, stored, output_from_stored=output_from_stored, output_size=(240, 160)) > 1.0
+    assert drift(photo, stored, output_from_stored=output_from_stored, output_size=(240, 160), where=where) < 1e-3
+    assert drift(photo * 0.97, stored, output_from_stored=output_from_stored, output_size=(240, 160),
+                 where=where) == pytest.approx(0.03, abs=2e-3)
 
 
 def test_a_grid_for_other_backgrounds_or_too_old_is_not_used(gl_context):

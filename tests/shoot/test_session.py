@@ -73,7 +73,7 @@ def test_ideal_rig_agrees_with_the_thin_lens_reference(station, scene, gl_contex
     # highlight brackets, none for a digital one (issue 12).
     record = result.record
     photographed = layers - len(record["digital_layers"])
-    expected_photos = 4 * photographed + 2 * len(record["highlight_layers"])
+    expected_photos = 4 * photographed + sum(h["frames"] for h in record["highlight_layers"])
     assert progress[-1].photo_number == progress[-1].photo_count == expected_photos
     assert {p.phase for p in progress} >= {"planning", "rendering", "focusing", "showing", "capturing", "compositing"}
     assert isinstance(events[-1], ShotFinished)
@@ -107,7 +107,7 @@ def test_without_clean_plates_the_picture_holds_its_own_bound(station, scene, gl
     session, result = shoot(station, scene, gl_context, clean_plates=False)
     record = result.record
     photographed = len(session.plan.layers) - len(record["digital_layers"])   # issue 12: digital layers, brackets
-    assert record["photos"] == 2 * photographed + 2 * len(record["highlight_layers"])
+    assert record["photos"] == 2 * photographed + sum(h["frames"] for h in record["highlight_layers"])
     assert record["clean_plates"] is False
     assert psnr(result.linear, reference) > 30.4
 
