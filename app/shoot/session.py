@@ -315,7 +315,7 @@ class ShotSession:
                     # the last shot's work is left after the last capture.
                     frames += [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))]
                 elif grid is not None and first_photographed:
-                    empty = (self._empty_area(images, layer, layout, backgrounds, worker.compositor)
+                    empty = (self._empty_area(images, layer, layout, backgrounds, worker.compositor, support)
                              if request.check_plates_in_layer else None)
                     self._check_photo = empty is None
                     if empty is None:
@@ -522,13 +522,14 @@ class ShotSession:
         self._enter("capturing", self._layer_number, f"clean plates photographed in this shot: {reason}")
         return False
 
-    def _empty_area(self, images, layer, layout, backgrounds, compositor) -> np.ndarray | None:
+    def _empty_area(self, images, layer, layout, backgrounds, compositor, support=None) -> np.ndarray | None:
         """Where the layer's photo over background 1 shows only that background (output frame,
         bool), grown away from its content by the stored plates' sampling; None where that is too
         little to check the plates on (:func:`app.shoot.plates.empty_area_for_check`)."""
         from app.shoot.plates import empty_area_for_check
 
-        support = self._support(images, layer, layout, backgrounds, always=True)
+        if support is None:
+            support = self._support(images, layer, layout, backgrounds, always=True)
         output_from_camera = compositor.output_from_camera(layer.focus.scale)
         output_px_per_camera_px = math.sqrt(abs(np.linalg.det(output_from_camera[:2, :2] / output_from_camera[2, 2])))
         return empty_area_for_check(support, camera_px_per_output_px=1.0 / max(output_px_per_camera_px, 1e-6))

@@ -141,9 +141,10 @@ def run(bench) -> None:
         grid_device, grid_wall, grid_photos = _build_plates(station)
         loads.append(os.getloadavg()[0])
         runs["after"] = _shoot(ctx, station, scene, lens, output)
+        policies = _run_policies(ctx, station, scene, lens, output, runs["after"])
     labels = {"before": "before: plates in every shot, devices one after another",
               "fresh": "after, a fresh station's first shot: its own plates, devices overlapped",
-              "after": "after: stored plates (one check photo), devices overlapped"}
+              "after": "after: stored plates (checked on the first layer's photo), devices overlapped"}
     layers = len(runs["after"][1].plan.layers)
     bench.section(f"A whole virtual shot, before and after: room-spheres, {LOOKS[0][0]}, {output.width_px} × "
                   f"{output.height_px}, {layers} layers, camera {camera}, ideal rig")
@@ -178,11 +179,7 @@ def run(bench) -> None:
     station_s = after.record["device_time_s"]
     composite = after_session.composite_after_last_capture_s
     target_photos = 2 * layers          # the issue's 14 for 7 layers: the layer photos alone
-    # Issue 12's fidelity (on by default): a digital layer takes no photo, a bracketed one two more.
-    digital, bracketed = len(after.record["digital_layers"]), len(after.record["highlight_layers"])
-    bench.text(f"Photos per picture: {photos} = {2 * (layers - digital)} layer photos ({layers} layers, {digital} "
-               f"digital) + {2 * bracketed} highlight frames ({bracketed} bracketed layers) + 1 check photo "
-               f"(target {target_photos}: "
+    bench.text(f"Photos per picture: {photos} = {_photo_composition(after.record, layers)} (target {target_photos}: "
                f"{'met' if photos <= target_photos else f'MISSED by {photos - target_photos}'}).")
     bench.text(f"Modelled station time: {station_s:.2f} s (target ≤ {TARGET_STATION_S:g} s: "
                f"{_verdict(station_s, TARGET_STATION_S)}); before {runs['before'][0].record['device_time_s']:.2f} s.")
@@ -191,12 +188,68 @@ def run(bench) -> None:
     bench.text(f"Virtual shot wall time {after_wall:.1f} s vs its modelled station time {station_s:.1f} s (target: wall ≤ "
                f"modelled: {_verdict(after_wall, station_s, fmt='.1f')}) at load {loads[-1]:.1f}.")
 
+    _report_policies(bench, policies, layers)
     _report_kernels(bench)
     _report_grid_spacing(bench, ctx, quick)
     _report_plate_quality(bench, ctx, quick)
     _report_camera_timing(bench, runs["after"])
     _report_memory(bench, output, quick)
     ctx.release()
+
+
+def _photo_composition(record: dict, layers: int) -> str:
+    """What a shot's photos were (issue 12's fidelity: a digital layer takes none, a bracketed one
+    its highlight frames; stored plates: a check photo only where the first layer had too little
+    empty area)."""
+    digital = len(record["digital_layers"])
+    frames = sum(h.get("frames", 2) for h in record["highlight_layers"])
+    bracketed = len(record["highlight_layers"])
+    plates = record["plates"]
+    check = int(plates.get("checked_on") == "check photo")
+    own = 2 * (layers - digital) if plates.get("source") == "photographed" and record["clean_plates"] else 0
+    gained = len(record.get("layer_gains", []))
+    return (f"{2 * (layers - digital)} layer photos ({layers} layers, {digital} digital) + {frames} highlight frames "
+            f"({bracketed} bracketed layers; {gained} more at their own gain) + {check} check photo"
+            + (f" + {own} plates" if own else ""))
+
+
+#: Highlight and plate-check policies compared on the same station and grid (issue 12 item 4 with
+#: issue 13 item 1): label, FidelityOptions overrides, ShotRequest overrides.
+POLICIES = [
+    ("issue 12's brackets: 2 frames per layer, check photo",
+     {"shared_highlight": False, "highlight_gain_max_excess": 0.0}, {"check_plates_in_layer": False}),
+    ("1 shared frame per layer, check photo", {"highlight_gain_max_excess": 0.0}, {"check_plates_in_layer": False}),
+    ("1 shared frame per layer, plates checked on the first layer", {"highlight_gain_max_excess": 0.0}, {}),
+    ("shared frame; excess ≤ 2 at its own gain; layer check", {"highlight_gain_max_excess": 2.0}, {}),
+    ("no brackets: every bright layer at its own gain; layer check", {"highlight_gain_max_excess": 64.0}, {}),
+    ("brackets off: the whole scene dimmed; layer check", {"highlight_brackets": False}, {}),
+]
+
+
+def _run_policies(ctx, station, scene, lens, output, after) -> list:
+    from app.shoot.fidelity import FidelityOptions
+
+    rows = [("defaults (shared frame; excess ≤ "
+             f"{FidelityOptions().highlight_gain_max_excess:g} at its own gain; layer check)", after)]
+    for label, fidelity, request in POLICIES:
+        rows.append((label, _shoot(ctx, station, scene, lens, output,
+                                   fidelity=dataclasses.replace(FidelityOptions(), **fidelity), **request)))
+    return rows
+
+
+def _report_policies(bench, policies, layers: int) -> None:
+    bench.section("Highlight and plate-check policies, stored plates, devices overlapped (same station and grid)")
+    bench.text("Photos and modelled station time of the same shot with each policy ([fidelity] shared_highlight, "
+               "highlight_gain_max_excess, highlight_brackets; [shot] plate_check_in_layer). Their quality: "
+               "tests/bench/bench_fidelity.py with the same --set overrides.")
+    rows = [[label, result.record["photos"], result.record["device_time_s"], round(wall, 1),
+             _photo_composition(result.record, layers),
+             ", ".join(f"{h['layer']:+d}: E {h['excess_scale']:.2f}, T {h['exposure']:.2f}"
+                       for h in result.record["highlight_layers"]) or "–",
+             ", ".join(f"{g['layer']:+d}: {g['gain']:.3f}" for g in result.record.get("layer_gains", [])) or "–"]
+            for label, (result, session, wall) in policies]
+    bench.table(["policy", "photos", "station s (modelled)", "wall s", "photos are", "bracketed layers",
+                 "layers at own gain"], rows)
 
 
 def _report_kernels(bench) -> None:

@@ -246,5 +246,8 @@ def test_the_layers_expected_to_bracket_are_those_with_light_above_white_in_thei
     assert layers_expected_to_bracket(image, depth, ranges) == [False, True, False]
     image[0, 0] = 1.5                        # and one at 1 m
     assert layers_expected_to_bracket(image, depth, ranges) == [True, True, False]
+    # Light at most ``min_excess`` over white is shown at the layer's own gain: no frames expected.
+    assert layers_expected_to_bracket(image, depth, ranges, min_excess=1.5) == [False, True, False]
+    assert layers_expected_to_bracket(image, depth, ranges, min_excess=2.5) == [False, False, False]
     with pytest.raises(BokehBoothError, match="differ in size"):
         layers_expected_to_bracket(image, depth[:2], ranges)

@@ -84,9 +84,9 @@ def test_a_highlight_frame_is_costed_long_and_sequential():
         assert timer.remaining_s(highlight, download_pending=False) == pytest.approx(settle + lag + 4.0 * exposure + download)
 
 
-def run_and_check_estimate(station, scene, gl_context, **request):
+def run_and_check_estimate(station, scene, gl_context, f_number=2.8, **request):
     events = []
-    session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, 2.8, scene.focus_m, 23.7),
+    session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, f_number, scene.focus_m, 23.7),
                                                output=OUTPUT, **request), on_event=events.append, gl_context=gl_context)
     start = station.clock.now()
     result = session.run()
@@ -106,6 +106,12 @@ def test_the_remaining_time_ends_within_ten_percent_of_the_duration(scene, gl_co
         refresh_plates_when_idle(station, BACKGROUNDS)
         result, _ = run_and_check_estimate(station, scene, gl_context)                # stored plates
         assert result.record["plates"]["source"] == "stored"
+        assert result.record["plates"]["checked_on"] == "check photo"                # a full first layer
+        # Stored plates checked on the first layer's own photo, a shared highlight frame and a
+        # layer at its own gain (f/1.8: the estimate assumes no check photo until that layer is seen).
+        result, _ = run_and_check_estimate(station, scene, gl_context, f_number=1.8)
+        assert result.record["plates"]["checked_on"] == "first layer's empty area"
+        assert [h["frames"] for h in result.record["highlight_layers"]] == [1] and result.record["layer_gains"]
 
 
 def test_realtime_waits_overlap_the_hosts_work():
