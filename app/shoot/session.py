@@ -632,12 +632,22 @@ class ShotSession:
                 download_pending=False, homing=not getattr(self.station, "_homed", True),
                 digital_layers=digital_left)
         steps = self._photo_steps[self._photos_taken:]
-        if steps and steps[0].first_of_layer and self._moved_to_layer >= steps[0].layer_number:
-            steps = [dataclasses.replace(steps[0], move_steps=0.0), *steps[1:]]
+        if steps and steps[0].first_of_layer:
+            # The next layer's render, its focus move and its first frame's settle (the frame goes up
+            # while the motor turns) may be behind us already.
+            first, changes = steps[0], {}
+            if first.layer_number in self._rendered_layers:
+                changes["rendered"] = True
+            if self._moved_to_layer >= first.layer_number:
+                changes.update(move_steps=0.0, settled=True)
+            steps = [dataclasses.replace(first, **changes), *steps[1:]]
         # Homing is part of what is left until the station has homed (the schedule made before it
         # starts from the motor's position then; the approach is the move to the first layer).
-        return timer.remaining_s(steps, download_pending=self._photos_taken > 0,
-                                 homing=not getattr(self.station, "_homed", True), digital_layers=digital_left)
+        # A download is pending after an overlapped photo only: a highlight frame waits for its own.
+        taken = self._photo_steps[self._photos_taken - 1] if 0 < self._photos_taken <= len(self._photo_steps) else None
+        pending = self._photos_taken > 0 and (taken is None or taken.overlapped)
+        return timer.remaining_s(steps, download_pending=pending, homing=not getattr(self.station, "_homed", True),
+                                 digital_layers=digital_left)
 
     def _schedule(self, targets: list[int], start_steps: float, photos_per_layer: list[int]) -> None:
         from app.shoot.timing import PhotoStep

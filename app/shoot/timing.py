@@ -67,6 +67,8 @@ class PhotoStep:
     move_steps: float            # the focus move before it (first of a layer)
     exposure_factor: float = 1.0  # times the shot's exposure (a highlight bracket's T)
     overlapped: bool = True       # False: taken after the previous download, its own download waited for
+    rendered: bool = False        # the layer's render is done (the host's time for it is spent)
+    settled: bool = False         # its frame went up during the focus move, which is done: no settle left
 
 
 class ShotTimer:
@@ -160,24 +162,25 @@ class ShotTimer:
         pending = download_pending and self.overlap
         for photo in photos:
             move = self.move_s(photo.move_steps) if photo.first_of_layer else 0.0
-            render = host if photo.first_of_layer else 0.0
+            render = host if photo.first_of_layer and not photo.rendered else 0.0
+            settle = 0.0 if photo.settled else self.settle_s
             exposure = lag + photo.exposure_factor * self.exposure_s
             if self.overlap and not photo.overlapped:
                 # Sequential (a highlight bracket): the previous download and the frame's settle
                 # (and a layer's focus move) first, then the exposure and its own download.
-                waits = [self.settle_s + render, move + render]
+                waits = [settle + render, move + render]
                 if pending:
                     waits.append(download)
                 total += max(waits) + exposure + download
                 pending = False
             elif self.overlap:
-                waits = [self.settle_s + render, move + render]
+                waits = [settle + render, move + render]
                 if pending:
                     waits.append(download)
                 total += exposure + max(waits)
                 pending = True
             else:
-                total += render + move + self.settle_s + exposure + download
+                total += render + move + settle + exposure + download
         if pending:
             total += download
         return total

@@ -84,6 +84,24 @@ def test_a_highlight_frame_is_costed_long_and_sequential():
         assert timer.remaining_s(highlight, download_pending=False) == pytest.approx(settle + lag + 4.0 * exposure + download)
 
 
+def test_a_layer_already_rendered_moved_to_and_settled_costs_only_its_exposure_and_download():
+    """The estimate along a shot: once the layer is rendered (real-time clock: the host's time is
+    spent) and the motor has arrived with its first frame up since before the move, its first photo
+    waits for nothing; a highlight frame last leaves no download pending (it waited for its own)."""
+    from app.shoot.timing import PhotoStep
+
+    timing = CameraTiming(shutter_lag_s=0.12, download_overhead_s=0.35, download_bytes_per_s=12e6, buffered=True)
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, camera_timing=timing) as station:
+        timer = ShotTimer(station, overlap=True)
+        timer.file_bytes = 0.3e6
+        timer.realtime, timer.host_render_s = True, [0.4]
+        lag, exposure, download, settle = 0.12, timer.exposure_s, timer.download_s(), timer.settle_s
+        fresh = PhotoStep(1, True, 0.0)
+        assert timer.remaining_s([fresh], download_pending=False) == pytest.approx(lag + exposure + settle + 0.4 + download)
+        done = PhotoStep(1, True, 0.0, rendered=True, settled=True)
+        assert timer.remaining_s([done], download_pending=False) == pytest.approx(lag + exposure + download)
+
+
 def run_and_check_estimate(station, scene, gl_context, f_number=2.8, **request):
     events = []
     session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, f_number, scene.focus_m, 23.7),
