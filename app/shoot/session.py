@@ -357,10 +357,15 @@ class ShotSession:
                     if index > 0:
                         settled_at = self._show(layer, (role, frame))
                     self._photo_number += 1
-                    if role.startswith("highlight"):
+                    if role.startswith("highlight") and brackets.exposure != 1.0:
                         photo, used = self._timed(layer.index, f"capture {role}", lambda: self._capture_bracket(
                             settled_at, brackets.exposure), phase="capturing")
                         highlight = (brackets.excess_scale / used, used, brackets.shared)
+                    elif role.startswith("highlight"):
+                        # At the shot's own exposure (a large bright area: T = 1): the camera's
+                        # setting does not change, so it is an ordinary, overlapped photo.
+                        photo = self._timed(layer.index, f"capture {role}", lambda: self._capture(settled_at),
+                                            phase="capturing")
                     else:
                         photo = self._timed(layer.index, f"capture {role}", lambda: self._capture(settled_at),
                                             phase="capturing")
@@ -659,14 +664,16 @@ class ShotSession:
             # A bracketed layer's last one or two photos are its highlight frames: longer and sequential.
             bracket = self._bracketed_layers.get(number)
             frames = self._bracket_frames.get(number, 0)
+            # A frame at the shot's own exposure (T = 1) is an ordinary photo: no setting changes.
+            sequential = bracket is not None and bracket != 1.0
             if bracket is None and number in self._expected_brackets and number not in self._rendered_layers:
                 # Expected, not yet rendered: its frames more, at the base exposure until T is known.
                 frames = 1 if self.request.fidelity.shared_highlight else 2
-                bracket, count = 1.0, count + frames
+                bracket, count, sequential = 1.0, count + frames, True
             highlights = range(count - frames, count) if bracket is not None else range(0)
             steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0,
                                 exposure_factor=bracket if k in highlights else 1.0,
-                                overlapped=k not in highlights)
+                                overlapped=not (sequential and k in highlights))
                       for k in range(count)]
             previous = target
         self._photo_steps = steps

@@ -251,3 +251,29 @@ def test_the_layers_expected_to_bracket_are_those_with_light_above_white_in_thei
     assert layers_expected_to_bracket(image, depth, ranges, min_excess=2.5) == [False, False, False]
     with pytest.raises(BokehBoothError, match="differ in size"):
         layers_expected_to_bracket(image, depth[:2], ranges)
+
+
+def test_a_large_bright_area_is_photographed_at_the_shot_s_exposure_and_overlapped(gl_context):
+    """A bright area much larger than its blur stays bright on the sensor: its highlight frame is
+    taken at the shot's own exposure (T = 1), so the camera's setting does not change and the frame
+    is an ordinary overlapped photo; the estimate's schedule says so and matches the duration."""
+    from app.shoot.timing import ShotTimer
+
+    panel = Material(base_colour=(0, 0, 0, 1), emissive=(6.0,) * 3, unlit=True)
+    wall = Material(base_colour=(WALL,) * 3 + (1,), unlit=True)
+    scene = Scene.from_meshes([quad_part((0.0, 0.0, -2.2), 0.4, 0.3, material=panel),
+                               quad_part((0.0, 0.0, -6.0), 20.0, 20.0, material=wall)], name="panel")
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=(600, 400)) as station:
+        session = ShotSession(station, ShotRequest(scene=scene, lens=LENS, output=OUTPUT), gl_context=gl_context)
+        start = station.clock.now()
+        record = session.run().record
+        duration = station.clock.now() - start
+    assert [(h["exposure"], h["frames"]) for h in record["highlight_layers"]] == [(1.0, 1)]
+    assert all(step.overlapped for step in session._photo_steps)
+    captures = [t["step"] for t in record["timings"] if t["step"].startswith("capture")]
+    assert "capture highlight" in captures
+    timer = ShotTimer(station, overlap=True)
+    timer.file_bytes = station.typical_file_bytes
+    homing_and_approach = sum(t["device_s"] for t in record["timings"] if t["step"] in ("homing", "approach"))
+    predicted = timer.remaining_s(list(session._photo_steps), download_pending=False)
+    assert predicted == pytest.approx(duration - homing_and_approach, rel=0.02)
