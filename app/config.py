@@ -240,6 +240,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("layer_support", bool, True, "Zero each layer's matte where the renderer drew nothing of it (no matting leak)"),
         Setting("seamless_preview", bool, True, "Focus preview by the seamless layered gather (off: the plain gather, which shows contour rings)"),
         Setting("shared_highlight", bool, True, "One highlight frame per bracketed layer (the layer's own excess), not one per background"),
+        Setting("highlight_support", bool, True, "Merge a highlight photo only where its content can reach (no amplified camera noise elsewhere)"),
         Setting("highlight_gain_max_excess", float, 3.0, "Layers at most this far over white (x white) shown at their own gain, not bracketed (0: always bracket)", 0.0, 64.0),
     ),
     "kiosk": _section(

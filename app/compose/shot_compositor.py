@@ -105,7 +105,10 @@ class ShotCompositor:
         (``highlight_1``, ``highlight_2``, taken at ``exposure`` times the shot's exposure), merged
         into its shots before matting (:func:`app.compose.brackets.merge_highlight`);
         ``(weight, exposure, True)``: one frame, ``highlight``, shared by both shots (the excess
-        split off the layer's own light, independent of the background). ``layer_gain``: the
+        split off the layer's own light, independent of the background); a fourth element, an
+        H×W map of where the highlight can reach (its content grown by the blur, output frame),
+        merges it only there: elsewhere the frame is black and its photo only camera noise,
+        which the weight ``E / T`` would amplify into the layer. ``layer_gain``: the
         layer was shown that much dimmer than the scene (its own highlights under white); it is
         divided out with the scene gain. ``support``
         (H×W in the output frame, 0..1) is where the layer can have content: its matte is zeroed
@@ -172,6 +175,12 @@ class ShotCompositor:
             weight, exposure = photos["_highlight"][:2]
             black_camera = camera_from_display_value(0.0, gain=gain, black_level=black)
             frames = [photos[role] for role in _highlight_roles(photos["_highlight"])]
+            reach = photos["_highlight"][3] if len(photos["_highlight"]) > 3 else None
+            if reach is not None:
+                black_map = np.broadcast_to(np.asarray(black_camera, np.float32), frames[0].shape)
+                inside = np.asarray(reach, np.float32)[..., None] > 0
+                # Outside the reach the photo counts as exactly the black it shows (no excess there).
+                frames = [np.where(inside, frame, np.float32(exposure) * black_map) for frame in frames]
             shots = [np.ascontiguousarray(merge_highlight(shot, frames[min(n, len(frames) - 1)], weight=weight,
                                                           exposure=exposure, black_camera=black_camera), np.float32)
                      for n, shot in enumerate(shots)]

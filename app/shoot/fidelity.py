@@ -25,7 +25,9 @@
   the excess of the layer's own light (the same over both backgrounds), instead of one per
   background. ``highlight_gain_max_excess``: a layer whose light exceeds white by at most this
   (times white) is shown at its own gain (matted, then scaled back) instead of bracketed: no
-  photo more (0: every such layer is bracketed).
+  photo more (0: every such layer is bracketed). ``highlight_support``: a highlight photo is
+  merged only where its frame's content can reach (grown by the layer's blur); elsewhere its
+  photo is the display's black and camera noise, which the merge's weight ``E / T`` amplifies.
 
 Defaults are what measured best (see the issue-12 note).
 """
@@ -52,6 +54,7 @@ class FidelityOptions:
     layer_support: bool = True
     seamless_preview: bool = True
     shared_highlight: bool = True
+    highlight_support: bool = True
     highlight_gain_max_excess: float = 3.0
 
 

@@ -337,7 +337,10 @@ class ShotSession:
                     else:
                         frames += [("highlight_1", layout.canvas(brackets.highlight[0], black)),
                                    ("highlight_2", layout.canvas(brackets.highlight[1], black))]
-                    highlight = (brackets.weight, brackets.exposure, brackets.shared)
+                    # Where the highlight photo can carry light (its merge elsewhere would only add noise).
+                    reach = self._support(brackets.highlight, layer, layout, [black] * len(brackets.highlight),
+                                          always=True) if request.fidelity.highlight_support else None
+                    highlight = (brackets.weight, brackets.exposure, brackets.shared, reach)
                     # One or two photos more for this layer: the count and the time estimate follow.
                     self._bracketed_layers[number] = float(brackets.exposure)
                     self._bracket_frames[number] = len(brackets.highlight)
@@ -360,7 +363,7 @@ class ShotSession:
                     if role.startswith("highlight") and brackets.exposure != 1.0:
                         photo, used = self._timed(layer.index, f"capture {role}", lambda: self._capture_bracket(
                             settled_at, brackets.exposure), phase="capturing")
-                        highlight = (brackets.excess_scale / used, used, brackets.shared)
+                        highlight = (brackets.excess_scale / used, used, brackets.shared, reach)
                     elif role.startswith("highlight"):
                         # At the shot's own exposure (a large bright area: T = 1): the camera's
                         # setting does not change, so it is an ordinary, overlapped photo.

@@ -277,3 +277,33 @@ def test_a_large_bright_area_is_photographed_at_the_shot_s_exposure_and_overlapp
     homing_and_approach = sum(t["device_s"] for t in record["timings"] if t["step"] in ("homing", "approach"))
     predicted = timer.remaining_s(list(session._photo_steps), download_pending=False)
     assert predicted == pytest.approx(duration - homing_and_approach, rel=0.02)
+
+
+def panel_scene(radiance=6.0):
+    panel = Material(base_colour=(0, 0, 0, 1), emissive=(radiance,) * 3, unlit=True)
+    wall = Material(base_colour=(0.2,) * 3 + (1,), unlit=True)
+    # The panel on a dim board just behind it: one layer, mostly content under white.
+    return Scene.from_meshes([quad_part((0.0, 0.0, -2.2), 0.1, 0.08, material=panel),
+                              quad_part((0.0, 0.0, -2.21), 20.0, 20.0, material=wall)], name="panel")
+
+
+def test_the_highlight_photo_is_merged_only_where_its_light_can_reach(gl_context):
+    """Away from the bright panel its highlight photo is the display's black and camera noise; the
+    merge's weight E / T (here E = 5, T = 1) would put that noise, five-fold, into the layer (the
+    layer's own support mask does not help: the board is the layer's content). With the
+    highlight's reach as a mask only the base photos' own noise is left there."""
+    scene = panel_scene()
+
+    def shot(**options):
+        with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=(600, 400)) as station:
+            request = ShotRequest(scene=scene, lens=LENS, output=OUTPUT, fidelity=FidelityOptions(**options))
+            return ShotSession(station, request, gl_context=gl_context).run()
+
+    masked, unmasked = shot(), shot(highlight_support=False)
+    assert [h["exposure"] for h in masked.record["highlight_layers"]] == [1.0]
+    corner = (slice(5, 40), slice(5, 60))            # the board, far outside the panel's blurred reach
+    noise = [float(np.std(r.linear[corner])) for r in (masked, unmasked)]
+    # Measured 1.5× (the base photos' own noise over the bright board stays in both).
+    assert noise[1] > 1.3 * noise[0], noise
+    # The panel's light is the same either way (the mask covers all of its reach).
+    assert float(masked.linear.sum()) == pytest.approx(float(unmasked.linear.sum()), rel=0.01)
