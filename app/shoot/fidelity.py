@@ -57,7 +57,6 @@ class FidelityOptions:
     highlight_support: bool = True
     highlight_gain_max_excess: float = 3.0
 
-
     def __post_init__(self):
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:
             raise InvalidParameterError(
