@@ -148,7 +148,7 @@ class ShotSession:
         self._bracket_frames: dict[int, int] = {}
         self.layer_gains: list[dict] = []
         # Stored plates: whether the first photographed layer takes a check photo (None: not yet known,
-        # assumed not: its empty area serves, app.shoot.plates.drift_outside).
+        # assumed not: its empty area serves, app.shoot.plates.empty_area_for_check).
         self._check_photo: bool | None = None
         # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
         self._expected_brackets: set[int] = set()
