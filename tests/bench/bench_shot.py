@@ -4,11 +4,13 @@ this benchmark alone (``--quick`` for the small rig).
 1. The shot before and after issue 13, room-spheres, 50 mm f/1.8 at its 1.45 m focus, σ = 5 px,
    1203 × 800, the default rig and its 3008 × 2000 virtual camera, ideal rig: *before* is the old
    sequence (every layer photographs its own two plates; display settle, motor motion, exposure
-   and download one after another), *after* the new one (stored plates checked by one photo;
-   motor and display work while the last photo downloads), with the first shot of a fresh
-   station between them (its own plates, overlapped devices). Per step group: count, wall time,
-   modelled device time; photos per picture, modelled station time, wall time, compositing after
-   the last capture.
+   and download one after another), *after* the new one (stored plates, checked on the first
+   layer's own photo where it shows only the background, or by one check photo where it has too
+   little such area; motor and display work while the last photo downloads), with the first shot
+   of a fresh station between them (its own plates, overlapped devices). Per step group: count,
+   wall time, modelled device time; photos per picture, modelled station time, wall time,
+   compositing after the last capture. Then the highlight and plate-check policies (issue 12
+   item 4 with issue 13 item 1) on the same station: photos and modelled time of each.
 2. Blend and matte against a copy of the same bytes, 1203 × 800 (the compositor's kernels).
 3. How fine the stored plate grid must be: linear interpolation between grid positions against
    the plate each position photographs without noise, beside one plate's camera noise, on the
