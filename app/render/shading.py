@@ -125,7 +125,9 @@ vec4 material_base(vec2 uv0, vec2 uv1) {
 }
 
 vec2 equirect(vec3 d) {             // (u, v), v = 0 straight up; see studio_radiance()
-    return vec2(atan(d.x, -d.z) / (2.0 * PI) + 0.5, acos(clamp(d.y, -1.0, 1.0)) / PI);
+    // atan(0, 0) is undefined in GLSL (NaN on llvmpipe): straight up or down, any longitude.
+    float longitude = (abs(d.x) + abs(d.z) > 1e-20) ? atan(d.x, -d.z) : 0.0;
+    return vec2(longitude / (2.0 * PI) + 0.5, acos(clamp(d.y, -1.0, 1.0)) / PI);
 }
 
 float ggx_d(float ndoth, float a2) {
@@ -148,7 +150,7 @@ vec3 direct_brdf_cos(vec3 n, vec3 v, vec3 l, vec3 base, float metallic, float ro
     float a2 = max(a * a, 1e-7);
     float ndoth = max(dot(n, h), 0.0);
     float vdoth = abs(dot(v, h));
-    float schlick = pow(1.0 - vdoth, 5.0);
+    float schlick = pow(max(1.0 - vdoth, 0.0), 5.0);   // pow of a negative base is undefined (v.h rounds above 1)
     float vis = smith_g1(ndotl, a2) * smith_g1(ndotv, a2) / (4.0 * ndotl * ndotv);
     float spec = ggx_d(ndoth, a2) * vis;
     float f_dielectric = DIELECTRIC_F0 + (1.0 - DIELECTRIC_F0) * schlick;

@@ -280,3 +280,22 @@ def test_mask_discards_below_the_cutoff_and_emissive_strength_scales(gl_context)
                     base_texture=_flat_texture((255, 255, 255), alpha=100))
     scene = Scene.from_meshes([quad_part((0, 0, -2.0), 5.0, 5.0, material=kept)], name="mask")
     np.testing.assert_allclose(render(gl_context, scene)[60, 80], (1, 0, 0), atol=1e-6)
+
+
+def test_a_mirror_reflecting_straight_up_stays_finite(gl_context):
+    """A mirror at 45° sends the centre pixels' reflections straight up, where the environment's
+    longitude is atan(0, 0), undefined in GLSL; a light behind the eye puts v·h at 1 in Schlick's
+    pow. The shader guards both since a night-street reference (35 mm f/1.4, 480 × 319, 128
+    samples) came out with 3 NaN pixels (0 with the guards); this case stays finite on llvmpipe
+    even without them (the exact zero is rare), so it checks the guarded values, not the NaN."""
+    up = np.array([0.0, 1.0, 1.0]) / math.sqrt(2.0)         # the mirror's normal
+    mirror = quad_part((0, 0, -2.0), 1.0, 1.0, axes=((1.0, 0, 0), np.cross(up, (1.0, 0, 0))),
+                       material=Material(base_colour=(1, 1, 1, 1), roughness=0.0, metallic=1.0))
+    assert np.allclose(mirror.normals[0], up, atol=1e-6)
+    light = Light("directional", (1.0, 1.0, 1.0), 3.0, direction=(0.0, 0.0, -1.0))
+    rgb = render(gl_context, Scene.from_meshes([mirror], lights=[light], ambient_linear=(1.0, 1.0, 1.0), name="45"))
+    assert np.isfinite(rgb).all()
+    # The centre column sees the zenith of the studio environment (its reflection is (0, 1, 0)).
+    zenith = shading.studio_radiance(np.array([[0.0, 1.0, 0.0]]))[0]
+    centre = rgb[OUTPUT.height_px // 2, OUTPUT.width_px // 2, 0]
+    assert centre == pytest.approx(zenith, rel=0.1)
