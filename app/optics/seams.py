@@ -114,6 +114,29 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
     return seams
 
 
+def crossing_pixels(layer_map: np.ndarray, boundary: float) -> np.ndarray:
+    """Pixels (H×W bool) of the 4-neighbour pairs of continuous surface (layers differing by less
+    than :data:`CONTINUOUS_JUMP_LAYERS`) that straddle ``boundary`` (``low < boundary <= high``,
+    as :func:`choose_seams` counts them): where one surface is cut into two layers."""
+    layer_map = np.asarray(layer_map, np.float64)
+    if layer_map.ndim != 2:
+        raise InvalidParameterError(f"the layer map must be H×W, got shape {layer_map.shape}")
+    out = np.zeros(layer_map.shape, bool)
+    with np.errstate(invalid="ignore"):
+        for axis in (0, 1):
+            a = layer_map[:-1, :] if axis == 0 else layer_map[:, :-1]
+            b = layer_map[1:, :] if axis == 0 else layer_map[:, 1:]
+            ok = np.isfinite(a) & np.isfinite(b) & (np.abs(a - b) < CONTINUOUS_JUMP_LAYERS)
+            pair = ok & (np.minimum(a, b) < boundary) & (np.maximum(a, b) >= boundary)
+            if axis == 0:
+                out[:-1, :] |= pair
+                out[1:, :] |= pair
+            else:
+                out[:, :-1] |= pair
+                out[:, 1:] |= pair
+    return out
+
+
 def max_coc_error_layers(layer_map: np.ndarray, seams: list[Seam], indices) -> float:
     """The largest distance (layers) between a pixel's continuous layer and the centre of the layer
     it is drawn in with full opacity, given the seams (for the tests and the plan's record)."""
@@ -126,4 +149,4 @@ def max_coc_error_layers(layer_map: np.ndarray, seams: list[Seam], indices) -> f
     return float(np.max(np.abs(values - centres))) if values.size else 0.0
 
 
-__all__ = ["Seam", "choose_seams", "max_coc_error_layers", "STEP_LAYERS", "GUARD_LAYERS"]
+__all__ = ["Seam", "choose_seams", "crossing_pixels", "max_coc_error_layers", "STEP_LAYERS", "GUARD_LAYERS"]

@@ -53,7 +53,8 @@ from app.render import shading
 from app.render.scene import MAX_LIGHTS, Scene, Texture
 
 _BIG = 3.0e38          # stands for infinity in shader uniforms
-_MODE_LAYER, _MODE_PINHOLE, _MODE_DEPTH = 0, 1, 2
+_FILL_MASK_UNIT = max(shading.TEXTURE_UNITS.values()) + 1      # the seam fill's mask (after the material's)
+_MODE_LAYER, _MODE_PINHOLE, _MODE_DEPTH, _MODE_FACING = 0, 1, 2, 3
 
 DEFAULT_MSAA = 4
 
@@ -141,6 +142,11 @@ uniform float u_coc_scale;          // A f u_f / ((u_f - f) sigma): l(u) = scale
 uniform float u_inv_focus_mm;
 uniform float u_far_m;              // linear depth buffer: gl_FragDepth = depth / far
 uniform float u_alpha_cutoff;       // < 0: opaque
+uniform int u_fill;                 // 1: seam fill and hidden interiors (see render_layer)
+uniform float u_fill_front_mm;      // the previous layer's front end
+uniform sampler2D u_fill_mask;      // r: 1 where the previous layer's surface continues into this one;
+                                    // g: the draw (1 + index mod 255) whose outside the pin-hole sees, 0 none
+uniform int u_draw_id;              // this draw's index (one draw per material)
 
 uniform vec3 u_eye;
 %(shading)s
@@ -154,13 +160,27 @@ out vec4 out_colour;
 
 void main() {
     float u = v_depth_m * 1000.0;
-    if (u < u_front_mm) discard;            // eq 6: nearer than the front end: clipped
+    bool fill = false;
+    if (u < u_front_mm) {                   // eq 6: nearer than the front end: clipped
+        // ... except the previous layer's own surface where it continues across the seam into
+        // this layer (u_fill_mask): drawn opaque behind the previous layer's blurred edge.
+        if (u_fill == 0 || u < u_fill_front_mm || texelFetch(u_fill_mask, ivec2(gl_FragCoord.xy), 0).r < 0.5)
+            discard;
+        fill = true;
+    }
+    if (u_mode == 0 && u_fill == 1 && dot(v_normal, u_eye - v_world) < 0.0
+            && int(texelFetch(u_fill_mask, ivec2(gl_FragCoord.xy), 0).g * 255.0 + 0.5) == 1 + u_draw_id %% 255)
+        discard;   // the inside of an object whose outside the pin-hole sees here: uncovered only by clipping
     vec4 base = material_base(v_uv, v_uv1);
     if (u_alpha_cutoff >= 0.0 && base.a < u_alpha_cutoff) discard;
     gl_FragDepth = clamp(v_depth_m / u_far_m, 0.0, 1.0);
     if (u_mode == 2) { out_colour = vec4(u, 0.0, 0.0, 1.0); return; }
+    if (u_mode == 3) {
+        out_colour = vec4(dot(v_normal, u_eye - v_world) < 0.0 ? 0.0 : float(1 + u_draw_id %% 255), 0.0, 0.0, 1.0);
+        return;
+    }
     float alpha = 1.0;
-    if (u_mode == 0) {
+    if (u_mode == 0 && !fill) {
         if (u >= u_transitive_end_mm) alpha = 0.0;
         else if (u >= u_back_mm) {
             float l = u_coc_scale * (u_inv_focus_mm - 1.0 / u);
@@ -324,6 +344,7 @@ class LayerRenderer:
         self._encode_mode, self._gamma = _transfer(transfer)
         self._targets: dict[tuple[int, int], _Targets] = {}
         self._depth_cache: np.ndarray | None = None
+        self._facing_cache: dict = {}
         self._released = False
         self._objects = []
         # The framebuffer bound before us (a Qt widget's, or none): bound again after each public
@@ -458,6 +479,16 @@ class LayerRenderer:
         if "u_env_levels" in p:
             p["u_env_levels"].value = float(len(shading.SPECULAR_ROUGHNESS_LEVELS))
 
+    def _fill_texture(self, size: tuple[int, int]):
+        """The seam fill's two-channel 8-bit mask texture of an image size (kept, reused)."""
+        key = ("fill", size)
+        if key not in self._gpu_textures:
+            texture = self.ctx.texture(size, 2, dtype="f1")
+            texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._gpu_textures[key] = texture
+            self._objects.append(texture)
+        return self._gpu_textures[key]
+
     def _targets_for(self, size: tuple[int, int]) -> _Targets:
         if size not in self._targets:
             check_render_size(self.ctx, size, self.msaa)
@@ -518,7 +549,8 @@ class LayerRenderer:
             [0, 0, -1, 0]])
 
     def _draw(self, *, mode: int, near_mm: float, margin: float, fbo, clear, lens_offset_m=(0.0, 0.0),
-              layer_uniforms=None) -> None:
+              layer_uniforms=None, fill=None) -> None:
+        """``fill``: ``(fill_front_mm, mask_texture)`` of a seam fill (:meth:`render_layer`), or None."""
         if self._released:
             raise InvalidParameterError("the renderer has been released")
         ctx, p = self.ctx, self.program
@@ -527,7 +559,7 @@ class LayerRenderer:
         eye = np.asarray(cam.position, np.float64) + offset_world
         view = cam.camera_from_world()
         view[:3, 3] -= view[:3, :3] @ offset_world
-        near_m = max(near_mm, 1.0) / 1000.0
+        near_m = max(near_mm if fill is None else min(near_mm, fill[0]), 1.0) / 1000.0
         if near_m >= self.far_m:
             # The layer starts beyond all geometry (a far layer holding only the background at
             # infinity): nothing to draw, only the clear colour.
@@ -539,6 +571,11 @@ class LayerRenderer:
         p["u_eye"].value = tuple(float(v) for v in eye)
         p["u_mode"].value = mode
         p["u_front_mm"].value = float(near_mm)
+        if "u_fill" in p:
+            p["u_fill"].value = 0 if fill is None else 1
+            p["u_fill_front_mm"].value = float(near_mm if fill is None else fill[0])
+            p["u_fill_mask"].value = _FILL_MASK_UNIT
+            (self._white if fill is None else fill[1]).use(_FILL_MASK_UNIT)
         u = layer_uniforms or {}
         for name in ("u_back_mm", "u_transitive_end_mm", "u_back_layer", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
             if name in p:
@@ -552,7 +589,9 @@ class LayerRenderer:
         self._env_irradiance.use(shading.TEXTURE_UNITS["u_env_irradiance"])
         self._env_specular.use(shading.TEXTURE_UNITS["u_env_specular"])
         self._brdf_lut.use(shading.TEXTURE_UNITS["u_brdf_lut"])
-        for vao, m, textures in self._draws:
+        for draw_id, (vao, m, textures) in enumerate(self._draws):
+            if "u_draw_id" in p:
+                p["u_draw_id"].value = draw_id
             shading.bind_material(p, m, textures, self._white)
             vao.render()
         ctx.disable(moderngl.DEPTH_TEST)
@@ -613,7 +652,8 @@ class LayerRenderer:
 
     def render_layer(self, plan: LayerPlan, layer: Layer, backgrounds=((0.0, 0.0, 0.05), (0.0, 0.05, 0.0)), *,
                      margin: float = 0.0, encode: bool = True, gain: float = 1.0,
-                     dither: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                     dither: float = 0.0, fill_mask: np.ndarray | None = None,
+                     hide_interiors: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Eq 6 for ``layer`` against ``backgrounds`` (two linear RGB triples), from one geometry pass.
 
         Returns two H×W×3 images (``uint8`` encoded, or ``float32`` linear when ``encode=False``),
@@ -621,6 +661,21 @@ class LayerRenderer:
         backgrounds: a scene brighter than the display's white is shown dimmer, and the compositor
         divides the gain out again. ``dither`` (8-bit code values, 0 off) adds the same
         high-frequency pattern to both encoded images before they are rounded to 8 bits.
+
+        ``fill_mask`` (H×W bool of that size, or None) is a *seam fill* (beyond the paper): where it
+        is set, the previous layer's surface (depths from its front end to this layer's) is drawn
+        here too, opaque, in front of this layer's own content. Two slices of one continuous
+        surface (a floor, a sphere cut by a seam) blurred and blended "over" each other leave a
+        crack ``α_front α_back`` wide at the seam, through which whatever lies behind the surface
+        shows; the copy behind the front slice's blurred edge closes it
+        (:func:`app.shoot.fidelity.seam_fill_mask` says where).
+
+        ``hide_interiors`` (beyond the paper): a surface facing away from the lens is not drawn
+        where the pin-hole view sees a surface facing it. Clipping a closed object's front (a
+        sphere, a rail) at the front end uncovers its inside, which no ray of the real lens ever
+        reaches; drawn, it stands in front of what really lies behind the object and shows through
+        the object's blurred edge and the cracks between its slices. Where the pin-hole itself
+        sees a back side (an open surface seen from behind), such surfaces stay.
         """
         if not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
             raise InvalidParameterError(f"dither must be between 0 and 4 code values, got {dither!r}")
@@ -632,8 +687,27 @@ class LayerRenderer:
         targets = self._targets_for(self.image_size(margin))
         is_farthest = math.isinf(layer.back_mm)
         clear = (*self.scene.background_linear, 1.0) if is_farthest else (0.0, 0.0, 0.0, 0.0)
+        fill = None
+        index = plan.layers.index(layer)
+        mask = None
+        if fill_mask is not None:
+            mask = np.asarray(fill_mask, bool)
+            if mask.shape != targets.size[::-1]:
+                raise InvalidParameterError(f"fill_mask must be {targets.size[1]}x{targets.size[0]} (the image with its "
+                                            f"margin), got shape {mask.shape}")
+            mask = mask if index > 0 and mask.any() else None
+        if mask is not None or hide_interiors:
+            channels = np.zeros((*targets.size[::-1], 2), np.uint8)
+            if mask is not None:
+                channels[..., 0] = mask * np.uint8(255)
+            if hide_interiors:
+                channels[..., 1] = self._pinhole_outside_of(margin)
+            texture = self._fill_texture(targets.size)
+            texture.write(np.ascontiguousarray(channels[::-1]))     # GL rows run bottom-up
+            # Without a fill mask the fill range is empty (front end to front end).
+            fill = (plan.layers[index - 1].front_mm if mask is not None else layer.front_mm, texture)
         self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin, clear=clear,
-                                 layer_uniforms=uniforms)
+                                 layer_uniforms=uniforms, fill=fill)
         if not (math.isfinite(gain) and gain > 0):
             raise InvalidParameterError(f"gain must be a positive number, got {gain!r}")
         self._composite(targets, bgs, encode=encode, gain=gain, dither=dither)
@@ -654,6 +728,18 @@ class LayerRenderer:
         rgb = self._read(targets.composite_linear, 0, 3, "f4")
         self.restore_framebuffer()
         return rgb, (self.render_depth(margin=margin) if depth else None)
+
+    def _pinhole_outside_of(self, margin: float) -> np.ndarray:
+        """Per pixel, which draw's outside (a surface facing the lens) the pin-hole view's first
+        surface is: ``1 + draw index mod 255``, 0 where it faces away or nothing is there (H×W
+        uint8; cached)."""
+        key = self.image_size(margin)
+        if key not in self._facing_cache:
+            targets = self._targets_for(self.image_size(margin))
+            self._draw(mode=_MODE_FACING, near_mm=1.0, margin=margin, fbo=targets.depth, clear=(0.0, 0.0, 0.0, 0.0))
+            self._facing_cache[key] = np.rint(self._read(targets.depth, 0, 1, "f4")[:, :, 0]).astype(np.uint8)
+            self.restore_framebuffer()
+        return self._facing_cache[key]
 
     def render_depth(self, *, margin: float = 0.0, near_mm: float = 1.0) -> np.ndarray:
         """Axial depth (mm, ``float32``, ``inf`` where no geometry), one sample per pixel centre;

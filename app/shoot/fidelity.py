@@ -107,7 +107,7 @@ class FidelityOptions:
         return dataclasses.replace(base, **changes)
 
 
-__all__ = ["FidelityOptions", "layer_support_mask"]
+__all__ = ["FidelityOptions", "layer_support_mask", "seam_fill_mask", "SeamFill"]
 
 
 # --------------------------------------------------------------------------- the shot's use of them
@@ -265,3 +265,51 @@ def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: f
     crop = grown[y0:y0 + height, x0:x0 + width]
     support[:crop.shape[0], :crop.shape[1]] = crop
     return support
+
+
+# --------------------------------------------------------------------------- seam fill
+
+def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float) -> np.ndarray:
+    """Where a layer's render repeats its front neighbour's surface (H×W bool; ``seam_fill``):
+    within ``reach_px`` (the larger blur of the two layers, image px) of a continuous surface
+    crossing the seam between them (``boundary``, continuous layers, eq 4;
+    :func:`app.optics.seams.crossing_pixels`). Only there does the front slice's blurred edge
+    uncover the back slice's void; a thin object merely near the seam (no crossing) is left alone,
+    so it is not drawn twice."""
+    import cv2
+
+    from app.optics.seams import crossing_pixels
+
+    crossing = crossing_pixels(layer_map, boundary)
+    if not crossing.any():
+        return crossing
+    distance = cv2.distanceTransform(np.where(crossing, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
+    return distance <= float(reach_px) + 1.0
+
+
+class SeamFill:
+    """The seam-fill masks of one renderer's layers (``seam_fill``): the pin-hole depth at the
+    renderer's image size (margin included), rendered once, turned into each layer's mask."""
+
+    def __init__(self, renderer, plan, margin: float = 0.0):
+        self.renderer, self.plan, self.margin = renderer, plan, margin
+        self._layer_map = None
+
+    def mask_for(self, layer) -> np.ndarray | None:
+        index = self.plan.layers.index(layer)
+        if index == 0:
+            return None
+        front = self.plan.layers[index - 1]
+        if self._layer_map is None:
+            depth = self.renderer.render_depth(margin=self.margin)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                self._layer_map = np.where(np.isfinite(depth), self.plan.layer_of(np.where(np.isfinite(depth), depth,
+                                                                                           self.plan.lens.focus_mm)),
+                                           np.nan)
+        boundary = front.index + 0.5 if front.back_layer is None else front.back_layer
+        k = self.renderer.output.width_px / self.plan.output.width_px       # image px per output px
+        # The front slice's edge is translucent within its blur; the copy's own edge, within this
+        # layer's blur, must lie behind where the front slice is opaque again.
+        reach = (abs(front.coc_px) + abs(layer.coc_px)) * k + 1.0
+        mask = seam_fill_mask(self._layer_map, boundary, reach)
+        return mask if mask.any() else None
