@@ -242,6 +242,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("shared_highlight", bool, True, "One highlight frame per bracketed layer (the layer's own excess), not one per background"),
         Setting("highlight_support", bool, True, "Merge a highlight photo only where its content can reach (no amplified camera noise elsewhere)"),
         Setting("highlight_gain_max_excess", float, 3.0, "Layers at most this far over white (x white) shown at their own gain, not bracketed (0: always bracket)", 0.0, 64.0),
+        Setting("hide_interiors", bool, True, "A layer does not draw the inside of an object cut open at its front end"),
+        Setting("seam_fill", bool, True, "Where a surface crosses a seam, the back layer repeats it behind the front layer's blurred edge"),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),

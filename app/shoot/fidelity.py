@@ -18,6 +18,15 @@
   node weights, summed coverage) instead of the plain gather, whose seams within a curved surface
   show as contour rings
   (:mod:`app.ui.focus_preview`; not a shot option, kept here with the other issue-12 switches).
+- ``hide_interiors``: a layer does not draw the inside of an object whose outside the pin-hole
+  view sees there (clipping the object's front at the layer's front end uncovers it; no ray of
+  the real lens reaches it): the layer shows what lies behind the object instead, as the lens
+  sees it round the object's blurred edge. Without it, an object cut by a seam (a sphere, a
+  rail) shows its inside through its blurred edge, more the more layers cut it.
+- ``seam_fill``: where a continuous surface crosses a seam (a floor, a sphere cut in two), the
+  back layer repeats the front slice's surface near the crossing, opaque, behind the front
+  slice's blurred edge; the "over" of two blurred slices otherwise leaves a crack
+  ``α_front α_back`` at every seam, through which whatever lies behind the surface shows.
 - ``highlight_brackets``: a layer whose light exceeds the display's white is shown as a base
   frame (clipped at white) and highlight frames (the excess scaled into range) photographed with
   proportionally longer exposure, merged in linear light before matting; the scene gain is then 1
@@ -56,6 +65,8 @@ class FidelityOptions:
     shared_highlight: bool = True
     highlight_support: bool = True
     highlight_gain_max_excess: float = 3.0
+    hide_interiors: bool = True
+    seam_fill: bool = True
 
     def __post_init__(self):
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:
@@ -74,7 +85,7 @@ class FidelityOptions:
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, highlight_brackets=False, layer_support=False,
-                   seamless_preview=False)
+                   seamless_preview=False, hide_interiors=False, seam_fill=False)
 
     @classmethod
     def from_config(cls, config) -> "FidelityOptions":
@@ -169,7 +180,8 @@ def digital_renderer(ctx, scene, output, lens):
     return LayerRenderer(ctx, scene, big, lens)
 
 
-def digital_layer(renderer, plan, layer) -> tuple[np.ndarray, np.ndarray]:
+def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None,
+                  hide_interiors: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """A layer composited from the renderer (``digital``): its premultiplied scene-linear colour
     and coverage at output resolution, from eq 6 over black and over white (``c_k = 0`` gives
     ``α c_s``, the difference of the two gives ``1 − α``), each pixel blurred by its own COC radius
@@ -177,7 +189,9 @@ def digital_layer(renderer, plan, layer) -> tuple[np.ndarray, np.ndarray]:
     where a photographed layer gets its centre's blur everywhere."""
     import cv2
 
-    over_black, over_white = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False)
+    over_black, over_white = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
+                                                   fill_mask=None if fill is None else fill.mask_for(layer),
+                                                   hide_interiors=hide_interiors)
     depth = renderer.render_depth(near_mm=layer.front_mm)
     factor = over_black.shape[1] // plan.output.width_px
     if factor > 1:
@@ -271,11 +285,12 @@ def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: f
 
 def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float) -> np.ndarray:
     """Where a layer's render repeats its front neighbour's surface (H×W bool; ``seam_fill``):
-    within ``reach_px`` (the larger blur of the two layers, image px) of a continuous surface
-    crossing the seam between them (``boundary``, continuous layers, eq 4;
-    :func:`app.optics.seams.crossing_pixels`). Only there does the front slice's blurred edge
-    uncover the back slice's void; a thin object merely near the seam (no crossing) is left alone,
-    so it is not drawn twice."""
+    within ``reach_px`` (image px) of a continuous surface crossing the seam between them
+    (``boundary``, continuous layers, eq 4; :func:`app.optics.seams.crossing_pixels`). Only there
+    does the front slice's blurred edge uncover the back slice's void; a thin object merely near
+    the seam (no crossing) is left alone, so it is not drawn twice. (Growing the region along the
+    surface only, stopping at silhouettes, and repeating every front slice within reach measured
+    the same within 0.1-0.5 dB on the bundled scenes, either way: the simple disc is kept.)"""
     import cv2
 
     from app.optics.seams import crossing_pixels

@@ -286,6 +286,12 @@ class ShotSession:
         digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens) \
             if any(layer.digital for layer in plan.layers) else None
         dither = 1.0 if request.fidelity.dither else 0.0
+        from app.shoot.fidelity import SeamFill
+
+        fill = SeamFill(renderer, plan, layout.margin) if request.fidelity.seam_fill else None
+        digital_fill = SeamFill(digital_renderer, plan) if request.fidelity.seam_fill and digital_renderer else None
+        self._layer_extras = lambda layer: dict(fill_mask=None if fill is None else fill.mask_for(layer),
+                                                hide_interiors=request.fidelity.hide_interiors)
         try:
             for number, (layer, steps) in enumerate(zip(plan.layers, targets), start=1):
                 self._layer_number = number
@@ -294,7 +300,8 @@ class ShotSession:
                     from app.shoot.fidelity import digital_layer
 
                     colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
-                        digital_renderer, plan, layer), phase="rendering")
+                        digital_renderer, plan, layer, fill=digital_fill,
+                        hide_interiors=request.fidelity.hide_interiors), phase="rendering")
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                     self._digital_done.add(number)
                     worker.put(layer, "digital", (colour, alpha))
@@ -303,7 +310,8 @@ class ShotSession:
                 self._rendered_layers.add(number)
                 images = brackets.base if brackets is not None else self._timed(
                     layer.index, "render", lambda: renderer.render_layer(
-                        plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither),
+                        plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
+                        **self._layer_extras(layer)),
                     phase="rendering")
                 self._timer_for().saw_render(self.timings[-1].wall_s)
                 first_photographed = number == self._first_photographed_layer()
@@ -562,7 +570,7 @@ class ShotSession:
         from app.shoot.highlights import bracket_frames
 
         over = self._timed(layer.index, "render", lambda: renderer.render_layer(
-            plan, layer, backgrounds, margin=layout.margin, encode=False), phase="rendering")
+            plan, layer, backgrounds, margin=layout.margin, encode=False, **self._layer_extras(layer)), phase="rendering")
         blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
         fidelity = self.request.fidelity
         brackets = bracket_frames(*over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
