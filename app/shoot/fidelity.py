@@ -283,23 +283,45 @@ def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: f
 
 # --------------------------------------------------------------------------- seam fill
 
+#: The seam fill stays this share of its reach away from silhouettes (see :func:`seam_fill_mask`);
+#: on the layer-exact path (no camera, 300 × 200, σ 1.25 → 0.31 px) 0.25 and 0.5 measured alike,
+#: and both +0.4 / +0.2 / +2.0 dB over none on holiday, ±0.15 dB on room-spheres.
+SEAM_FILL_SOLID = 0.25
+
+
 def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float) -> np.ndarray:
     """Where a layer's render repeats its front neighbour's surface (H×W bool; ``seam_fill``):
     within ``reach_px`` (image px) of a continuous surface crossing the seam between them
     (``boundary``, continuous layers, eq 4; :func:`app.optics.seams.crossing_pixels`). Only there
     does the front slice's blurred edge uncover the back slice's void; a thin object merely near
-    the seam (no crossing) is left alone, so it is not drawn twice. (Growing the region along the
+    the seam (no crossing) is left alone, so it is not drawn twice, and so is a thin slice near a
+    silhouette (closer than :data:`SEAM_FILL_SOLID` × the reach). (Growing the region along the
     surface only, stopping at silhouettes, and repeating every front slice within reach measured
     the same within 0.1-0.5 dB on the bundled scenes, either way: the simple disc is kept.)"""
     import cv2
 
-    from app.optics.seams import crossing_pixels
+    from app.optics.seams import CONTINUOUS_JUMP_LAYERS, crossing_pixels
 
     crossing = crossing_pixels(layer_map, boundary)
     if not crossing.any():
         return crossing
     distance = cv2.distanceTransform(np.where(crossing, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
-    return distance <= float(reach_px) + 1.0
+    mask = distance <= float(reach_px) + 1.0
+    # Only where the front surface is solid at the scale of the blur: near a silhouette (a jump in
+    # depth, or the sky) a slice is thin (fur, a light's cap), its blurred coverage stays well
+    # under 1, the crack α_front α_back is small, and a copy would count the slice twice.
+    layer_map = np.asarray(layer_map, np.float64)
+    silhouette = ~np.isfinite(layer_map)
+    with np.errstate(invalid="ignore"):
+        down = ~(np.abs(layer_map[1:, :] - layer_map[:-1, :]) < CONTINUOUS_JUMP_LAYERS)
+        right = ~(np.abs(layer_map[:, 1:] - layer_map[:, :-1]) < CONTINUOUS_JUMP_LAYERS)
+    silhouette[1:, :] |= down
+    silhouette[:-1, :] |= down
+    silhouette[:, 1:] |= right
+    silhouette[:, :-1] |= right
+    to_silhouette = cv2.distanceTransform(np.where(silhouette, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
+    mask &= to_silhouette > SEAM_FILL_SOLID * float(reach_px)
+    return mask
 
 
 class SeamFill:
