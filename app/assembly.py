@@ -32,10 +32,11 @@ def shot_backgrounds(config: Config) -> tuple[str, str]:
 def shot_request(config: Config, *, scene, lens=None, output: OutputFormat | None = None,
                  backgrounds: tuple[str, str] | None = None, clean_plates: bool | None = None, **options):
     """A :class:`app.shoot.session.ShotRequest` with the configuration's defaults for whatever the
-    caller leaves out (``None``): output format, backgrounds, clean plates, the plates' reuse and the fidelity options."""
+    caller leaves out (``None``): output format, backgrounds, clean plates, the plates' reuse, the fidelity and performance options."""
     from app.shoot.session import ShotRequest
 
     options.setdefault("fidelity", fidelity_options(config))
+    options.setdefault("performance", performance_options(config))
     options.setdefault("reuse_plates", config.get("shot", "reuse_plates"))
     options.setdefault("check_plates_in_layer", config.get("shot", "plate_check_in_layer"))
     return ShotRequest(scene=scene, lens=lens, output=output_format(config) if output is None else output,
@@ -49,6 +50,13 @@ def fidelity_options(config: Config):
     from app.shoot.fidelity import FidelityOptions
 
     return FidelityOptions.from_config(config)
+
+
+def performance_options(config: Config):
+    """The ``[performance]`` section as :class:`app.shoot.performance.PerformanceOptions` (issue 13)."""
+    from app.shoot.performance import PerformanceOptions
+
+    return PerformanceOptions.from_config(config)
 
 
 def gallery_budget_bytes(config: Config) -> int:

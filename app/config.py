@@ -245,6 +245,13 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("hide_interiors", bool, True, "A layer does not draw the inside of an object cut open at its front end"),
         Setting("seam_fill", bool, True, "Where a surface crosses a seam, the back layer repeats it behind the front layer's blurred edge"),
     ),
+    # How a shot spends memory and time (app.shoot.performance), each off-able for comparison.
+    "performance": _section(
+        Setting("digital_render_bands", int, 4, "A digital layer is rendered in this many bands (smaller render "
+                "targets; 1: all at once)", 1, 64, operator_editable=False),
+        Setting("free_render_targets", bool, True, "Free the layer renderer's targets once a layer's frames are read "
+                "back, and the digital renderer after the last digital layer", operator_editable=False),
+    ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),
         Setting("language", str, "en", "Language each visitor starts in (a visitor can change it on the first screen)",

@@ -147,6 +147,7 @@ uniform float u_fill_front_mm;      // the previous layer's front end
 uniform sampler2D u_fill_mask;      // r: 1 where the previous layer's surface continues into this one;
                                     // g: the draw (1 + index mod 255) whose outside the pin-hole sees, 0 none
 uniform int u_draw_id;              // this draw's index (one draw per material)
+uniform int u_band_y0;              // a banded render: this band's first row in the whole image
 
 uniform vec3 u_eye;
 %(shading)s
@@ -164,12 +165,12 @@ void main() {
     if (u < u_front_mm) {                   // eq 6: nearer than the front end: clipped
         // ... except the previous layer's own surface where it continues across the seam into
         // this layer (u_fill_mask): drawn opaque behind the previous layer's blurred edge.
-        if (u_fill == 0 || u < u_fill_front_mm || texelFetch(u_fill_mask, ivec2(gl_FragCoord.xy), 0).r < 0.5)
+        if (u_fill == 0 || u < u_fill_front_mm || texelFetch(u_fill_mask, ivec2(gl_FragCoord.xy) + ivec2(0, u_band_y0), 0).r < 0.5)
             discard;
         fill = true;
     }
     if (u_mode == 0 && u_fill == 1 && dot(v_normal, u_eye - v_world) < 0.0
-            && int(texelFetch(u_fill_mask, ivec2(gl_FragCoord.xy), 0).g * 255.0 + 0.5) == 1 + u_draw_id %% 255)
+            && int(texelFetch(u_fill_mask, ivec2(gl_FragCoord.xy) + ivec2(0, u_band_y0), 0).g * 255.0 + 0.5) == 1 + u_draw_id %% 255)
         discard;   // the inside of an object whose outside the pin-hole sees here: uncovered only by clipping
     vec4 base = material_base(v_uv, v_uv1);
     if (u_alpha_cutoff >= 0.0 && base.a < u_alpha_cutoff) discard;
@@ -208,6 +209,7 @@ uniform float u_gain;    // scales the scene's light, not the backgrounds (displ
 uniform int u_encode;               // 0 linear, 1 sRGB (IEC 61966-2-1 piecewise), 2 gamma
 uniform float u_gamma;
 uniform float u_dither;             // amplitude in 8-bit code values (0: plain rounding, 1: one code)
+uniform vec2 u_origin;              // this band's first pixel in the whole image (banded renders)
 layout(location = 0) out vec4 out_1;
 layout(location = 1) out vec4 out_2;
 
@@ -223,7 +225,7 @@ vec3 encode(vec3 x) {
 // averages it away. The same value for both backgrounds: the two photos of a layer differ only
 // where the background shows, so matting (eq 21) still cancels the pattern.
 float dither_offset() {
-    float n = fract(52.9829189 * fract(dot(gl_FragCoord.xy, vec2(0.06711056, 0.00583715))));
+    float n = fract(52.9829189 * fract(dot(gl_FragCoord.xy + u_origin, vec2(0.06711056, 0.00583715))));
     return u_dither * (n - 0.5) / 255.0;
 }
 
@@ -292,7 +294,7 @@ def _matrix_bytes(m: np.ndarray) -> bytes:
 
 
 class _Targets:
-    """The framebuffers of one image size."""
+    """The framebuffers of one image size (of one band of it, in a banded renderer)."""
 
     def __init__(self, ctx, size: tuple[int, int], msaa: int):
         self.size = size
@@ -331,7 +333,7 @@ class LayerRenderer:
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
-                 transfer="srgb"):
+                 transfer="srgb", bands: int = 1):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -340,7 +342,13 @@ class LayerRenderer:
             raise InvalidParameterError(f"msaa {msaa} asked, the GL context offers at most {ctx.max_samples} samples")
         if len(scene.lights) > MAX_LIGHTS:
             raise SceneError(f"scene {scene.name}: {len(scene.lights)} lights, the renderer takes at most {MAX_LIGHTS}")
+        if isinstance(bands, bool) or not isinstance(bands, int) or not 1 <= bands <= 64:
+            raise InvalidParameterError(f"bands must be an integer from 1 to 64, got {bands!r}")
         self.ctx, self.scene, self.output, self.lens, self.msaa = ctx, scene, output, lens, msaa
+        # Render targets one horizontal band of the image tall, the bands drawn one after another
+        # through a viewport shifted by whole pixels (the same rasterisation, the same pixels):
+        # the targets' memory divided by ``bands`` for the geometry drawn ``bands`` times.
+        self.bands = bands
         self._encode_mode, self._gamma = _transfer(transfer)
         self._targets: dict[tuple[int, int], _Targets] = {}
         self._depth_cache: np.ndarray | None = None
@@ -492,8 +500,21 @@ class LayerRenderer:
     def _targets_for(self, size: tuple[int, int]) -> _Targets:
         if size not in self._targets:
             check_render_size(self.ctx, size, self.msaa)
-            self._targets[size] = _Targets(self.ctx, size, self.msaa)
+            self._targets[size] = _Targets(self.ctx, (size[0], -(-size[1] // self.bands)), self.msaa)
         return self._targets[size]
+
+    def _bands(self, size: tuple[int, int]):
+        """(first row from the bottom, rows) of each band of an image of ``size`` (GL's rows)."""
+        band = -(-size[1] // self.bands)
+        return [(y0, min(band, size[1] - y0)) for y0 in range(0, size[1], band)]
+
+    def release_targets(self) -> None:
+        """Free the render targets (kept between renders of one size otherwise); the next render
+        makes them again. The shaders, geometry and textures stay."""
+        self.restore_framebuffer()
+        for t in self._targets.values():
+            t.release()
+        self._targets.clear()
 
     def release(self) -> None:
         """Free the GPU objects; safe to call twice."""
@@ -549,8 +570,9 @@ class LayerRenderer:
             [0, 0, -1, 0]])
 
     def _draw(self, *, mode: int, near_mm: float, margin: float, fbo, clear, lens_offset_m=(0.0, 0.0),
-              layer_uniforms=None, fill=None) -> None:
-        """``fill``: ``(fill_front_mm, mask_texture)`` of a seam fill (:meth:`render_layer`), or None."""
+              layer_uniforms=None, fill=None, band_y0: int = 0) -> None:
+        """``fill``: ``(fill_front_mm, mask_texture)`` of a seam fill (:meth:`render_layer`), or None;
+        ``band_y0``: the band's first row (from the bottom) in a banded renderer."""
         if self._released:
             raise InvalidParameterError("the renderer has been released")
         ctx, p = self.ctx, self.program
@@ -571,6 +593,8 @@ class LayerRenderer:
         p["u_eye"].value = tuple(float(v) for v in eye)
         p["u_mode"].value = mode
         p["u_front_mm"].value = float(near_mm)
+        if "u_band_y0" in p:
+            p["u_band_y0"].value = int(band_y0)
         if "u_fill" in p:
             p["u_fill"].value = 0 if fill is None else 1
             p["u_fill_front_mm"].value = float(near_mm if fill is None else fill[0])
@@ -581,7 +605,9 @@ class LayerRenderer:
             if name in p:
                 p[name].value = float(u.get(name, _BIG if "mm" in name and "inv" not in name else 1.0))
         fbo.use()
-        ctx.viewport = (0, 0, *fbo.size)
+        # The whole image's viewport, shifted down by the band's first row: the band's pixels are
+        # rasterised exactly as in an unbanded target (an integer shift of window coordinates).
+        ctx.viewport = (0, -band_y0, *self.image_size(margin)) if self.bands > 1 else (0, 0, *fbo.size)
         fbo.clear(*clear, depth=1.0)
         ctx.disable(moderngl.BLEND | moderngl.CULL_FACE)
         ctx.enable(moderngl.DEPTH_TEST)
@@ -603,8 +629,10 @@ class LayerRenderer:
             self.ctx.copy_framebuffer(targets.resolved, targets.scene)
 
     def _composite(self, targets: _Targets, backgrounds, *, encode: bool, fbo=None, blend_add: bool = False,
-                   gain: float = 1.0, dither: float = 0.0):
+                   gain: float = 1.0, dither: float = 0.0, band_y0: int = 0):
         c = self.composite
+        if "u_origin" in c:
+            c["u_origin"].value = (0.0, float(band_y0))
         c["u_premultiplied"].value = 0
         c["u_gain"].value = float(gain)
         c["u_dither"].value = float(dither)
@@ -625,9 +653,10 @@ class LayerRenderer:
         self.ctx.disable(moderngl.BLEND)
 
     @staticmethod
-    def _read(fbo, attachment: int, components: int, dtype: str) -> np.ndarray:
+    def _read(fbo, attachment: int, components: int, dtype: str, rows: int | None = None) -> np.ndarray:
         w, h = fbo.size
-        raw = fbo.read(components=components, attachment=attachment, dtype=dtype)
+        h = h if rows is None else rows
+        raw = fbo.read(viewport=(0, 0, w, h), components=components, attachment=attachment, dtype=dtype)
         a = np.frombuffer(raw, dtype=np.float32 if dtype == "f4" else np.uint8).reshape(h, w, components)
         return np.ascontiguousarray(a[::-1])
 
@@ -684,7 +713,10 @@ class LayerRenderer:
             if len(backgrounds) == 2 else None
         if bgs is None:
             raise InvalidParameterError(f"backgrounds must be two RGB triples, got {backgrounds!r}")
-        targets = self._targets_for(self.image_size(margin))
+        if not (math.isfinite(gain) and gain > 0):
+            raise InvalidParameterError(f"gain must be a positive number, got {gain!r}")
+        size = self.image_size(margin)
+        targets = self._targets_for(size)
         is_farthest = math.isinf(layer.back_mm)
         clear = (*self.scene.background_linear, 1.0) if is_farthest else (0.0, 0.0, 0.0, 0.0)
         fill = None
@@ -692,40 +724,53 @@ class LayerRenderer:
         mask = None
         if fill_mask is not None:
             mask = np.asarray(fill_mask, bool)
-            if mask.shape != targets.size[::-1]:
-                raise InvalidParameterError(f"fill_mask must be {targets.size[1]}x{targets.size[0]} (the image with its "
+            if mask.shape != size[::-1]:
+                raise InvalidParameterError(f"fill_mask must be {size[1]}x{size[0]} (the image with its "
                                             f"margin), got shape {mask.shape}")
             mask = mask if index > 0 and mask.any() else None
         if mask is not None or hide_interiors:
-            channels = np.zeros((*targets.size[::-1], 2), np.uint8)
+            # The whole image's mask, read at the whole image's pixel in every band (u_band_y0).
+            channels = np.zeros((*size[::-1], 2), np.uint8)
             if mask is not None:
                 channels[..., 0] = mask * np.uint8(255)
             if hide_interiors:
                 channels[..., 1] = self._pinhole_outside_of(margin)
-            texture = self._fill_texture(targets.size)
+            texture = self._fill_texture(size)
             texture.write(np.ascontiguousarray(channels[::-1]))     # GL rows run bottom-up
             # Without a fill mask the fill range is empty (front end to front end).
             fill = (plan.layers[index - 1].front_mm if mask is not None else layer.front_mm, texture)
-        self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin, clear=clear,
-                                 layer_uniforms=uniforms, fill=fill)
-        if not (math.isfinite(gain) and gain > 0):
-            raise InvalidParameterError(f"gain must be a positive number, got {gain!r}")
-        self._composite(targets, bgs, encode=encode, gain=gain, dither=dither)
         fbo = targets.composite_encoded if encode else targets.composite_linear
         dtype = "f1" if encode else "f4"
-        images = self._read(fbo, 0, 3, dtype), self._read(fbo, 1, 3, dtype)
+        if self.bands == 1:
+            self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin, clear=clear,
+                                     layer_uniforms=uniforms, fill=fill)
+            self._composite(targets, bgs, encode=encode, gain=gain, dither=dither)
+            images = self._read(fbo, 0, 3, dtype), self._read(fbo, 1, 3, dtype)
+        else:
+            w, h = size
+            images = tuple(np.empty((h, w, 3), np.uint8 if encode else np.float32) for _ in range(2))
+            for y0, rows in self._bands(size):
+                self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
+                                         clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0)
+                self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0)
+                for k, image in enumerate(images):
+                    image[h - y0 - rows:h - y0] = self._read(fbo, k, 3, dtype, rows)
         self.restore_framebuffer()
         return images
 
     def render_pinhole(self, *, margin: float = 0.0, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The all-in-focus image (``float32`` linear H×W×3, background at infinity where no geometry)
         and, with ``depth``, the axial depth map (``float32`` mm, ``inf`` where no geometry)."""
-        targets = self._targets_for(self.image_size(margin))
-        self._premultiplied_pass(targets, mode=_MODE_PINHOLE, near_mm=1.0, margin=margin,
-                                 clear=(*self.scene.background_linear, 1.0))
+        size = self.image_size(margin)
+        targets = self._targets_for(size)
+        w, h = size
+        rgb = np.empty((h, w, 3), np.float32)
         zero = (0.0, 0.0, 0.0)
-        self._composite(targets, (zero, zero), encode=False)
-        rgb = self._read(targets.composite_linear, 0, 3, "f4")
+        for y0, rows in self._bands(size):
+            self._premultiplied_pass(targets, mode=_MODE_PINHOLE, near_mm=1.0, margin=margin,
+                                     clear=(*self.scene.background_linear, 1.0), band_y0=y0)
+            self._composite(targets, (zero, zero), encode=False, band_y0=y0)
+            rgb[h - y0 - rows:h - y0] = self._read(targets.composite_linear, 0, 3, "f4", rows)
         self.restore_framebuffer()
         return rgb, (self.render_depth(margin=margin) if depth else None)
 
@@ -735,9 +780,14 @@ class LayerRenderer:
         uint8; cached)."""
         key = self.image_size(margin)
         if key not in self._facing_cache:
-            targets = self._targets_for(self.image_size(margin))
-            self._draw(mode=_MODE_FACING, near_mm=1.0, margin=margin, fbo=targets.depth, clear=(0.0, 0.0, 0.0, 0.0))
-            self._facing_cache[key] = np.rint(self._read(targets.depth, 0, 1, "f4")[:, :, 0]).astype(np.uint8)
+            targets = self._targets_for(key)
+            w, h = key
+            facing = np.empty((h, w), np.float32)
+            for y0, rows in self._bands(key):
+                self._draw(mode=_MODE_FACING, near_mm=1.0, margin=margin, fbo=targets.depth,
+                           clear=(0.0, 0.0, 0.0, 0.0), band_y0=y0)
+                facing[h - y0 - rows:h - y0] = self._read(targets.depth, 0, 1, "f4", rows)[:, :, 0]
+            self._facing_cache[key] = np.rint(facing).astype(np.uint8)
             self.restore_framebuffer()
         return self._facing_cache[key]
 
@@ -745,10 +795,14 @@ class LayerRenderer:
         """Axial depth (mm, ``float32``, ``inf`` where no geometry), one sample per pixel centre;
         geometry nearer than ``near_mm`` is clipped (a layer's front end: the depth of what the
         layer shows)."""
-        targets = self._targets_for(self.image_size(margin))
-        self._draw(mode=_MODE_DEPTH, near_mm=float(near_mm), margin=margin, fbo=targets.depth,
-                   clear=(0.0, 0.0, 0.0, 0.0))
-        d = self._read(targets.depth, 0, 1, "f4")[:, :, 0]
+        size = self.image_size(margin)
+        targets = self._targets_for(size)
+        w, h = size
+        d = np.empty((h, w), np.float32)
+        for y0, rows in self._bands(size):
+            self._draw(mode=_MODE_DEPTH, near_mm=float(near_mm), margin=margin, fbo=targets.depth,
+                       clear=(0.0, 0.0, 0.0, 0.0), band_y0=y0)
+            d[h - y0 - rows:h - y0] = self._read(targets.depth, 0, 1, "f4", rows)[:, :, 0]
         self.restore_framebuffer()
         return np.where(d > 0, d, np.float32(np.inf)).astype(np.float32)
 

@@ -65,6 +65,8 @@ def render_reference(ctx, scene: Scene, lens: VirtualLens, output: OutputFormat,
         renderer = LayerRenderer(ctx, scene, output, lens, msaa=msaa)
     elif renderer.scene is not scene or renderer.lens != lens or renderer.output != output:
         raise InvalidParameterError("the renderer given was made for another scene, lens or output")
+    elif renderer.bands != 1:
+        raise InvalidParameterError("the reference renderer needs an unbanded LayerRenderer (bands=1)")
     try:
         size = renderer.image_size(margin)
         targets = renderer._targets_for(size)

@@ -170,14 +170,15 @@ def disc_kernel(radius_px: float) -> np.ndarray:
 DIGITAL_SUPERSAMPLE = 2
 
 
-def digital_renderer(ctx, scene, output, lens):
-    """The renderer for a shot's digital layers (at :data:`DIGITAL_SUPERSAMPLE` × the output)."""
+def digital_renderer(ctx, scene, output, lens, *, bands: int = 1):
+    """The renderer for a shot's digital layers (at :data:`DIGITAL_SUPERSAMPLE` × the output;
+    ``bands``: :class:`app.render.layers.LayerRenderer`'s, to bound its targets' memory)."""
     from app.optics.lens import OutputFormat
     from app.render.layers import LayerRenderer
 
     big = OutputFormat(width_px=output.width_px * DIGITAL_SUPERSAMPLE, height_px=output.height_px * DIGITAL_SUPERSAMPLE,
                        sigma_px=output.sigma_px * DIGITAL_SUPERSAMPLE, ldot=output.ldot)
-    return LayerRenderer(ctx, scene, big, lens)
+    return LayerRenderer(ctx, scene, big, lens, bands=bands)
 
 
 def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None,

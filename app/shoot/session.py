@@ -38,6 +38,7 @@ from app.optics.plan import LayerPlan, margin_output_px
 from app.shoot.plates import plain_frame
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 from app.shoot.fidelity import FidelityOptions
+from app.shoot.performance import PerformanceOptions
 
 if TYPE_CHECKING:
     from app.render.scene import Scene
@@ -63,6 +64,7 @@ class ShotRequest:
     antimoire: bool = True
     max_headroom: float = 8.0                # at most this much dimmer than the scene, to fit the display's white
     fidelity: FidelityOptions = field(default_factory=FidelityOptions)   # issue 12's measures (app.shoot.fidelity)
+    performance: PerformanceOptions = field(default_factory=PerformanceOptions)   # memory and time (issue 13)
 
     def background_colours(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         try:
@@ -283,8 +285,11 @@ class ShotSession:
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens)
         from app.shoot.fidelity import digital_renderer as make_digital_renderer
 
-        digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens) \
+        lean = request.performance
+        digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens,
+                                                 bands=lean.digital_render_bands) \
             if any(layer.digital for layer in plan.layers) else None
+        last_digital = max((n for n, layer in enumerate(plan.layers, start=1) if layer.digital), default=0)
         dither = 1.0 if request.fidelity.dither else 0.0
         from app.shoot.fidelity import SeamFill
 
@@ -304,6 +309,9 @@ class ShotSession:
                         hide_interiors=request.fidelity.hide_interiors), phase="rendering")
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                     self._digital_done.add(number)
+                    if lean.free_render_targets and number == last_digital:
+                        digital_renderer.release()
+                        digital_renderer = None
                     worker.put(layer, "digital", (colour, alpha))
                     continue
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
@@ -313,6 +321,10 @@ class ShotSession:
                         plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
                         **self._layer_extras(layer)),
                     phase="rendering")
+                if lean.free_render_targets:
+                    # The frames are read back: the targets (a few hundred MB on a software GL)
+                    # are not held through the photos; the next layer's render makes them again.
+                    renderer.release_targets()
                 self._timer_for().saw_render(self.timings[-1].wall_s)
                 first_photographed = number == self._first_photographed_layer()
                 frames: list[tuple[str, np.ndarray]] = []
@@ -702,6 +714,7 @@ class ShotSession:
             "plates": dict(self.plates_info), "overlap_devices": self.request.overlap_devices,
             "scene_gain": self.scene_gain,
             "fidelity": dataclasses.asdict(self.request.fidelity),
+            "performance": dataclasses.asdict(self.request.performance),
             "highlight_layers": self.highlight_layers, "layer_gains": self.layer_gains,
             "digital_layers": [layer.index for layer in plan.layers if layer.digital],
             "station": station.describe(),

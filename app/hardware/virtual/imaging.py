@@ -127,6 +127,46 @@ def image_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, 
                  codes: np.ndarray | None = None) -> np.ndarray:
     """The irradiance on the sensor (relative, H_c×W_c×3 float32) for the screen's radiance
     (display samples, ``oversample`` per pixel) with the lens at ``extension_mm``."""
+    screen = blurred_screen(radiance, lens=lens, extension_mm=extension_mm, sensor_to_screen_mm=sensor_to_screen_mm,
+                            pitch_mm=pitch_mm, sensor=sensor, oversample=oversample,
+                            standard_magnification=standard_magnification, misalignment=misalignment, memo=memo,
+                            codes=codes)
+    return screen.irradiance()
+
+
+class BlurredScreen:
+    """The screen's light after the lens (its defocus PSF and the sensor pixel's footprint, in
+    screen samples) and where it lands on the sensor: :meth:`irradiance` of the whole sensor or
+    of a band of its rows (the same pixels: a band of the warp's output is the warp of the band)."""
+
+    def __init__(self, blurred: np.ndarray, screen_from_camera: np.ndarray, sensor: SensorModel,
+                 image_distance_mm: float):
+        self.blurred = blurred
+        self.screen_from_camera = screen_from_camera
+        self.sensor = sensor
+        self.image_distance_mm = image_distance_mm
+
+    def irradiance(self, rows: tuple[int, int] | None = None) -> np.ndarray:
+        """Sensor rows ``[y0, y1)`` (all of them by default), H×W_c×3 float32."""
+        sensor = self.sensor
+        y0, y1 = (0, sensor.height_px) if rows is None else rows
+        # The inverse map (camera px → screen samples) given to OpenCV as such, shifted to the
+        # band's first row: every band samples the screen where the whole frame would.
+        band_from_top = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, float(y0)], [0.0, 0.0, 1.0]])
+        irradiance = cv2.warpPerspective(self.blurred, self.screen_from_camera @ band_from_top,
+                                         (sensor.width_px, y1 - y0),
+                                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if sensor.natural_vignetting:
+            irradiance *= _vignetting_at(sensor, self.image_distance_mm)[y0:y1, :, None]
+        return irradiance
+
+
+def blurred_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, sensor_to_screen_mm: float,
+                   pitch_mm: float, sensor: SensorModel, oversample: int = 1, standard_magnification: float | None = None,
+                   misalignment: np.ndarray | None = None, memo: DefocusMemo | None = None,
+                   codes: np.ndarray | None = None) -> BlurredScreen:
+    """:func:`image_screen` up to the warp onto the sensor (:class:`BlurredScreen`)."""
     radiance = np.ascontiguousarray(radiance, dtype=np.float32)
     h_s, w_s, _ = radiance.shape
     blur_px = tuple(lens.screen_blur_mm(extension_mm, sensor_to_screen_mm, channel_offset_mm=offset)
@@ -142,11 +182,7 @@ def image_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, 
     homography = camera_from_screen(screen_size=(w_s // oversample, h_s // oversample), oversample=oversample,
                                     pitch_mm=pitch_mm, magnification=m, sensor=sensor,
                                     standard_magnification=standard_magnification, misalignment=misalignment)
-    irradiance = cv2.warpPerspective(blurred, homography, (sensor.width_px, sensor.height_px),
-                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    if sensor.natural_vignetting:
-        irradiance *= _vignetting_at(sensor, lens.focal_mm + extension_mm)[..., None]
-    return irradiance
+    return BlurredScreen(blurred, np.linalg.inv(homography), sensor, lens.focal_mm + extension_mm)
 
 
 @functools.lru_cache(maxsize=1)

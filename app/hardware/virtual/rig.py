@@ -26,7 +26,7 @@ from app.errors import CameraError, DeviceTimeoutError, FocusError, InvalidParam
 from app.hardware.camera.base import Camera, CameraFrame, CameraSettings
 from app.hardware.clock import Clock, VirtualClock
 from app.hardware.virtual.display import DisplayModel, VirtualDisplay
-from app.hardware.virtual.imaging import image_screen, misalignment_homography
+from app.hardware.virtual.imaging import blurred_screen, misalignment_homography
 from app.hardware.virtual.lens import Helicoid, LensModel
 from app.hardware.virtual.sensor import SensorModel, decode_jpeg
 from app.optics.lens import Rig
@@ -45,9 +45,16 @@ class VirtualRigModel:
     misalignment: tuple | None = None   # 3×3 homography in camera px (row-major nested tuples)
     noise: bool = True
     seed: int = 0
+    # The camera simulated this many sensor rows at a time (warp, vignetting, noise, tone curve):
+    # the same pixels and noise as the whole frame at once (0), without its float32 temporaries
+    # (2 × 72 MB at 3008 × 2000).
+    band_rows: int = 250
 
     def __post_init__(self):
         # numpy's generators take seeds 0 .. 2^128-1; a negative one fails deep inside a capture.
+        if isinstance(self.band_rows, bool) or not isinstance(self.band_rows, int) or self.band_rows < 0:
+            raise InvalidParameterError(f"band_rows must be a whole number of sensor rows (0: the whole frame), "
+                                        f"got {self.band_rows!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not 0 <= self.seed < 2**63:
             raise InvalidParameterError(f"the virtual camera's noise seed must be an integer from 0 to 2^63-1, "
                                         f"got {self.seed!r}")
@@ -263,14 +270,19 @@ class VirtualStation:
         """What the camera records now; ``exposure_scale`` multiplies the sensor's nominal exposure
         (a longer or shorter shutter time)."""
         model = self.model
-        irradiance, extension = self.irradiance()
-        if exposure_scale != 1.0:
-            irradiance *= np.float32(exposure_scale)
-        if model.noise:
-            rng = np.random.default_rng([model.seed, capture_index])
-            rgb = model.sensor.expose(irradiance, rng)
-        else:
-            rgb = model.sensor.expose_noiseless(irradiance)
+        screen, extension = self._blurred_screen()
+        sensor = model.sensor
+        rng = np.random.default_rng([model.seed, capture_index]) if model.noise else None
+        rgb = np.empty((sensor.height_px, sensor.width_px, 3), np.uint8)
+        band = model.band_rows or sensor.height_px
+        # Band by band, top to bottom: the noise generator's stream is drawn in the same order as
+        # for the whole frame at once, so the photo is the same.
+        for y0 in range(0, sensor.height_px, band):
+            y1 = min(sensor.height_px, y0 + band)
+            irradiance = screen.irradiance((y0, y1))
+            if exposure_scale != 1.0:
+                irradiance *= np.float32(exposure_scale)
+            rgb[y0:y1] = sensor.expose(irradiance, rng) if rng is not None else sensor.expose_noiseless(irradiance)
         blur_mm = model.lens.screen_blur_mm(extension, model.rig.sensor_to_screen_mm)
         return rgb, {"extension_mm": extension, "screen_blur_mm": blur_mm,
                      "focus_from_sensor_mm": _focus_from_sensor(model.lens, extension),
@@ -280,6 +292,10 @@ class VirtualStation:
         """The sensor's irradiance now (relative to the display's peak white, before exposure,
         noise and the tone curve: the camera's mean signal divided by its exposure), and the
         lens's extension in mm."""
+        screen, extension = self._blurred_screen()
+        return screen.irradiance(), extension
+
+    def _blurred_screen(self):
         model = self.model
         self.helicoid.follow(self.tic.true_position_steps)
         extension = self.helicoid.extension_mm
@@ -287,12 +303,12 @@ class VirtualStation:
         oversample = 3 if model.display.subpixel_stripes else 1
         radiance = (model.display.radiance_with_stripes(self.display.frame, oversample) if oversample > 1
                     else self.display.emitted_radiance())
-        irradiance = image_screen(radiance, lens=model.lens, extension_mm=extension,
-                                  sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
-                                  sensor=model.sensor, oversample=oversample, misalignment=misalignment,
-                                  standard_magnification=self.standard_magnification, memo=self._defocus_memo,
-                                  codes=None if oversample > 1 else self.display.frame)
-        return irradiance, extension
+        screen = blurred_screen(radiance, lens=model.lens, extension_mm=extension,
+                                sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
+                                sensor=model.sensor, oversample=oversample, misalignment=misalignment,
+                                standard_magnification=self.standard_magnification, memo=self._defocus_memo,
+                                codes=None if oversample > 1 else self.display.frame)
+        return screen, extension
 
     def describe(self) -> dict:
         m = self.model
