@@ -251,6 +251,9 @@ SCHEMA: dict[str, dict[str, Setting]] = {
                 "targets; 1: all at once)", 1, 64, operator_editable=False),
         Setting("free_render_targets", bool, True, "Free the layer renderer's targets once a layer's frames are read "
                 "back, and the digital renderer after the last digital layer", operator_editable=False),
+        Setting("allocator_mmap_threshold_mb", float, 4.0, "Memory blocks at least this large get their own map, "
+                "returned when freed (0: the C library's default, which lets the heap keep them)", 0.0, 32.0,
+                operator_editable=False),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),

@@ -9,36 +9,77 @@ changes the picture beyond float rounding.
   layer's frames are read back (made again for the next layer's render), so they are not held
   through the photos nor beside the digital layers' renderer, which is freed as soon as the last
   digital layer is done.
+- ``allocator_mmap_threshold_mb``: glibc's malloc serves blocks at least this large from their
+  own memory maps, returned to the system when freed. Its default raises that threshold up to
+  32 MB as blocks are freed, after which a shot's many 6-30 MB frames come from the heap, whose
+  free holes it keeps: measured, 0.25-0.3 GB of the shot's peak was heap holding no live array.
+  0 leaves glibc's dynamic threshold. Process-wide, set when a shot starts; without glibc
+  (``mallopt`` missing) nothing is done.
 
 Defaults are what measured best (see the issue-13 note in the shot benchmark).
 """
 
 from __future__ import annotations
 
+import ctypes
 import dataclasses
+import logging
 from dataclasses import dataclass
 
 from app.errors import InvalidParameterError
+
+log = logging.getLogger(__name__)
+
+_M_MMAP_THRESHOLD = -3          # glibc's malloc.h
+MAX_MMAP_THRESHOLD_MB = 32.0    # glibc's upper limit on 64-bit (HEAP_MAX_SIZE / 2)
 
 
 @dataclass(frozen=True)
 class PerformanceOptions:
     digital_render_bands: int = 4
     free_render_targets: bool = True
+    allocator_mmap_threshold_mb: float = 4.0
 
     def __post_init__(self):
         bands = self.digital_render_bands
         if isinstance(bands, bool) or not isinstance(bands, int) or not 1 <= bands <= 64:
             raise InvalidParameterError(f"digital_render_bands must be an integer from 1 to 64, got {bands!r}")
+        if not 0.0 <= self.allocator_mmap_threshold_mb <= MAX_MMAP_THRESHOLD_MB:
+            raise InvalidParameterError(f"allocator_mmap_threshold_mb must be 0 (glibc's default) to "
+                                        f"{MAX_MMAP_THRESHOLD_MB:g} MB, got {self.allocator_mmap_threshold_mb!r}")
 
     @classmethod
     def off(cls) -> "PerformanceOptions":
         """As before issue 13's memory work (for comparison)."""
-        return cls(digital_render_bands=1, free_render_targets=False)
+        return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0)
 
     @classmethod
     def from_config(cls, config) -> "PerformanceOptions":
         return cls(**{f.name: config.get("performance", f.name) for f in dataclasses.fields(cls)})
 
 
-__all__ = ["PerformanceOptions"]
+_applied_threshold: int | None = None
+
+
+def apply_allocator_policy(options: PerformanceOptions) -> bool:
+    """Set malloc's mmap threshold (``allocator_mmap_threshold_mb``); whether it is in force.
+    Once set in a process it stays (glibc has no call to restore the dynamic threshold)."""
+    global _applied_threshold
+    if options.allocator_mmap_threshold_mb <= 0:
+        return _applied_threshold is not None
+    threshold = int(options.allocator_mmap_threshold_mb * 2**20)
+    if _applied_threshold == threshold:
+        return True
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        log.info("malloc's mmap threshold left alone: this C library has no mallopt")
+        return False
+    if not mallopt(ctypes.c_int(_M_MMAP_THRESHOLD), ctypes.c_int(threshold)):
+        log.warning("mallopt(M_MMAP_THRESHOLD, %d) refused", threshold)
+        return False
+    _applied_threshold = threshold
+    return True
+
+
+__all__ = ["PerformanceOptions", "apply_allocator_policy"]

@@ -170,6 +170,9 @@ class ShotSession:
         try:
             self._started_device = self.station.clock.now()
             self._started_wall = time.perf_counter()
+            from app.shoot.performance import apply_allocator_policy
+
+            apply_allocator_policy(self.request.performance)
             ctx, owns_ctx = self._context()
             try:
                 scene, plan = self._plan(ctx)
@@ -317,14 +320,10 @@ class ShotSession:
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
                 self._rendered_layers.add(number)
                 images = brackets.base if brackets is not None else self._timed(
-                    layer.index, "render", lambda: renderer.render_layer(
-                        plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
+                    layer.index, "render", lambda: self._render(
+                        renderer, plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
                         **self._layer_extras(layer)),
                     phase="rendering")
-                if lean.free_render_targets:
-                    # The frames are read back: the targets (a few hundred MB on a software GL)
-                    # are not held through the photos; the next layer's render makes them again.
-                    renderer.release_targets()
                 self._timer_for().saw_render(self.timings[-1].wall_s)
                 first_photographed = number == self._first_photographed_layer()
                 frames: list[tuple[str, np.ndarray]] = []
@@ -575,14 +574,24 @@ class ShotSession:
                                   output_size=(self.request.output.width_px, self.request.output.height_px),
                                   blur_px=abs(layer.screen_blur_mm) / self.plan.rig.screen_pitch_mm / layout.k)
 
+    def _render(self, renderer, plan, layer, backgrounds, **options):
+        """A photographed layer's frames; with ``free_render_targets`` the renderer's targets (a
+        few hundred MB on a software GL) are freed once they are read back, so they are not held
+        through the frames' preparation and the photos (the next render makes them again)."""
+        images = renderer.render_layer(plan, layer, backgrounds, **options)
+        if self.request.performance.free_render_targets:
+            renderer.release_targets()
+        return images
+
     def _brackets(self, renderer, plan, layer, layout, backgrounds):
         """The layer's frames with highlight brackets (None where brackets are off)."""
         if self._bracket_shutter_s is None:
             return None
         from app.shoot.highlights import bracket_frames
 
-        over = self._timed(layer.index, "render", lambda: renderer.render_layer(
-            plan, layer, backgrounds, margin=layout.margin, encode=False, **self._layer_extras(layer)), phase="rendering")
+        over = self._timed(layer.index, "render", lambda: self._render(
+            renderer, plan, layer, backgrounds, margin=layout.margin, encode=False, **self._layer_extras(layer)),
+            phase="rendering")
         blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
         fidelity = self.request.fidelity
         brackets = bracket_frames(*over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
