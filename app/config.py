@@ -254,6 +254,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("allocator_mmap_threshold_mb", float, 4.0, "Memory blocks at least this large get their own map, "
                 "returned when freed (0: the C library's default, which lets the heap keep them)", 0.0, 32.0,
                 operator_editable=False),
+        Setting("parallel_kernels", bool, False, "The compositor's kernels use several threads (slower on a "
+                "busy 2-core machine: they wait for each other)", operator_editable=False),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),

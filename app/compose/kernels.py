@@ -2,15 +2,50 @@
 
 Measured on 3008×2000 float32 (make bench): numpy's expression for the "under" blend takes about
 6× a copy of the layer's bytes (it allocates and streams temporaries); the fused loop about 1×.
+
+Each kernel is compiled twice from one loop: single-threaded (the default) and with numba's
+threads over its rows (:func:`set_parallel`). The compositor's kernels stream memory; on this
+2-core machine, shared with the camera simulation and other work, the threaded ones took 1.7-4×
+a copy of the bytes they touch against 0.2-1.3× single-threaded (their threads wait for each
+other whenever one is descheduled), so threads are off unless asked for
+(``[performance] parallel_kernels``).
 """
 
 from __future__ import annotations
 
+import types
+
 import numba
 import numpy as np
 
+_parallel = False
 
-@numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+
+def set_parallel(enabled: bool) -> None:
+    """Run the kernels below with numba's threads (``True``) or in the calling thread."""
+    global _parallel
+    _parallel = bool(enabled)
+
+
+def _kernel(*, fastmath: bool):
+    """Compile ``loop`` single-threaded and threaded (``prange`` is ``range`` in the first); the
+    call runs the one :func:`set_parallel` chose. Both are cached apart (their own names)."""
+    def decorate(loop):
+        serial = numba.njit(fastmath=fastmath, cache=True, nogil=True)(loop)
+        twin = types.FunctionType(loop.__code__, loop.__globals__, loop.__name__ + "_threads", loop.__defaults__,
+                                  loop.__closure__)
+        twin.__qualname__ = loop.__qualname__ + "_threads"
+        threaded = numba.njit(parallel=True, fastmath=fastmath, cache=True, nogil=True)(twin)
+
+        def run(*args):
+            return (threaded if _parallel else serial)(*args)
+
+        run.serial, run.threaded, run.__name__, run.__doc__ = serial, threaded, loop.__name__, loop.__doc__
+        return run
+    return decorate
+
+
+@_kernel(fastmath=True)
 def _accumulate_under(acc_colour, acc_alpha, colour, alpha):
     height, width = acc_alpha.shape
     for y in numba.prange(height):
@@ -30,7 +65,7 @@ def accumulate_under(acc_colour: np.ndarray, acc_alpha: np.ndarray, colour: np.n
     _accumulate_under(acc_colour, acc_alpha, colour, alpha)
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+@_kernel(fastmath=True)
 def _matte_plates(c1, c2, k1, k2, min_separation, colour, alpha):
     height, width = alpha.shape
     for y in numba.prange(height):
@@ -51,7 +86,7 @@ def _matte_plates(c1, c2, k1, k2, min_separation, colour, alpha):
                 colour[y, x, c] = 0.5 * ((c1[y, x, c] + c2[y, x, c]) - t * (k1[y, x, c] + k2[y, x, c]))
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+@_kernel(fastmath=True)
 def _matte_colours(c1, c2, k1, k2, colour, alpha):
     d0, d1, d2 = k1[0] - k2[0], k1[1] - k2[1], k1[2] - k2[2]
     inverse = 1.0 / (d0 * d0 + d1 * d1 + d2 * d2)
@@ -104,7 +139,7 @@ def all_finite(a: np.ndarray) -> bool:
     return bool(_all_finite(np.ascontiguousarray(a)))
 
 
-@numba.njit(parallel=True, nogil=True, cache=True)
+@_kernel(fastmath=False)
 def _linearise(pixels, lut, out):
     height, width, _ = pixels.shape
     for y in numba.prange(height):
@@ -122,7 +157,7 @@ def linearise(pixels: np.ndarray, lut: np.ndarray) -> np.ndarray:
     return out
 
 
-@numba.njit(parallel=True, fastmath=True, cache=True, nogil=True)
+@_kernel(fastmath=True)
 def _matte_scene_under(c1, c2, k1, k2, gain, support, black, inverse_white, min_separation,
                        acc_colour, acc_alpha, colour_out, alpha_out):
     height, width = alpha_out.shape
@@ -177,7 +212,7 @@ def matte_scene_under(c1, c2, k1, k2, gain, *, black_level: float, scale: float,
     return colour, alpha
 
 
-@numba.njit(parallel=True, cache=True, nogil=True)   # no fastmath: the codes must match linear_to_srgb8 exactly
+@_kernel(fastmath=False)   # no fastmath: the codes must match linear_to_srgb8 exactly
 def _picture(acc_colour, acc_alpha, min_alpha, boundaries, start_codes, linear_out, srgb_out):
     height, width = acc_alpha.shape
     buckets = start_codes.size - 1

@@ -500,12 +500,19 @@ class LayerRenderer:
     def _targets_for(self, size: tuple[int, int]) -> _Targets:
         if size not in self._targets:
             check_render_size(self.ctx, size, self.msaa)
-            self._targets[size] = _Targets(self.ctx, (size[0], -(-size[1] // self.bands)), self.msaa)
+            self._targets[size] = _Targets(self.ctx, (size[0], self._band_height(size[1])), self.msaa)
         return self._targets[size]
+
+    def _band_height(self, height: int) -> int:
+        # A whole number of 8-row blocks: bands then start on even rows, where the rasteriser's
+        # 2×2 pixel quads (the screen-space derivatives: texture level of detail) start anyway.
+        if self.bands == 1:
+            return height
+        return min(height, -(-height // (8 * self.bands)) * 8)
 
     def _bands(self, size: tuple[int, int]):
         """(first row from the bottom, rows) of each band of an image of ``size`` (GL's rows)."""
-        band = -(-size[1] // self.bands)
+        band = self._band_height(size[1])
         return [(y0, min(band, size[1] - y0)) for y0 in range(0, size[1], band)]
 
     def release_targets(self) -> None:

@@ -15,6 +15,8 @@ changes the picture beyond float rounding.
   free holes it keeps: measured, 0.25-0.3 GB of the shot's peak was heap holding no live array.
   0 leaves glibc's dynamic threshold. Process-wide, set when a shot starts; without glibc
   (``mallopt`` missing) nothing is done.
+- ``parallel_kernels``: the compositor's fused kernels (:mod:`app.compose.kernels`) run with
+  numba's threads instead of in the compositor's own thread (measured slower here: see there).
 
 Defaults are what measured best (see the issue-13 note in the shot benchmark).
 """
@@ -39,6 +41,7 @@ class PerformanceOptions:
     digital_render_bands: int = 4
     free_render_targets: bool = True
     allocator_mmap_threshold_mb: float = 4.0
+    parallel_kernels: bool = False
 
     def __post_init__(self):
         bands = self.digital_render_bands
@@ -51,7 +54,8 @@ class PerformanceOptions:
     @classmethod
     def off(cls) -> "PerformanceOptions":
         """As before issue 13's memory work (for comparison)."""
-        return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0)
+        return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0,
+                   parallel_kernels=True)
 
     @classmethod
     def from_config(cls, config) -> "PerformanceOptions":

@@ -170,9 +170,11 @@ class ShotSession:
         try:
             self._started_device = self.station.clock.now()
             self._started_wall = time.perf_counter()
+            from app.compose import kernels
             from app.shoot.performance import apply_allocator_policy
 
             apply_allocator_policy(self.request.performance)
+            kernels.set_parallel(self.request.performance.parallel_kernels)
             ctx, owns_ctx = self._context()
             try:
                 scene, plan = self._plan(ctx)

@@ -11,7 +11,8 @@ this benchmark alone (``--quick`` for the small rig).
    wall time, modelled device time; photos per picture, modelled station time, wall time,
    compositing after the last capture. Then the highlight and plate-check policies (issue 12
    item 4 with issue 13 item 1) on the same station: photos and modelled time of each.
-2. Blend and matte against a copy of the same bytes, 1203 × 800 (the compositor's kernels).
+2. The compositor's kernels as the *after* shot called them (its last call of each, same arrays),
+   against a numpy copy of every array each reads or writes, interleaved, median of 7 rounds.
 3. How fine the stored plate grid must be: linear interpolation between grid positions against
    the plate each position photographs without noise, beside one plate's camera noise, on the
    realistic rig, in the output frame after the compositor's low-pass (what the matte sees).
@@ -142,7 +143,10 @@ def run(bench) -> None:
         runs["fresh"] = _shoot(ctx, station, scene, lens, output)
         grid_device, grid_wall, grid_photos = _build_plates(station)
         loads.append(os.getloadavg()[0])
-        runs["after"] = _shoot(ctx, station, scene, lens, output)
+        from tests.bench.kernel_ratios import recording
+
+        with recording() as kernel_calls:
+            runs["after"] = _shoot(ctx, station, scene, lens, output)
         policies = _run_policies(ctx, station, scene, lens, output, runs["after"])
     labels = {"before": "before: plates in every shot, devices one after another",
               "fresh": "after, a fresh station's first shot: its own plates, devices overlapped",
@@ -191,7 +195,7 @@ def run(bench) -> None:
                f"modelled: {_verdict(after_wall, station_s, fmt='.1f')}) at load {loads[-1]:.1f}.")
 
     _report_policies(bench, policies, layers)
-    _report_kernels(bench)
+    _report_kernels(bench, kernel_calls)
     _report_grid_spacing(bench, ctx, quick)
     _report_plate_quality(bench, ctx, quick)
     _report_camera_timing(bench, runs["after"])
@@ -254,35 +258,43 @@ def _report_policies(bench, policies, layers: int) -> None:
                  "layers at own gain"], rows)
 
 
-def _report_kernels(bench) -> None:
-    from app.compose.blending import IncrementalCompositor
-    from app.compose.matting import matte
+#: What each kernel is in the shot, and its target (issue 13: blend ≤ 2×, matting ≤ 3× a copy).
+KERNEL_ROLES = {
+    "matte_scene_under": ("matte (eq 21) + scene colour + blend under (eq 22): a photographed layer's last step",
+                          TARGET_MATTE_RATIO),
+    "accumulate_under": ("blend under (eq 22): a digital layer", TARGET_BLEND_RATIO),
+    "picture": ("eq 23 + sRGB codes: after every layer (the partial result and the picture)", None),
+    "linearise": ("the camera's response undone: every photo, camera-sized", None),
+}
 
-    height, width = 800, 1203
-    rng = np.random.default_rng(0)
-    alpha = rng.random((height, width), dtype=np.float32)
-    colour = rng.random((height, width, 3), dtype=np.float32) * alpha[..., None]
-    k1, k2 = np.float32([0, 0, .3]), np.float32([0, .3, 0])
-    shots = [colour + (1 - alpha)[..., None] * k for k in (k1, k2)]
-    colour_copy, alpha_copy = np.empty_like(colour), np.empty_like(alpha)
-    compositor = IncrementalCompositor(height, width)
-    compositor.add(colour, alpha)           # compiled, accumulators touched
-    matte(shots[0], shots[1], k1, k2)
-    repeat = 5 if bench.quick else 15
-    ratios_blend, ratios_matte = [], []
-    for _ in range(3):      # interleaved: a burst of other work hits both sides alike
-        t_copy = bench.timeit(lambda: (np.copyto(colour_copy, colour), np.copyto(alpha_copy, alpha)), repeat=repeat)
-        t_blend = bench.timeit(lambda: compositor.add(colour, alpha), repeat=repeat)
-        t_matte = bench.timeit(lambda: matte(shots[0], shots[1], k1, k2), repeat=repeat)
-        ratios_blend.append(t_blend / t_copy)
-        ratios_matte.append(t_matte / t_copy)
-    blend, matte_ratio = float(np.median(ratios_blend)), float(np.median(ratios_matte))
-    bench.section("The compositor's kernels against a copy of a layer's bytes (1203 × 800, float32)")
-    bench.text(f"Load average {os.getloadavg()[0]:.1f}. Blend (eq 22, reads accumulators and layer, writes the "
-               f"accumulators: 1.5× a copy is the bandwidth bound): {blend:.2f}× (target ≤ {TARGET_BLEND_RATIO:g}: "
-               f"{_verdict(blend, TARGET_BLEND_RATIO, '×')}); matte (eq 21 with its input checks): {matte_ratio:.2f}× "
-               f"(target ≤ {TARGET_MATTE_RATIO:g}: {_verdict(matte_ratio, TARGET_MATTE_RATIO, '×')}). Runs: blend "
-               f"{', '.join(f'{r:.2f}' for r in ratios_blend)}; matte {', '.join(f'{r:.2f}' for r in ratios_matte)}.")
+
+def _report_kernels(bench, calls) -> None:
+    from tests.bench.kernel_ratios import ratios
+
+    bench.section("The compositor's kernels as the shot ran them, against a copy of the same bytes")
+    if not calls:
+        bench.text("No kernel calls were recorded.")
+        return
+    measured = ratios(calls, rounds=3 if bench.quick else 7)
+    rows, verdicts = [], []
+    for name, (role, target) in KERNEL_ROLES.items():
+        if name not in measured:
+            continue
+        m = measured[name]
+        verdict = "" if target is None else _verdict(m["ratio"], target, "×")
+        if target is not None:
+            verdicts.append(f"{name} {m['ratio']:.2f}× (target ≤ {target:g}: {verdict})")
+        rows.append([name, role, f"{m['mb']:.0f}", m["kernel_ms"], m["copy_ms"], m["ratio"],
+                     ", ".join(f"{r:.2f}" for r in m["ratios"]), m["ratio_layer_copy"], verdict or "–"])
+    bench.text(f"Load average {os.getloadavg()[0]:.1f} (2 cores). Each kernel on the arrays of its last call in the "
+               "*after* shot; the copy is np.copyto of every array it reads or writes into a scratch array of its "
+               "size (the same bytes through memory), timed in the same round; ratio = median over rounds. 'per "
+               "layer copy' is the ratio against copying one output-sized colour and alpha only (the issue's first "
+               "reference, under which a kernel touching more arrays cannot reach 1). Kernels single-threaded "
+               "([performance] parallel_kernels = false).")
+    bench.table(["kernel", "what", "MB touched", "kernel ms", "copy ms", "kernel / copy", "rounds",
+                 "kernel / per-layer copy", "target"], rows)
+    bench.text("Kernel ratios: " + "; ".join(verdicts) + ".")
 
 
 def _report_grid_spacing(bench, ctx, quick: bool) -> None:
@@ -459,12 +471,20 @@ def _report_memory(bench, output, quick: bool) -> None:
         big = [*common, "--width", str(output.width_px), "--height", str(output.height_px), "--sensor-px", big_px,
                "--out", str(Path(tmp) / "shot.png")]
         tiny = [*common, "--width", "120", "--height", "80", "--sensor-px", "300x200", "--out", str(Path(tmp) / "tiny.png")]
+        # The [performance] measures off (issue 13's memory work undone), for comparison.
+        off = Path(tmp) / "performance-off.toml"
+        off.write_text("schema_version = 1\n[performance]\ndigital_render_bands = 1\nfree_render_targets = false\n"
+                       "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n")
         peak_tiny, wall_tiny = _peak_rss_kib(tiny)
+        peak_off, wall_off = _peak_rss_kib([*big, "--config", str(off), "--out", str(Path(tmp) / "off.png")])
         peak_big, wall_big = _peak_rss_kib(big)
     rows = [["120 × 80, camera 300 × 200 (fixed cost)", peak_tiny / 1024, wall_tiny],
+            [f"{output.width_px} × {output.height_px}, camera {big_px.replace('x', ' × ')}, [performance] off",
+             peak_off / 1024, wall_off],
             [f"{output.width_px} × {output.height_px}, camera {big_px.replace('x', ' × ')}", peak_big / 1024, wall_big]]
     bench.table(["shot (python -m app shoot, default rig)", "peak RSS MiB", "wall s"], rows)
     peak_bytes = peak_big * 1024
     verdict = "met" if peak_bytes < TARGET_PEAK_BYTES else f"MISSED by {(peak_bytes - TARGET_PEAK_BYTES) / 2**20:.0f} MiB"
     bench.text(f"Peak memory with {big_px} photos: {peak_big / 1024:.0f} MiB, of which {(peak_big - peak_tiny) / 1024:.0f} "
-               f"MiB above the tiny shot's (target < 1 GiB: {verdict}).")
+               f"MiB above the tiny shot's (target < 1 GiB: {verdict}); {peak_off / 1024:.0f} MiB with the [performance] "
+               f"measures off. Load average {os.getloadavg()[0]:.1f}.")

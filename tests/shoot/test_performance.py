@@ -1,0 +1,199 @@
+"""Issue 13's memory and time measures (app.shoot.performance): each leaves the picture as it was
+(to float rounding), checked against the path it replaces, and each can be switched off."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from app import assembly
+from app.compose import kernels
+from app.colour import srgb8_boundaries
+from app.config import load_config
+from app.errors import InvalidParameterError
+from app.hardware.virtual.rig import VirtualRigModel, VirtualStation
+from app.optics import OutputFormat, Rig, VirtualLens
+from app.render.layers import LayerRenderer
+from app.render.reference import render_reference
+from app.render.scene import load_scene
+from app.shoot.fidelity import FidelityOptions
+from app.shoot.performance import PerformanceOptions, apply_allocator_policy
+from app.shoot.session import ShotRequest, ShotSession
+from app.shoot.station import open_virtual_station
+
+SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("room-spheres")
+
+
+def lens_for(scene, f_number=1.8):
+    return VirtualLens(50.0, f_number, scene.focus_m, 23.7)
+
+
+def plan_for(gl_context, scene, lens, output):
+    from app.shoot.fidelity import plan_for_shot
+
+    request = ShotRequest(scene=scene, lens=lens, output=output)
+    return plan_for_shot(gl_context, scene, lens, request, Rig(), request.fidelity)
+
+
+# -- the banded renderer -------------------------------------------------------------------------
+
+def test_a_banded_render_is_the_whole_render(gl_context, scene):
+    # 161 rows with a margin: bands of unequal height, the last one short.
+    lens = lens_for(scene)
+    output = OutputFormat(width_px=230, height_px=161, sigma_px=2.0)
+    plan = plan_for(gl_context, scene, lens, output)
+    results = {}
+    for bands in (1, 3):
+        with LayerRenderer(gl_context, scene, output, lens, bands=bands) as renderer:
+            layer = plan.layers[len(plan.layers) // 2]
+            results[bands] = (*renderer.render_layer(plan, layer, margin=0.1, encode=False),
+                              *renderer.render_layer(plan, plan.layers[-1], margin=0.1, dither=1.0),
+                              *renderer.render_pinhole(margin=0.1, depth=True))
+    whole, banded = results[1], results[3]
+    for a, b in zip(whole, banded):
+        assert a.shape == b.shape and a.dtype == b.dtype
+    for a, b in (pair for k, pair in enumerate(zip(whole, banded)) if k not in (2, 3)):
+        finite = np.isfinite(a)
+        np.testing.assert_array_equal(finite, np.isfinite(b))
+        difference = np.abs(a[finite].astype(np.float64) - b[finite].astype(np.float64))
+        top = float(np.abs(a[finite]).max())
+        # The same rasterisation through a shifted viewport, to float rounding of the interpolated
+        # attributes (measured: at most 5e-6 of the peak in the layer, 1.6e-3 at a pin-hole edge).
+        assert difference.max() <= 5e-3 * top and np.mean(difference > 1e-3 * top) < 1e-3
+    for encoded in (2, 3):
+        # 8-bit frames: a value near a code's edge may round the other way (measured: 3 codes at most).
+        difference = np.abs(whole[encoded].astype(np.int16) - banded[encoded])
+        assert difference.max() <= 4 and np.mean(difference > 0) < 0.02
+
+
+def test_the_renderer_makes_its_targets_again_after_freeing_them(gl_context, scene):
+    lens = lens_for(scene)
+    output = OutputFormat(width_px=120, height_px=80)
+    with LayerRenderer(gl_context, scene, output, lens) as renderer:
+        first, _ = renderer.render_pinhole(depth=False)
+        renderer.release_targets()
+        assert not renderer._targets
+        again, _ = renderer.render_pinhole(depth=False)
+    np.testing.assert_array_equal(first, again)
+
+
+def test_bands_are_checked_and_the_reference_needs_a_whole_image(gl_context, scene):
+    lens = lens_for(scene)
+    output = OutputFormat(width_px=60, height_px=40)
+    for bad in (0, 65, 2.0, True):
+        with pytest.raises(InvalidParameterError, match="bands"):
+            LayerRenderer(gl_context, scene, output, lens, bands=bad)
+    with LayerRenderer(gl_context, scene, output, lens, bands=2) as renderer:
+        with pytest.raises(InvalidParameterError, match="unbanded"):
+            render_reference(gl_context, scene, lens, output, samples=2, renderer=renderer)
+
+
+# -- the banded camera ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("preset", ["ideal", "realistic", "aberrated"])
+def test_the_camera_simulated_in_bands_takes_the_same_photo(preset):
+    photos = []
+    for band_rows in (0, 37):
+        model = dataclasses.replace(VirtualRigModel.preset(preset, rig=SMALL_RIG, sensor_px=(300, 200), seed=4),
+                                    band_rows=band_rows)
+        with VirtualStation(model) as station:
+            frame = (np.random.default_rng(1).random((270, 480, 3)) * 255).astype(np.uint8)
+            frame[:60] = 30
+            station.display.show(frame)
+            station.focus.energize()
+            station.focus.home()
+            station.focus.move_and_wait(900)
+            photos.append((station.photograph(capture_index=2, exposure_scale=1.7)[0], station.irradiance()[0]))
+    # The same noise stream drawn band by band, the same warp of each band: bit for bit.
+    np.testing.assert_array_equal(photos[0][0], photos[1][0])
+    np.testing.assert_array_equal(photos[0][1], photos[1][1])
+
+
+def test_band_rows_are_checked():
+    for bad in (-1, 2.5, True):
+        with pytest.raises(InvalidParameterError, match="band_rows"):
+            dataclasses.replace(VirtualRigModel.preset("ideal"), band_rows=bad)
+
+
+# -- the kernels: one thread or several --------------------------------------------------------------
+
+def test_the_kernels_compute_the_same_with_and_without_threads():
+    rng = np.random.default_rng(5)
+    h, w = 70, 90
+    shots = [rng.random((h, w, 3), dtype=np.float32) for _ in range(2)]
+    plates = [(rng.random((h, w, 3), dtype=np.float32) * 0.2).astype(np.float32) for _ in range(2)]
+    gain = (0.7 + 0.2 * rng.random((h, w))).astype(np.float32)
+    support = (rng.random((h, w)) > 0.3).astype(np.float32)
+    outputs = []
+    try:
+        for parallel in (False, True):
+            kernels.set_parallel(parallel)
+            acc_colour = np.full((h, w, 3), 0.1, np.float32)
+            acc_alpha = np.full((h, w), 0.2, np.float32)
+            layer = kernels.matte_scene_under(*shots, *plates, gain, black_level=1 / 350, scale=0.6, min_separation=1e-4,
+                                              acc_colour=acc_colour, acc_alpha=acc_alpha, support=support)
+            kernels.accumulate_under(acc_colour, acc_alpha, *layer)
+            pixels = rng.integers(0, 256, (h, w, 3)).astype(np.uint8) if not outputs else outputs[0][-1]
+            linear = kernels.linearise(pixels, np.linspace(0, 1, 768, dtype=np.float32).reshape(3, 256))
+            outputs.append((*layer, acc_colour, acc_alpha, *kernels.picture(acc_colour, acc_alpha, srgb8_boundaries()),
+                            linear, pixels))
+    finally:
+        kernels.set_parallel(False)
+    for a, b in zip(*outputs):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+
+
+# -- the options -------------------------------------------------------------------------------
+
+def test_options_are_checked_and_come_from_the_configuration(tmp_path):
+    with pytest.raises(InvalidParameterError, match="digital_render_bands"):
+        PerformanceOptions(digital_render_bands=0)
+    with pytest.raises(InvalidParameterError, match="allocator_mmap_threshold_mb"):
+        PerformanceOptions(allocator_mmap_threshold_mb=64.0)
+    assert assembly.performance_options(load_config(None)) == PerformanceOptions()
+    path = tmp_path / "config.toml"
+    path.write_text("schema_version = 1\n[performance]\ndigital_render_bands = 1\nfree_render_targets = false\n"
+                    "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n")
+    assert assembly.performance_options(load_config(path)) == PerformanceOptions.off()
+    request = assembly.shot_request(load_config(path), scene="room-spheres")
+    assert request.performance == PerformanceOptions.off()
+
+
+def test_the_allocator_threshold_is_set_on_glibc():
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).mallopt
+    except AttributeError:
+        pytest.skip("not glibc: no mallopt")
+    assert apply_allocator_policy(PerformanceOptions(allocator_mmap_threshold_mb=4.0))
+    assert apply_allocator_policy(PerformanceOptions(allocator_mmap_threshold_mb=4.0))     # again: a no-op
+
+
+# -- a whole shot, measures on and off ---------------------------------------------------------------
+
+def test_a_shot_with_the_measures_is_the_shot_without_them(scene, gl_context):
+    # 50 mm f/1.8 at 240 × 160: a digital in-focus layer and highlight brackets (the window),
+    # so the banded digital renderer, the freed targets and the banded camera all take part.
+    output = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
+    pictures, records = [], []
+    for performance in (PerformanceOptions.off(), PerformanceOptions()):
+        with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=(600, 400), seed=3) as station:
+            session = ShotSession(station, ShotRequest(scene=scene, lens=lens_for(scene), output=output,
+                                                       fidelity=FidelityOptions(), performance=performance),
+                                  gl_context=gl_context)
+            result = session.run()
+        pictures.append(result.image.astype(np.int16))
+        records.append(result.record)
+    assert records[0]["digital_layers"] and records[0]["highlight_layers"]
+    assert records[1]["performance"] == dataclasses.asdict(PerformanceOptions())
+    difference = np.abs(pictures[0] - pictures[1])
+    # A flipped multisample at an in-focus edge of the banded digital layer moves a code or two.
+    assert difference.max() <= 3 and np.mean(difference > 0) < 1e-3
