@@ -73,6 +73,27 @@ def test_a_banded_render_is_the_whole_render(gl_context, scene):
         assert difference.max() <= 4 and np.mean(difference > 0) < 0.02
 
 
+def test_a_banded_render_reads_the_seam_fill_and_interior_masks_at_the_whole_images_pixels(gl_context, scene):
+    # The masks are made for the whole image; each band reads them at its own rows.
+    lens = lens_for(scene)
+    output = OutputFormat(width_px=230, height_px=161, sigma_px=2.0)
+    plan = plan_for(gl_context, scene, lens, output)
+    layer = plan.layers[len(plan.layers) // 2]
+    results = {}
+    for bands in (1, 3):
+        with LayerRenderer(gl_context, scene, output, lens, bands=bands) as renderer:
+            w, h = renderer.image_size(0.1)
+            mask = np.zeros((h, w), bool)
+            mask[: h // 2, ::3] = True          # asymmetric in rows: a band read at the wrong rows shows
+            results[bands] = renderer.render_layer(plan, layer, margin=0.1, encode=False, fill_mask=mask,
+                                                   hide_interiors=True)
+            plain = renderer.render_layer(plan, layer, margin=0.1, encode=False)
+    assert np.abs(results[1][0] - plain[0]).max() > 1e-3       # the masks change this layer
+    for a, b in zip(results[1], results[3]):
+        difference = np.abs(a.astype(np.float64) - b)
+        assert difference.max() <= 5e-3 * float(np.abs(a).max()) and np.mean(difference > 1e-4) < 1e-3
+
+
 def test_the_renderer_makes_its_targets_again_after_freeing_them(gl_context, scene):
     lens = lens_for(scene)
     output = OutputFormat(width_px=120, height_px=80)
