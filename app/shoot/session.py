@@ -38,6 +38,7 @@ from app.optics.plan import LayerPlan, margin_output_px
 from app.shoot.plates import plain_frame
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 from app.shoot.fidelity import FidelityOptions
+from app.shoot.performance import PerformanceOptions
 
 if TYPE_CHECKING:
     from app.render.scene import Scene
@@ -63,6 +64,7 @@ class ShotRequest:
     antimoire: bool = True
     max_headroom: float = 8.0                # at most this much dimmer than the scene, to fit the display's white
     fidelity: FidelityOptions = field(default_factory=FidelityOptions)   # issue 12's measures (app.shoot.fidelity)
+    performance: PerformanceOptions = field(default_factory=PerformanceOptions)   # memory and time (issue 13)
 
     def background_colours(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         try:
@@ -168,6 +170,11 @@ class ShotSession:
         try:
             self._started_device = self.station.clock.now()
             self._started_wall = time.perf_counter()
+            from app.compose import kernels
+            from app.shoot.performance import apply_allocator_policy
+
+            apply_allocator_policy(self.request.performance)
+            kernels.set_parallel(self.request.performance.parallel_kernels)
             ctx, owns_ctx = self._context()
             try:
                 scene, plan = self._plan(ctx)
@@ -283,8 +290,11 @@ class ShotSession:
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens)
         from app.shoot.fidelity import digital_renderer as make_digital_renderer
 
-        digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens) \
+        lean = request.performance
+        digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens,
+                                                 bands=lean.digital_render_bands) \
             if any(layer.digital for layer in plan.layers) else None
+        last_digital = max((n for n, layer in enumerate(plan.layers, start=1) if layer.digital), default=0)
         dither = 1.0 if request.fidelity.dither else 0.0
         from app.shoot.fidelity import SeamFill
 
@@ -304,13 +314,16 @@ class ShotSession:
                         hide_interiors=request.fidelity.hide_interiors), phase="rendering")
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                     self._digital_done.add(number)
+                    if lean.free_render_targets and number == last_digital:
+                        digital_renderer.release()
+                        digital_renderer = None
                     worker.put(layer, "digital", (colour, alpha))
                     continue
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
                 self._rendered_layers.add(number)
                 images = brackets.base if brackets is not None else self._timed(
-                    layer.index, "render", lambda: renderer.render_layer(
-                        plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
+                    layer.index, "render", lambda: self._render(
+                        renderer, plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
                         **self._layer_extras(layer)),
                     phase="rendering")
                 self._timer_for().saw_render(self.timings[-1].wall_s)
@@ -563,14 +576,24 @@ class ShotSession:
                                   output_size=(self.request.output.width_px, self.request.output.height_px),
                                   blur_px=abs(layer.screen_blur_mm) / self.plan.rig.screen_pitch_mm / layout.k)
 
+    def _render(self, renderer, plan, layer, backgrounds, **options):
+        """A photographed layer's frames; with ``free_render_targets`` the renderer's targets (a
+        few hundred MB on a software GL) are freed once they are read back, so they are not held
+        through the frames' preparation and the photos (the next render makes them again)."""
+        images = renderer.render_layer(plan, layer, backgrounds, **options)
+        if self.request.performance.free_render_targets:
+            renderer.release_targets()
+        return images
+
     def _brackets(self, renderer, plan, layer, layout, backgrounds):
         """The layer's frames with highlight brackets (None where brackets are off)."""
         if self._bracket_shutter_s is None:
             return None
         from app.shoot.highlights import bracket_frames
 
-        over = self._timed(layer.index, "render", lambda: renderer.render_layer(
-            plan, layer, backgrounds, margin=layout.margin, encode=False, **self._layer_extras(layer)), phase="rendering")
+        over = self._timed(layer.index, "render", lambda: self._render(
+            renderer, plan, layer, backgrounds, margin=layout.margin, encode=False, **self._layer_extras(layer)),
+            phase="rendering")
         blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
         fidelity = self.request.fidelity
         brackets = bracket_frames(*over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
@@ -702,6 +725,7 @@ class ShotSession:
             "plates": dict(self.plates_info), "overlap_devices": self.request.overlap_devices,
             "scene_gain": self.scene_gain,
             "fidelity": dataclasses.asdict(self.request.fidelity),
+            "performance": dataclasses.asdict(self.request.performance),
             "highlight_layers": self.highlight_layers, "layer_gains": self.layer_gains,
             "digital_layers": [layer.index for layer in plan.layers if layer.digital],
             "station": station.describe(),
