@@ -344,6 +344,21 @@ class Boot:
                 self.process.wait()
 
 
+def plate_frames(head) -> dict:
+    """The clean-plate frames the layer head may show between visitors: one matting background's
+    sRGB code over the whole head, for the default backgrounds (the test's settings keep them)."""
+    import numpy as np
+
+    from app.colour import linear_to_srgb8
+    from app.compose.backgrounds import BACKGROUNDS, DEFAULT_BACKGROUNDS
+
+    frames = {}
+    for name in DEFAULT_BACKGROUNDS:
+        code = linear_to_srgb8(np.array([[BACKGROUNDS[name]]], np.float32))[0, 0]
+        frames[f"a clean plate ({name})"] = np.broadcast_to(code, (head[1], head[0], 3))
+    return frames
+
+
 def read_png(path: Path):
     import numpy as np
     from PIL import Image
@@ -398,18 +413,27 @@ def run(args) -> int:
                        bool(mounts) and mounts.group(1) == "/ ro (ext4), /var/lib/bokeh-booth rw (ext4)",
                        mounts.group(1) if mounts else "no mount line from the session")
 
-        # Screendumps per head (the layer window may still be coming up: a few tries).
+        # Screendumps per head (the layer window may still be coming up: a few tries). Between
+        # visitors the layer head shows the idle frame, or a clean plate while the station builds
+        # its plate grid in the attract state (issue 13): a whole frame of one matting
+        # background's sRGB code. Either is checked pixel for pixel.
         pattern = pixel_pattern(head[0], head[1], seed=0)
-        wrong = -1
+        plates = plate_frames(head)
+        wrong, shown = -1, ""
         deadline = time.monotonic() + 120 * slow
         while time.monotonic() < deadline:
             layer = read_png(boot.screendump(1, "head1-layer-idle"))
-            wrong = int(np.count_nonzero(np.any(layer != pattern, axis=2))) if layer.shape == pattern.shape else -1
+            if layer.shape == pattern.shape:
+                candidates = {"the idle frame": pattern, **plates}
+                shown, expected = min(candidates.items(),
+                                      key=lambda item: np.count_nonzero(np.any(layer != item[1], axis=2)))
+                wrong = int(np.count_nonzero(np.any(layer != expected, axis=2)))
             if wrong == 0:
                 break
             time.sleep(5)
-        boot.milestone("layer head shows the idle frame pixel for pixel", wrong == 0,
-                       f"{wrong} pixels differ" if wrong > 0 else ("" if wrong == 0 else f"screendump {layer.shape}"))
+        boot.milestone("layer head shows the idle frame or a clean plate pixel for pixel", wrong == 0,
+                       f"{shown}" if wrong == 0 else (f"{wrong} pixels differ from {shown}" if wrong > 0
+                                                      else f"screendump {layer.shape}"))
         ui = read_png(boot.screendump(0, "head0-ui-attract"))
         ui_ok = ui.shape == pattern.shape and ui.std() > 5 and not np.array_equal(ui, pattern)
         boot.milestone("UI head shows the UI", bool(ui_ok), f"std {ui.std():.1f}")
