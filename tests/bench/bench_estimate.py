@@ -20,9 +20,7 @@ from __future__ import annotations
 import os
 import time
 
-from app.optics import OutputFormat
-from app.render.scene import load_scene
-from tests.bench.quality_tools import LOOKS, SMALL_RIG, SMALL_SENSOR_PX, look_lens
+from tests.bench.quality_tools import LOOKS
 
 TARGET_ERROR = 0.10
 
@@ -51,19 +49,12 @@ def _realtime_shot(ctx, station, scene, lens, output):
 
 
 def run(bench) -> None:
-    from app.render.gl import create_headless_context
     from app.shoot.plates import refresh_plates_when_idle
     from app.shoot.session import ShotRequest
     from app.shoot.station import open_virtual_station
-    from tests.bench.quality_tools import run_shot
+    from tests.bench.quality_tools import shot_bench_case
 
-    quick = bench.quick
-    output = OutputFormat(300, 200) if quick else OutputFormat(1203, 800)
-    rig, sensor_px = (SMALL_RIG, SMALL_SENSOR_PX) if quick else (None, None)
-    scene = load_scene("room-spheres")
-    lens = look_lens(LOOKS[0], scene.focus_m)
-    ctx = create_headless_context()
-    run_shot(ctx, scene, lens, OutputFormat(120, 80), rig=SMALL_RIG, sensor_px=SMALL_SENSOR_PX)   # warm-up
+    ctx, scene, lens, output, rig, sensor_px = shot_bench_case(bench.quick)
     rows = []
     with open_virtual_station("ideal", rig=rig, sensor_px=sensor_px, realtime=True) as station:
         load = os.getloadavg()[0]

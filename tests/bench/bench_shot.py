@@ -120,18 +120,11 @@ def _verdict(value: float, target: float, unit: str = "s", *, fmt: str = ".2f") 
 
 
 def run(bench) -> None:
-    from app.render.gl import create_headless_context
     from app.shoot.station import open_virtual_station
-    from tests.bench.quality_tools import run_shot
+    from tests.bench.quality_tools import shot_bench_case
 
     quick = bench.quick
-    output = OutputFormat(300, 200) if quick else OutputFormat(1203, 800)
-    rig, sensor_px = (SMALL_RIG, SMALL_SENSOR_PX) if quick else (None, None)
-    scene = load_scene("room-spheres")
-    lens = look_lens(LOOKS[0], scene.focus_m)
-    ctx = create_headless_context()
-    # Warm-up: shader compilation, numba's first calls: paid once by the long-lived kiosk.
-    run_shot(ctx, scene, lens, OutputFormat(120, 80), rig=SMALL_RIG, sensor_px=SMALL_SENSOR_PX)
+    ctx, scene, lens, output, rig, sensor_px = shot_bench_case(quick)
 
     camera = f"{sensor_px[0]} × {sensor_px[1]}" if sensor_px else "3008 × 2000"
     loads = []

@@ -246,6 +246,23 @@ def samples_to_match(cache: ReferenceCache, name: str, scene, lens: VirtualLens,
 
 # --------------------------------------------------------------------------- shots
 
+def shot_bench_case(quick: bool):
+    """The shot benchmarks' case, warmed up: room-spheres at 50 mm f/1.8, 1203 × 800 on the default
+    rig (``quick``: 300 × 200 on the small rig). Returns ``(ctx, scene, lens, output, rig,
+    sensor_px)``; the warm-up shot pays shader compilation and numba's first calls, as the
+    long-lived kiosk does once."""
+    from app.render.gl import create_headless_context
+    from app.render.scene import load_scene
+
+    output = OutputFormat(300, 200) if quick else OutputFormat(1203, 800)
+    rig, sensor_px = (SMALL_RIG, SMALL_SENSOR_PX) if quick else (None, None)
+    scene = load_scene("room-spheres")
+    lens = look_lens(LOOKS[0], scene.focus_m)
+    ctx = create_headless_context()
+    run_shot(ctx, scene, lens, OutputFormat(120, 80), rig=SMALL_RIG, sensor_px=SMALL_SENSOR_PX)
+    return ctx, scene, lens, output, rig, sensor_px
+
+
 def run_shot(ctx, scene, lens: VirtualLens, output: OutputFormat, *, preset: str = "ideal",
              rig: Rig | None = None, sensor_px=None, seed: int = 0, **request):
     """One whole shot on a fresh virtual station; returns (ShotFinished, session, wall seconds)."""
