@@ -12,9 +12,10 @@ from __future__ import annotations
 import contextlib
 import os
 import statistics
-import time
 
 import numpy as np
+
+from tests.bench.harness import Bench
 
 #: The kernels a shot calls, and which of their results they write (for the copy of the bytes).
 KERNELS = ("matte_scene_under", "accumulate_under", "picture", "linearise")
@@ -106,9 +107,4 @@ def ratios(calls: dict, *, rounds: int = 7, repeat: int = 5) -> dict[str, dict]:
 
 
 def _median_time(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return Bench.timeit(fn, repeat=repeat, warmup=0)

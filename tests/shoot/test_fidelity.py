@@ -16,12 +16,11 @@ import cv2
 import numpy as np
 import pytest
 
-from app.compose.blending import IncrementalCompositor
 from app.colour import linear_to_srgb8
 from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
-from app.render.layers import LayerRenderer
 from app.render.reference import render_reference
 from app.render.scene import Material, Scene, quad_part
+from tests.shoot.layer_exact import ideal_layered
 from app.shoot.fidelity import (DIGITAL_SUPERSAMPLE, FidelityOptions, blur_by_own_coc, digital_layer, digital_renderer,
                                 disc_kernel, plan_for_scene)
 
@@ -45,23 +44,6 @@ def bars_scene(bar_layer: float, wall_layer: float, sigma_mm: float):
     return Scene.from_meshes(parts, name="thin bars")
 
 
-def ideal_layered(ctx, scene, plan):
-    """Exact layers (premultiplied pair from eq 6 over black and white), each blurred by a disc of
-    its centre's COC, blended front to back (eq 22): the layered method without a camera."""
-    output = plan.output
-    blend = IncrementalCompositor(output.height_px, output.width_px)
-    with LayerRenderer(ctx, scene, output, LENS) as renderer:
-        for layer in plan.layers:
-            black, white = renderer.render_layer(plan, layer, ((0, 0, 0), (1, 1, 1)), encode=False)
-            alpha = 1.0 - (white - black).mean(axis=2)
-            if abs(layer.coc_px) >= 0.5:
-                kernel = disc_kernel(layer.coc_px)
-                black = cv2.filter2D(black, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-                alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-            blend.add(black.astype(np.float32), alpha.astype(np.float32))
-    return blend.image()
-
-
 SEAM_OUTPUT = OutputFormat(240, 160, sigma_px=1.0, ldot=0.25)   # σ 1 px: blur steps fine enough to see the seam
 
 
@@ -77,8 +59,8 @@ def test_thin_bars_at_a_default_seam_come_out_right_with_scene_aware_seams(gl_co
                            ctx=gl_context)
     seam = next(layer for layer in aware.layers if layer.index == 2)
     assert seam.dissolve_layers == 0.0 and "clean cut" in seam.seam_reason
-    before = psnr8(ideal_layered(gl_context, scene, plain), reference)
-    after = psnr8(ideal_layered(gl_context, scene, aware), reference)
+    before = psnr8(ideal_layered(gl_context, scene, plain, LENS), reference)
+    after = psnr8(ideal_layered(gl_context, scene, aware, LENS), reference)
     # Measured 30.6 -> 37.8 dB.
     assert after > before + 4.0, (before, after)
 

@@ -17,11 +17,9 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 import pytest
 
-from app.compose.blending import IncrementalCompositor
 from app.colour import linear_to_srgb8
 from app.errors import InvalidParameterError
 from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
@@ -29,7 +27,8 @@ from app.optics.seams import crossing_pixels
 from app.render.layers import LayerRenderer
 from app.render.reference import render_reference
 from app.render.scene import Material, Scene, quad_part
-from app.shoot.fidelity import FidelityOptions, SeamFill, disc_kernel, plan_for_scene, seam_fill_mask
+from tests.shoot.layer_exact import ideal_layered
+from app.shoot.fidelity import FidelityOptions, SeamFill, plan_for_scene, seam_fill_mask
 
 LENS = VirtualLens(50.0, 1.8, 1.45, 23.7)
 OUTPUT = OutputFormat(200, 140, sigma_px=1.0, ldot=0.25)
@@ -43,25 +42,6 @@ def psnr8(a, b):
 def metres_of_layer(layer: float, sigma_mm: float) -> float:
     optics = dict(focal_mm=LENS.focal_mm, aperture_mm=LENS.aperture_mm, focus_mm=LENS.focus_mm, sigma_mm=sigma_mm)
     return float(distance_of_layer_mm(layer, **optics)) / 1000.0
-
-
-def ideal_layered(ctx, scene, plan, *, fill: bool, hide: bool):
-    """The layered method without a camera, with or without the seam fill and hidden interiors."""
-    output = plan.output
-    blend = IncrementalCompositor(output.height_px, output.width_px)
-    with LayerRenderer(ctx, scene, output, LENS) as renderer:
-        masks = SeamFill(renderer, plan)
-        for layer in plan.layers:
-            black, white = renderer.render_layer(plan, layer, ((0, 0, 0), (1, 1, 1)), encode=False,
-                                                 fill_mask=masks.mask_for(layer) if fill else None,
-                                                 hide_interiors=hide)
-            alpha = 1.0 - (white - black).mean(axis=2)
-            if abs(layer.coc_px) >= 0.5:
-                kernel = disc_kernel(layer.coc_px)
-                black = cv2.filter2D(black, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-                alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-            blend.add(black.astype(np.float32), alpha.astype(np.float32))
-    return blend.image()
 
 
 def box_parts(centre, half, material):
@@ -103,8 +83,8 @@ def test_a_box_cut_by_a_seam_shows_the_wall_behind_it_not_its_inside(gl_context,
     scene = Scene.from_meshes(parts, name="box at a seam")
     plan = plan_for_scene(scene, LENS, OUTPUT, Rig(), FidelityOptions(), ctx=gl_context)
     reference = render_reference(gl_context, scene, LENS, OUTPUT, samples=128)
-    before = psnr8(ideal_layered(gl_context, scene, plan, fill=False, hide=False), reference)
-    after = psnr8(ideal_layered(gl_context, scene, plan, fill=False, hide=True), reference)
+    before = psnr8(ideal_layered(gl_context, scene, plan, LENS, fill=False, hide=False), reference)
+    after = psnr8(ideal_layered(gl_context, scene, plan, LENS, fill=False, hide=True), reference)
     # Measured 46.9 -> 55.2 dB.
     assert after > before + 5.0, (before, after)
 
@@ -121,8 +101,8 @@ def test_a_floor_crossing_seams_has_no_cracks(gl_context, plan_sigma_mm):
                           ctx=gl_context)
     assert len(plan.layers) >= 8
     reference = render_reference(gl_context, scene, LENS, OUTPUT, samples=128)
-    before = psnr8(ideal_layered(gl_context, scene, plan, fill=False, hide=True), reference)
-    after = psnr8(ideal_layered(gl_context, scene, plan, fill=True, hide=True), reference)
+    before = psnr8(ideal_layered(gl_context, scene, plan, LENS, fill=False, hide=True), reference)
+    after = psnr8(ideal_layered(gl_context, scene, plan, LENS, fill=True, hide=True), reference)
     # Measured 27.5 -> 39.3 dB.
     assert after > before + 6.0, (before, after)
 

@@ -1,0 +1,32 @@
+"""The layered method without a camera, for tests on synthetic scenes: exact layers, blurred by
+their centre's COC and blended front to back."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from app.compose.blending import IncrementalCompositor
+from app.render.layers import LayerRenderer
+from app.shoot.fidelity import SeamFill, disc_kernel
+
+
+def ideal_layered(ctx, scene, plan, lens, *, fill: bool = False, hide: bool = False):
+    """Exact layers (premultiplied pair from eq 6 over black and white), each blurred by a disc of
+    its centre's COC, blended front to back (eq 22). ``fill``/``hide``: issue 12's seam fill and
+    hidden interiors in the layer renders."""
+    output = plan.output
+    blend = IncrementalCompositor(output.height_px, output.width_px)
+    with LayerRenderer(ctx, scene, output, lens) as renderer:
+        masks = SeamFill(renderer, plan) if fill else None
+        for layer in plan.layers:
+            black, white = renderer.render_layer(plan, layer, ((0, 0, 0), (1, 1, 1)), encode=False,
+                                                 fill_mask=masks.mask_for(layer) if masks else None,
+                                                 hide_interiors=hide)
+            alpha = 1.0 - (white - black).mean(axis=2)
+            if abs(layer.coc_px) >= 0.5:
+                kernel = disc_kernel(layer.coc_px)
+                black = cv2.filter2D(black, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+                alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+            blend.add(black.astype(np.float32), alpha.astype(np.float32))
+    return blend.image()
