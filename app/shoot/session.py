@@ -154,8 +154,9 @@ class ShotSession:
         self._check_photo: bool | None = None
         # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
         self._expected_brackets: set[int] = set()
-        self._rendered_layers: set[int] = set()
-        self._digital_done: set[int] = set()     # digital layers already composited
+        self._rendered_layers: set[int] = set()   # photographed layers rendered, digital ones composited
+        # Virtual rig in real time: host time, modelled time, photos and steps at the first photo.
+        self._host_anchor: tuple[float, float, int, int] | None = None
         self.plates_info: dict = {}
         self._timer = None
         self._photo_steps = None
@@ -313,7 +314,7 @@ class ShotSession:
                         digital_renderer, plan, layer, fill=digital_fill,
                         hide_interiors=request.fidelity.hide_interiors), phase="rendering")
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
-                    self._digital_done.add(number)
+                    self._rendered_layers.add(number)
                     if lean.free_render_targets and number == last_digital:
                         digital_renderer.release()
                         digital_renderer = None
@@ -632,8 +633,6 @@ class ShotSession:
         self._timer_for().saw_host_excess(host_now - host0 - rendering, modelled_now - modelled0,
                                           self._photos_taken - photos0)
 
-    _host_anchor: tuple[float, float, int, int] | None = None
-
     def _enter(self, phase: str, layer_number: int, message: str = ""):
         self._check_cancel()
         plan = self.plan
@@ -662,7 +661,7 @@ class ShotSession:
 
         timer = self._timer_for()
         digital_left = sum(1 for number, layer in enumerate(plan.layers, start=1)
-                           if layer.digital and number not in self._digital_done)
+                           if layer.digital and number not in self._rendered_layers)
         if self._photo_steps is None:
             per_layer = 4 if self.request.clean_plates else 2
             return timer.remaining_s(
