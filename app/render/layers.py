@@ -132,6 +132,7 @@ void main() {
 _SCENE_FRAGMENT = """
 #version 330
 #define MAX_LIGHTS %(max_lights)d
+#define SHADED %(shaded)d              // 1: modes 0 and 1 (colour); 0: modes 2 and 3 (no shading)
 uniform int u_mode;                 // 0 layer (eq 6), 1 pin-hole colour, 2 depth (mm)
 uniform float u_front_mm;
 uniform float u_back_mm;
@@ -175,11 +176,10 @@ void main() {
     vec4 base = material_base(v_uv, v_uv1);
     if (u_alpha_cutoff >= 0.0 && base.a < u_alpha_cutoff) discard;
     gl_FragDepth = clamp(v_depth_m / u_far_m, 0.0, 1.0);
+#if !SHADED
     if (u_mode == 2) { out_colour = vec4(u, 0.0, 0.0, 1.0); return; }
-    if (u_mode == 3) {
-        out_colour = vec4(dot(v_normal, u_eye - v_world) < 0.0 ? 0.0 : float(1 + u_draw_id %% 255), 0.0, 0.0, 1.0);
-        return;
-    }
+    out_colour = vec4(dot(v_normal, u_eye - v_world) < 0.0 ? 0.0 : float(1 + u_draw_id %% 255), 0.0, 0.0, 1.0);
+#else
     float alpha = 1.0;
     if (u_mode == 0 && !fill) {
         if (u >= u_transitive_end_mm) alpha = 0.0;
@@ -189,6 +189,7 @@ void main() {
         }
     }
     out_colour = vec4(shade(base, v_normal, v_tangent, v_world, u_eye, v_uv, v_uv1) * alpha, alpha);
+#endif
 }
 """
 
@@ -368,11 +369,17 @@ class LayerRenderer:
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         self.far_m = float(np.linalg.norm(corners - scene.camera.position, axis=1).max()) * 1.01 + 1.0
 
-        self.program = ctx.program(vertex_shader=_SCENE_VERTEX, fragment_shader=_SCENE_FRAGMENT % {
-            "max_lights": MAX_LIGHTS, "shading": shading.SHADING_GLSL})
+        # Two programs of one source: the shaded one for colour (layers, pin-hole), one without the
+        # shading for depth and facing. llvmpipe runs a fragment shader's code behind an early
+        # return for the whole block of pixels anyway: one program with the modes as a uniform
+        # made a depth pass cost as much as a shaded one (0.4 s against 0.015 s at 1680 × 1118).
+        self.program, self._geometry_program = (ctx.program(
+            vertex_shader=_SCENE_VERTEX, fragment_shader=_SCENE_FRAGMENT % {
+                "max_lights": MAX_LIGHTS, "shading": shading.SHADING_GLSL, "shaded": int(shaded)})
+            for shaded in (True, False))
         self.composite = ctx.program(vertex_shader=_FULLSCREEN_VERTEX, fragment_shader=_COMPOSITE_FRAGMENT)
         self.fullscreen = ctx.vertex_array(self.composite, [])
-        self._objects += [self.program, self.composite, self.fullscreen]
+        self._objects += [self.program, self._geometry_program, self.composite, self.fullscreen]
         self._white = ctx.texture((1, 1), 4, bytes([255, 255, 255, 255]))
         self._objects.append(self._white)
         self._gpu_textures: dict[tuple[int, bool], object] = {}
@@ -385,9 +392,6 @@ class LayerRenderer:
         for part in scene.parts:
             batches.setdefault(id(part.material), []).append(part)
         names = ("in_position", "in_normal", "in_uv", "in_uv1", "in_tangent")
-        # An attribute the compiler optimised away is skipped in the layout (moderngl's "x" pad).
-        layout = " ".join(f if name in self.program else f"{f[0]}x4" for f, name in
-                          zip(("3f", "3f", "2f", "2f", "4f"), names))
         for parts in batches.values():
             interleaved, indices, base = [], [], 0
             for part in parts:
@@ -401,12 +405,17 @@ class LayerRenderer:
                 base += n
             vbo = ctx.buffer(np.concatenate(interleaved).tobytes())
             ibo = ctx.buffer(np.ascontiguousarray(np.concatenate(indices), dtype=np.uint32).tobytes())
-            vao = ctx.vertex_array(self.program, [(vbo, layout, *[name for name in names if name in self.program])],
-                                   index_buffer=ibo, index_element_size=4)
-            self._objects += [vao, vbo, ibo]
+            vaos = {}
+            for program in (self.program, self._geometry_program):
+                # An attribute the compiler optimised away is skipped in the layout (moderngl's "x" pad).
+                layout = " ".join(f if name in program else f"{f[0]}x4" for f, name in
+                                  zip(("3f", "3f", "2f", "2f", "4f"), names))
+                vaos[program] = ctx.vertex_array(program, [(vbo, layout, *[name for name in names if name in program])],
+                                                 index_buffer=ibo, index_element_size=4)
+            self._objects += [*vaos.values(), vbo, ibo]
             m = parts[0].material
             textures = {slot: self._texture(t, srgb=slot in ("base", "emissive")) for slot, t in m.textures().items()}
-            self._draws.append((vao, m, textures))
+            self._draws.append((vaos, m, textures))
         self._set_lights()
 
     # ------------------------------------------------------------------ resources
@@ -472,20 +481,16 @@ class LayerRenderer:
             cos_outer, cos_inner = math.cos(light.outer_cone_rad), math.cos(light.inner_cone_rad)
             scale = 1.0 / max(1e-3, cos_inner - cos_outer)
             cone[i, :2] = (scale, -cos_outer * scale)
-        p = self.program
-        p["u_light_count"].value = n
-        for name, array in (("u_light_position_kind", pos), ("u_light_direction_range", direction),
-                            ("u_light_radiance", radiance), ("u_light_cone", cone)):
-            if name in p:
-                p[name].write(array.tobytes())
-        if "u_ambient" in p:
-            p["u_ambient"].value = tuple(float(v) for v in self.scene.ambient)
-        p["u_far_m"].value = self.far_m
-        for name, unit in shading.TEXTURE_UNITS.items():
-            if name in p:
-                p[name].value = unit
-        if "u_env_levels" in p:
-            p["u_env_levels"].value = float(len(shading.SPECULAR_ROUGHNESS_LEVELS))
+        for p in (self.program, self._geometry_program):
+            for name, array in (("u_light_position_kind", pos), ("u_light_direction_range", direction),
+                                ("u_light_radiance", radiance), ("u_light_cone", cone)):
+                if name in p:
+                    p[name].write(array.tobytes())
+            for name, value in (("u_light_count", n), ("u_ambient", tuple(float(v) for v in self.scene.ambient)),
+                                ("u_far_m", self.far_m), ("u_env_levels", float(len(shading.SPECULAR_ROUGHNESS_LEVELS))),
+                                *shading.TEXTURE_UNITS.items()):
+                if name in p:
+                    p[name].value = value
 
     def _fill_texture(self, size: tuple[int, int]):
         """The seam fill's two-channel 8-bit mask texture of an image size (kept, reused)."""
@@ -582,7 +587,8 @@ class LayerRenderer:
         ``band_y0``: the band's first row (from the bottom) in a banded renderer."""
         if self._released:
             raise InvalidParameterError("the renderer has been released")
-        ctx, p = self.ctx, self.program
+        ctx = self.ctx
+        p = self.program if mode in (_MODE_LAYER, _MODE_PINHOLE) else self._geometry_program
         cam = self.scene.camera
         offset_world = cam.world_from_camera @ np.array([lens_offset_m[0], lens_offset_m[1], 0.0])
         eye = np.asarray(cam.position, np.float64) + offset_world
@@ -622,11 +628,14 @@ class LayerRenderer:
         self._env_irradiance.use(shading.TEXTURE_UNITS["u_env_irradiance"])
         self._env_specular.use(shading.TEXTURE_UNITS["u_env_specular"])
         self._brdf_lut.use(shading.TEXTURE_UNITS["u_brdf_lut"])
-        for draw_id, (vao, m, textures) in enumerate(self._draws):
+        for draw_id, (vaos, m, textures) in enumerate(self._draws):
             if "u_draw_id" in p:
                 p["u_draw_id"].value = draw_id
-            shading.bind_material(p, m, textures, self._white)
-            vao.render()
+            # The depth program reads the base colour only for its alpha cutoff; without one, the
+            # 1×1 white texture saves llvmpipe the filtered (anisotropic) lookups.
+            shading.bind_material(p, m, textures if p is self.program or m.alpha_cutoff is not None else {},
+                                  self._white)
+            vaos[p].render()
         ctx.disable(moderngl.DEPTH_TEST)
 
     def _premultiplied_pass(self, targets: _Targets, **kwargs) -> None:

@@ -510,14 +510,14 @@ def bind_material(program, material, gpu_textures: dict, white) -> None:
         transforms.append(np.ascontiguousarray(m.T, np.float32))          # GLSL is column-major
         uv_sets.append(0 if t is None else int(t.tex_coord))
         mirrors.append((t is not None and t.wrap_s == "mirror", t is not None and t.wrap_t == "mirror"))
-    if "u_has_texture" in p:
-        p["u_has_texture"].value = has
+    # A program that samples only some slots (the renderer's depth program: the base colour's
+    # alpha) keeps only the leading elements of these arrays; a one-element array is a scalar.
+    for name, values in (("u_has_texture", has), ("u_uv_set", uv_sets), ("u_uv_mirror", mirrors)):
+        if name in p:
+            n = p[name].array_length
+            p[name].value = values[0] if n == 1 else values[:n]
     if "u_uv_transform" in p:
-        p["u_uv_transform"].write(np.stack(transforms).tobytes())
-    if "u_uv_set" in p:
-        p["u_uv_set"].value = uv_sets
-    if "u_uv_mirror" in p:
-        p["u_uv_mirror"].value = mirrors
+        p["u_uv_transform"].write(np.stack(transforms[:p["u_uv_transform"].array_length]).tobytes())
     units = ("u_base_texture", "u_emissive_texture", "u_mr_texture", "u_normal_texture", "u_occlusion_texture")
     for slot, unit_name in zip(TEXTURE_SLOTS, units):
         (gpu_textures.get(slot) or white).use(TEXTURE_UNITS[unit_name])
