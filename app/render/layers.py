@@ -560,15 +560,17 @@ class LayerRenderer:
         px, py = margin_padding_px(self.output, margin)
         return self.output.width_px + 2 * px, self.output.height_px + 2 * py
 
-    def projection(self, near_m: float, *, margin: float = 0.0, lens_offset_m=(0.0, 0.0)) -> np.ndarray:
-        """The off-axis projection (row-major 4×4) for a near plane at ``near_m``.
+    def projection(self, near_m: float, *, margin: float = 0.0, lens_offset_m=(0.0, 0.0),
+                   far_m: float | None = None) -> np.ndarray:
+        """The off-axis projection (row-major 4×4) for a near plane at ``near_m`` (and a far plane
+        at ``far_m``, by default beyond all geometry).
 
         ``lens_offset_m`` shifts the eye in the lens plane (camera x, y, metres); the window is
         sheared so that the focus plane ``z = −u_f`` projects where it does from the lens centre
         (the accumulation reference; Haeberli & Akeley 1990).
         """
         w, h = self.image_size(margin)
-        n, far = float(near_m), self.far_m
+        n, far = float(near_m), self.far_m if far_m is None else float(far_m)
         if not (0 < n < far):
             raise InvalidParameterError(f"near plane {n:g} m must lie between 0 and the far plane {far:g} m")
         half_w, half_h = w / 2.0 / self.focal_px * n, h / 2.0 / self.focal_px * n
@@ -601,8 +603,18 @@ class LayerRenderer:
             fbo.use()
             fbo.clear(*clear, depth=1.0)
             return
+        u = layer_uniforms or {}
+        far_m = None
+        if mode == _MODE_LAYER and u.get("u_transitive_end_mm", _BIG) < _BIG:
+            # Eq 6 gives everything beyond the layer's transitive end α = 0: it can hide only what
+            # lies still farther (α = 0 too), so the picture is the same without it. Clipped there
+            # by the far plane, it is never rasterised, and a software rasteriser spends its time
+            # shading fragments (a near layer's pass shaded the whole room behind it).
+            # The margin keeps rounding from clipping fragments just before the end.
+            far_m = min(self.far_m, max(u["u_transitive_end_mm"] * (1.0 + 1e-4) / 1000.0, near_m * (1.0 + 1e-4)))
         p["u_view"].write(_matrix_bytes(view))
-        p["u_proj"].write(_matrix_bytes(self.projection(near_m, margin=margin, lens_offset_m=lens_offset_m)))
+        p["u_proj"].write(_matrix_bytes(self.projection(near_m, margin=margin, lens_offset_m=lens_offset_m,
+                                                        far_m=far_m)))
         p["u_eye"].value = tuple(float(v) for v in eye)
         p["u_mode"].value = mode
         p["u_front_mm"].value = float(near_mm)
@@ -613,7 +625,6 @@ class LayerRenderer:
             p["u_fill_front_mm"].value = float(near_mm if fill is None else fill[0])
             p["u_fill_mask"].value = _FILL_MASK_UNIT
             (self._white if fill is None else fill[1]).use(_FILL_MASK_UNIT)
-        u = layer_uniforms or {}
         for name in ("u_back_mm", "u_transitive_end_mm", "u_back_layer", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
             if name in p:
                 p[name].value = float(u.get(name, _BIG if "mm" in name and "inv" not in name else 1.0))
