@@ -58,14 +58,25 @@ class Seam:
                 "reason": self.reason}
 
 
-def _crossing_counts(layer_map: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-    """For each candidate boundary, the 4-neighbour pairs of continuous surface that straddle it."""
-    lows, highs = [], []
-    for a, b in ((layer_map[:, :-1], layer_map[:, 1:]), (layer_map[:-1, :], layer_map[1:, :])):
-        ok = np.isfinite(a) & np.isfinite(b) & (np.abs(a - b) < CONTINUOUS_JUMP_LAYERS)
-        lows.append(np.minimum(a, b)[ok])
-        highs.append(np.maximum(a, b)[ok])
-    low, high = np.sort(np.concatenate(lows)), np.sort(np.concatenate(highs))
+def continuous_pairs(layer_map: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The 4-neighbour pairs of continuous surface (layers differing by less than
+    :data:`CONTINUOUS_JUMP_LAYERS`) of a layer map, per axis (down, right): the pair's lower and
+    higher layer, ``+inf`` and ``-inf`` where the pair is not one surface. Independent of any
+    boundary: made once per map, tested against each seam."""
+    layer_map = np.asarray(layer_map, np.float64)
+    pairs = []
+    with np.errstate(invalid="ignore"):
+        for a, b in ((layer_map[:-1, :], layer_map[1:, :]), (layer_map[:, :-1], layer_map[:, 1:])):
+            ok = np.abs(a - b) < CONTINUOUS_JUMP_LAYERS          # False where either is inf or NaN
+            pairs.append((np.where(ok, np.minimum(a, b), np.inf), np.where(ok, np.maximum(a, b), -np.inf)))
+    return pairs
+
+
+def _crossing_counts(pairs, candidates: np.ndarray) -> np.ndarray:
+    """For each candidate boundary, the pairs of continuous surface (:func:`continuous_pairs`)
+    that straddle it."""
+    low = np.sort(np.concatenate([lo[np.isfinite(lo)] for lo, _ in pairs]))
+    high = np.sort(np.concatenate([hi[np.isfinite(hi)] for _, hi in pairs]))
     # pair straddles c when low < c <= high: #(low < c) - #(high < c)
     return (np.searchsorted(low, candidates, side="left") - np.searchsorted(high, candidates, side="left")).astype(int)
 
@@ -83,13 +94,14 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
         raise InvalidParameterError(f"seam tolerance must be 0..0.5 layers, got {tolerance!r}")
     indices = list(indices)
     values = np.sort(layer_map[np.isfinite(layer_map)])
+    pairs = continuous_pairs(layer_map)
     seams = []
     for index, following in zip(indices[:-1], indices[1:]):
         nominal = index + 0.5
         steps = int(round(tolerance / STEP_LAYERS))
         offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
         candidates = nominal + offsets
-        crossing = _crossing_counts(layer_map, candidates)
+        crossing = _crossing_counts(pairs, candidates)
         near = (np.searchsorted(values, candidates + GUARD_LAYERS, side="right")
                 - np.searchsorted(values, candidates - GUARD_LAYERS, side="left"))
         gaps = np.flatnonzero(crossing == 0)
@@ -114,26 +126,22 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
     return seams
 
 
-def crossing_pixels(layer_map: np.ndarray, boundary: float) -> np.ndarray:
+def crossing_pixels(layer_map: np.ndarray, boundary: float, *, pairs=None) -> np.ndarray:
     """Pixels (H×W bool) of the 4-neighbour pairs of continuous surface (layers differing by less
     than :data:`CONTINUOUS_JUMP_LAYERS`) that straddle ``boundary`` (``low < boundary <= high``,
-    as :func:`choose_seams` counts them): where one surface is cut into two layers."""
-    layer_map = np.asarray(layer_map, np.float64)
+    as :func:`choose_seams` counts them): where one surface is cut into two layers. ``pairs``:
+    the map's :func:`continuous_pairs`, where they are already made."""
+    layer_map = np.asarray(layer_map)
     if layer_map.ndim != 2:
         raise InvalidParameterError(f"the layer map must be H×W, got shape {layer_map.shape}")
+    (low_down, high_down), (low_right, high_right) = continuous_pairs(layer_map) if pairs is None else pairs
     out = np.zeros(layer_map.shape, bool)
-    with np.errstate(invalid="ignore"):
-        for axis in (0, 1):
-            a = layer_map[:-1, :] if axis == 0 else layer_map[:, :-1]
-            b = layer_map[1:, :] if axis == 0 else layer_map[:, 1:]
-            ok = np.isfinite(a) & np.isfinite(b) & (np.abs(a - b) < CONTINUOUS_JUMP_LAYERS)
-            pair = ok & (np.minimum(a, b) < boundary) & (np.maximum(a, b) >= boundary)
-            if axis == 0:
-                out[:-1, :] |= pair
-                out[1:, :] |= pair
-            else:
-                out[:, :-1] |= pair
-                out[:, 1:] |= pair
+    down = (low_down < boundary) & (high_down >= boundary)
+    out[:-1, :] |= down
+    out[1:, :] |= down
+    right = (low_right < boundary) & (high_right >= boundary)
+    out[:, :-1] |= right
+    out[:, 1:] |= right
     return out
 
 

@@ -683,8 +683,11 @@ class LayerRenderer:
     def _read(fbo, attachment: int, components: int, dtype: str, rows: int | None = None) -> np.ndarray:
         w, h = fbo.size
         h = h if rows is None else rows
-        raw = fbo.read(viewport=(0, 0, w, h), components=components, attachment=attachment, dtype=dtype)
-        a = np.frombuffer(raw, dtype=np.float32 if dtype == "f4" else np.uint8).reshape(h, w, components)
+        # Into a numpy array, not a bytes object: numpy's large arrays come in huge pages, where
+        # Python's bytes fault in every 4 KiB page (a 22 MB frame: 5 500 faults, which cost real
+        # time on a virtual machine).
+        a = np.empty((h, w, components), np.float32 if dtype == "f4" else np.uint8)
+        fbo.read_into(a, viewport=(0, 0, w, h), components=components, attachment=attachment, dtype=dtype)
         return np.ascontiguousarray(a[::-1])
 
     # ------------------------------------------------------------------ public

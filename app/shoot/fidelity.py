@@ -267,7 +267,8 @@ def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: f
 
     drawn = np.zeros(images[0].shape[:2], np.uint8)
     for image, fill in zip(images, backgrounds_srgb8):
-        drawn |= np.any(image != np.asarray(fill, np.uint8), axis=2).astype(np.uint8)
+        fill = np.asarray(fill, np.uint8).reshape(3)
+        drawn |= cv2.inRange(np.ascontiguousarray(image), fill, fill) == 0     # any channel off the plain fill
     k = float(display_px_per_output_px)
     h, w = drawn.shape
     small = cv2.resize(drawn.astype(np.float32), (max(1, round(w / k)), max(1, round(h / k))),
@@ -290,7 +291,8 @@ def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: f
 SEAM_FILL_SOLID = 0.25
 
 
-def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float) -> np.ndarray:
+def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float, *, pairs=None,
+                   to_silhouette: np.ndarray | None = None) -> np.ndarray:
     """Where a layer's render repeats its front neighbour's surface (H×W bool; ``seam_fill``):
     within ``reach_px`` (image px) of a continuous surface crossing the seam between them
     (``boundary``, continuous layers, eq 4; :func:`app.optics.seams.crossing_pixels`). Only there
@@ -298,12 +300,16 @@ def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float) -> n
     the seam (no crossing) is left alone, so it is not drawn twice, and so is a thin slice near a
     silhouette (closer than :data:`SEAM_FILL_SOLID` × the reach). (Growing the region along the
     surface only, stopping at silhouettes, and repeating every front slice within reach measured
-    the same within 0.1-0.5 dB on the bundled scenes, either way: the simple disc is kept.)"""
+    the same within 0.1-0.5 dB on the bundled scenes, either way: the simple disc is kept.)
+
+    ``pairs`` (:func:`app.optics.seams.continuous_pairs`) and ``to_silhouette``
+    (:func:`silhouette_distance`) of the map, where they are already made (they do not depend on
+    the seam)."""
     import cv2
 
-    from app.optics.seams import CONTINUOUS_JUMP_LAYERS, crossing_pixels
+    from app.optics.seams import crossing_pixels
 
-    crossing = crossing_pixels(layer_map, boundary)
+    crossing = crossing_pixels(layer_map, boundary, pairs=pairs)
     if not crossing.any():
         return crossing
     distance = cv2.distanceTransform(np.where(crossing, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
@@ -311,6 +317,20 @@ def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float) -> n
     # Only where the front surface is solid at the scale of the blur: near a silhouette (a jump in
     # depth, or the sky) a slice is thin (fur, a light's cap), its blurred coverage stays well
     # under 1, the crack α_front α_back is small, and a copy would count the slice twice.
+    if to_silhouette is None:
+        to_silhouette = silhouette_distance(layer_map)
+    mask &= to_silhouette > SEAM_FILL_SOLID * float(reach_px)
+    return mask
+
+
+def silhouette_distance(layer_map: np.ndarray) -> np.ndarray:
+    """Each pixel's distance (px, float32) to the nearest silhouette of a layer map: a jump in
+    depth of :data:`app.optics.seams.CONTINUOUS_JUMP_LAYERS` or more between 4-neighbours, or the
+    background at infinity."""
+    import cv2
+
+    from app.optics.seams import CONTINUOUS_JUMP_LAYERS
+
     layer_map = np.asarray(layer_map, np.float64)
     silhouette = ~np.isfinite(layer_map)
     with np.errstate(invalid="ignore"):
@@ -320,9 +340,7 @@ def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float) -> n
     silhouette[:-1, :] |= down
     silhouette[:, 1:] |= right
     silhouette[:, :-1] |= right
-    to_silhouette = cv2.distanceTransform(np.where(silhouette, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
-    mask &= to_silhouette > SEAM_FILL_SOLID * float(reach_px)
-    return mask
+    return cv2.distanceTransform(np.where(silhouette, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
 
 
 class SeamFill:
@@ -332,6 +350,11 @@ class SeamFill:
     def __init__(self, renderer, plan, margin: float = 0.0):
         self.renderer, self.plan, self.margin = renderer, plan, margin
         self._layer_map = None
+        self._to_silhouette = None     # of the layer map, for every seam
+
+    def release(self) -> None:
+        """Drop the maps (made again if another mask is asked for)."""
+        self._layer_map = self._to_silhouette = None
 
     def mask_for(self, layer) -> np.ndarray | None:
         index = self.plan.layers.index(layer)
@@ -344,10 +367,13 @@ class SeamFill:
                 self._layer_map = np.where(np.isfinite(depth), self.plan.layer_of(np.where(np.isfinite(depth), depth,
                                                                                            self.plan.lens.focus_mm)),
                                            np.nan)
+            # Kept: the same for every seam (the surface pairs are not: four maps of float64,
+            # 0.2 GB at the digital layers' size, for 0.05 s a seam).
+            self._to_silhouette = silhouette_distance(self._layer_map)
         boundary = front.index + 0.5 if front.back_layer is None else front.back_layer
         k = self.renderer.output.width_px / self.plan.output.width_px       # image px per output px
         # The front slice's edge is translucent within its blur; the copy's own edge, within this
         # layer's blur, must lie behind where the front slice is opaque again.
         reach = (abs(front.coc_px) + abs(layer.coc_px)) * k + 1.0
-        mask = seam_fill_mask(self._layer_map, boundary, reach)
+        mask = seam_fill_mask(self._layer_map, boundary, reach, to_silhouette=self._to_silhouette)
         return mask if mask.any() else None

@@ -31,6 +31,7 @@ shown at its own gain (the compositor divides it out): measured in ``tests/bench
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -68,14 +69,18 @@ class Brackets:
         return self.excess_scale / self.exposure
 
 
+@functools.lru_cache(maxsize=4)
 def dither_pattern(height: int, width: int) -> np.ndarray:
-    """The renderer's per-pixel dither values in [0, 1) (interleaved gradient noise), H×W."""
+    """The renderer's per-pixel dither values in [0, 1) (interleaved gradient noise), H×W
+    (read-only: made once per size, every layer of a shot uses the same)."""
     y, x = np.mgrid[0:height, 0:width].astype(np.float64)
     # gl_FragCoord counts rows from the bottom; the images here are top row first.
     fy = (height - 1 - y) + 0.5
     fx = x + 0.5
     inner = np.mod(fx * 0.06711056 + fy * 0.00583715, 1.0)
-    return np.mod(52.9829189 * inner, 1.0).astype(np.float32)
+    pattern = np.mod(52.9829189 * inner, 1.0).astype(np.float32)
+    pattern.flags.writeable = False
+    return pattern
 
 
 def encode8(linear: np.ndarray, dither: np.ndarray | None) -> np.ndarray:
@@ -111,10 +116,11 @@ def split_layer(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> tuple[np
     return premultiplied.astype(np.float32), (1.0 - uncovered).astype(np.float32)
 
 
-def layer_gain_to_fit(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> float:
+def layer_gain_to_fit(over_1: np.ndarray, over_2: np.ndarray, backgrounds, *, split=None) -> float:
     """The largest gain ``g ≤ 1`` on the layer's own light with ``g F + (1 − α) B_k ≤ 1`` over both
-    backgrounds (the backgrounds are shown as they are, so the matte is unchanged)."""
-    premultiplied, alpha = split_layer(over_1, over_2, backgrounds)
+    backgrounds (the backgrounds are shown as they are, so the matte is unchanged). ``split``:
+    :func:`split_layer`'s ``(F, α)`` of the two renders where it is already made."""
+    premultiplied, alpha = split_layer(over_1, over_2, backgrounds) if split is None else split
     gain = 1.0
     for background in backgrounds:
         room = 1.0 - (1.0 - alpha) * np.asarray(background, np.float32).reshape(1, 1, 3)
@@ -161,7 +167,7 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
         excess = np.maximum(premultiplied - alpha, 0.0)
         excess_scale = float(excess.max())
         if excess_scale <= gain_max_excess:
-            gain = layer_gain_to_fit(over_1, over_2, backgrounds)
+            gain = layer_gain_to_fit(over_1, over_2, backgrounds, split=(premultiplied, alpha))
             base = tuple(encode8(np.minimum(gain * premultiplied + (1.0 - alpha) * np.asarray(b, np.float32), 1.0),
                                  pattern) for b in backgrounds)
             return Brackets(base=base, highlight=None, excess_scale=0.0, exposure=1.0, gain=gain)

@@ -318,6 +318,8 @@ class ShotSession:
                     if lean.free_render_targets and number == last_digital:
                         digital_renderer.release()
                         digital_renderer = None
+                        if digital_fill is not None:
+                            digital_fill.release()
                     worker.put(layer, "digital", (colour, alpha))
                     continue
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
