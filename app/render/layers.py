@@ -330,11 +330,14 @@ class LayerRenderer:
     """Renders a scene's layers (eq 6) and pin-hole images with moderngl, on the context's thread.
 
     ``msaa`` is 0 or 4 (see module doc); ``transfer`` is ``"srgb"`` or a gamma exponent for the
-    8-bit encoding. Use as a context manager or call :meth:`release`.
+    8-bit encoding; ``clip_beyond_layer`` (default on; off for comparison): a layer's geometry
+    beyond its transitive end is clipped away, not drawn at α = 0 (the same picture to float
+    rounding, without shading what eq 6 makes transparent). Use as a context manager or call
+    :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
-                 transfer="srgb", bands: int = 1):
+                 transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -350,6 +353,8 @@ class LayerRenderer:
         # through a viewport shifted by whole pixels (the same rasterisation, the same pixels):
         # the targets' memory divided by ``bands`` for the geometry drawn ``bands`` times.
         self.bands = bands
+        # A layer's pass clips at its transitive end (see _draw); off only for comparison.
+        self.clip_beyond_layer = clip_beyond_layer
         self._encode_mode, self._gamma = _transfer(transfer)
         self._targets: dict[tuple[int, int], _Targets] = {}
         self._depth_cache: np.ndarray | None = None
@@ -605,7 +610,7 @@ class LayerRenderer:
             return
         u = layer_uniforms or {}
         far_m = None
-        if mode == _MODE_LAYER and u.get("u_transitive_end_mm", _BIG) < _BIG:
+        if self.clip_beyond_layer and mode == _MODE_LAYER and u.get("u_transitive_end_mm", _BIG) < _BIG:
             # Eq 6 gives everything beyond the layer's transitive end α = 0: it can hide only what
             # lies still farther (α = 0 too), so the picture is the same without it. Clipped there
             # by the far plane, it is never rasterised, and a software rasteriser spends its time

@@ -259,3 +259,52 @@ def test_bad_arguments_are_refused(gl_context, plan):
     with pytest.raises(InvalidParameterError, match="transfer"):
         LayerRenderer(gl_context, scene, OUTPUT, LENS, transfer="linear")
     r.release()   # safe twice
+
+
+def test_clipping_a_layer_at_its_transitive_end_changes_nothing_but_rounding(gl_context):
+    """Eq 6 gives everything beyond a layer's transitive end α = 0 and it can hide only what lies
+    still farther, so clipping it away (the renderer's default, to spare the shading) leaves the
+    layer as drawn without the clip: a floor and a sphere crossing every seam of a bundled scene,
+    each layer over two backgrounds, multisampled as in a shot."""
+    from app.render.scene import load_scene
+
+    scene = load_scene("room-spheres")
+    lens = VirtualLens(50.0, 1.8, scene.focus_m, 23.7)
+    output = OutputFormat(240, 160, sigma_px=1.0)
+    plan = plan_layers(lens, output, Rig(), near_m=0.5, far_m=40.0)
+    assert len(plan.layers) >= 5
+    clipped = LayerRenderer(gl_context, scene, output, lens)
+    drawn = LayerRenderer(gl_context, scene, output, lens, clip_beyond_layer=False)
+    try:
+        shown = 0
+        for layer in plan.layers:
+            for a, b in zip(clipped.render_layer(plan, layer, BACKGROUNDS, encode=False),
+                            drawn.render_layer(plan, layer, BACKGROUNDS, encode=False)):
+                # A pixel the clip edge crosses is shaded once for its covered samples either way:
+                # a sample's worth of α near 0 can differ there (measured: one value in 115 200).
+                np.testing.assert_allclose(a, b, atol=2e-2)
+                assert np.abs(a - b).mean() < 1e-5
+            shown += int(np.abs(a - np.asarray(BACKGROUNDS[1], np.float32)).max() > 0.05)
+        assert shown >= 4             # the layers hold something: the comparison is not of empty frames
+    finally:
+        clipped.release()
+        drawn.release()
+
+
+def test_depth_pass_keeps_the_alpha_cutoff_and_the_facing_pass_the_sides(gl_context):
+    """The depth and facing passes run a program without the shading: a masked material's texture
+    is still read for its cutoff (a cut surface shows what is behind it), an opaque textured one
+    is drawn whatever its texture, and the facing pass tells the side the eye sees."""
+    rgba = np.zeros((4, 4, 4), np.uint8)
+    rgba[..., :3], rgba[..., 3] = 255, 100                  # alpha 100/255 ≈ 0.39 everywhere
+    texture = Texture(rgba, "repeat", "repeat", True, 0)
+    back = unlit_plane(3.0, SKY, name="back")
+    for cutoff, expected_m in ((0.5, 3.0), (0.3, 2.0), (None, 2.0)):
+        front = quad_part((0.0, 0.0, -2.0), 5.0, 5.0, name="front",
+                          material=Material(base_colour=(1, 1, 1, 1), unlit=True, alpha_cutoff=cutoff,
+                                            base_texture=texture))
+        with LayerRenderer(gl_context, planes(front, back), OUTPUT, LENS) as r:
+            depth = r.render_depth()
+            facing = r._pinhole_outside_of(0.0)
+        assert depth[60, 80] == pytest.approx(expected_m * 1000.0, rel=1e-4)
+        assert facing[60, 80] == (1 if expected_m == 2.0 else 2)      # 1 + the draw's index, facing the eye
