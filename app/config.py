@@ -256,6 +256,9 @@ SCHEMA: dict[str, dict[str, Setting]] = {
                 operator_editable=False),
         Setting("parallel_kernels", bool, False, "The compositor's kernels use several threads (slower on a "
                 "busy 2-core machine: they wait for each other)", operator_editable=False),
+        Setting("threaded_after_last_capture", bool, True, "The work left after the last photo (its layer's "
+                "matte and blend, the picture) uses several threads: nothing else of the shot runs then",
+                operator_editable=False),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),

@@ -13,6 +13,7 @@ other whenever one is descheduled), so threads are off unless asked for
 
 from __future__ import annotations
 
+import contextlib
 import types
 
 import numba
@@ -25,6 +26,20 @@ def set_parallel(enabled: bool) -> None:
     """Run the kernels below with numba's threads (``True``) or in the calling thread."""
     global _parallel
     _parallel = bool(enabled)
+
+
+@contextlib.contextmanager
+def threaded(enabled: bool = True):
+    """Within the block, the kernels run with numba's threads where ``enabled`` (else as
+    :func:`set_parallel` chose). Process-wide: for work nothing else competes with (a shot's
+    last layer, once the camera and the renderer are done)."""
+    global _parallel
+    before = _parallel
+    _parallel = before or bool(enabled)
+    try:
+        yield
+    finally:
+        _parallel = before
 
 
 def _kernel(*, fastmath: bool):

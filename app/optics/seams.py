@@ -58,25 +58,26 @@ class Seam:
                 "reason": self.reason}
 
 
-def continuous_pairs(layer_map: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The 4-neighbour pairs of continuous surface (layers differing by less than
-    :data:`CONTINUOUS_JUMP_LAYERS`) of a layer map, per axis (down, right): the pair's lower and
-    higher layer, ``+inf`` and ``-inf`` where the pair is not one surface. Independent of any
-    boundary: made once per map, tested against each seam."""
-    layer_map = np.asarray(layer_map, np.float64)
-    pairs = []
+def surface_continuity(layer_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which 4-neighbour pairs of a layer map lie on one continuous surface (layers differing by
+    less than :data:`CONTINUOUS_JUMP_LAYERS`; never where either is inf or NaN): ``(down, right)``,
+    bool maps of the vertical and horizontal pairs. Independent of any boundary: made once per
+    map, tested against each seam."""
+    layer_map = np.asarray(layer_map)
     with np.errstate(invalid="ignore"):
-        for a, b in ((layer_map[:-1, :], layer_map[1:, :]), (layer_map[:, :-1], layer_map[:, 1:])):
-            ok = np.abs(a - b) < CONTINUOUS_JUMP_LAYERS          # False where either is inf or NaN
-            pairs.append((np.where(ok, np.minimum(a, b), np.inf), np.where(ok, np.maximum(a, b), -np.inf)))
-    return pairs
+        return (np.abs(layer_map[1:, :] - layer_map[:-1, :]) < CONTINUOUS_JUMP_LAYERS,
+                np.abs(layer_map[:, 1:] - layer_map[:, :-1]) < CONTINUOUS_JUMP_LAYERS)
 
 
-def _crossing_counts(pairs, candidates: np.ndarray) -> np.ndarray:
-    """For each candidate boundary, the pairs of continuous surface (:func:`continuous_pairs`)
+def _crossing_counts(layer_map: np.ndarray, continuity, candidates: np.ndarray) -> np.ndarray:
+    """For each candidate boundary, the pairs of continuous surface (:func:`surface_continuity`)
     that straddle it."""
-    low = np.sort(np.concatenate([lo[np.isfinite(lo)] for lo, _ in pairs]))
-    high = np.sort(np.concatenate([hi[np.isfinite(hi)] for _, hi in pairs]))
+    lows, highs = [], []
+    for (a, b), ok in zip(((layer_map[:-1, :], layer_map[1:, :]), (layer_map[:, :-1], layer_map[:, 1:])), continuity):
+        a, b = a[ok], b[ok]
+        lows.append(np.minimum(a, b))
+        highs.append(np.maximum(a, b))
+    low, high = np.sort(np.concatenate(lows)), np.sort(np.concatenate(highs))
     # pair straddles c when low < c <= high: #(low < c) - #(high < c)
     return (np.searchsorted(low, candidates, side="left") - np.searchsorted(high, candidates, side="left")).astype(int)
 
@@ -94,14 +95,14 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
         raise InvalidParameterError(f"seam tolerance must be 0..0.5 layers, got {tolerance!r}")
     indices = list(indices)
     values = np.sort(layer_map[np.isfinite(layer_map)])
-    pairs = continuous_pairs(layer_map)
+    continuity = surface_continuity(layer_map)
     seams = []
     for index, following in zip(indices[:-1], indices[1:]):
         nominal = index + 0.5
         steps = int(round(tolerance / STEP_LAYERS))
         offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
         candidates = nominal + offsets
-        crossing = _crossing_counts(pairs, candidates)
+        crossing = _crossing_counts(layer_map, continuity, candidates)
         near = (np.searchsorted(values, candidates + GUARD_LAYERS, side="right")
                 - np.searchsorted(values, candidates - GUARD_LAYERS, side="left"))
         gaps = np.flatnonzero(crossing == 0)
@@ -126,20 +127,23 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
     return seams
 
 
-def crossing_pixels(layer_map: np.ndarray, boundary: float, *, pairs=None) -> np.ndarray:
+def crossing_pixels(layer_map: np.ndarray, boundary: float, *, continuity=None) -> np.ndarray:
     """Pixels (H×W bool) of the 4-neighbour pairs of continuous surface (layers differing by less
     than :data:`CONTINUOUS_JUMP_LAYERS`) that straddle ``boundary`` (``low < boundary <= high``,
-    as :func:`choose_seams` counts them): where one surface is cut into two layers. ``pairs``:
-    the map's :func:`continuous_pairs`, where they are already made."""
+    as :func:`choose_seams` counts them): where one surface is cut into two layers. ``continuity``:
+    the map's :func:`surface_continuity`, where it is already made."""
     layer_map = np.asarray(layer_map)
     if layer_map.ndim != 2:
         raise InvalidParameterError(f"the layer map must be H×W, got shape {layer_map.shape}")
-    (low_down, high_down), (low_right, high_right) = continuous_pairs(layer_map) if pairs is None else pairs
+    continuous_down, continuous_right = surface_continuity(layer_map) if continuity is None else continuity
+    # A pair straddles the boundary when exactly one of the two lies in front of it.
+    with np.errstate(invalid="ignore"):
+        front = layer_map < boundary
     out = np.zeros(layer_map.shape, bool)
-    down = (low_down < boundary) & (high_down >= boundary)
+    down = (front[1:, :] != front[:-1, :]) & continuous_down
     out[:-1, :] |= down
     out[1:, :] |= down
-    right = (low_right < boundary) & (high_right >= boundary)
+    right = (front[:, 1:] != front[:, :-1]) & continuous_right
     out[:, :-1] |= right
     out[:, 1:] |= right
     return out

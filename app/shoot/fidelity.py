@@ -291,7 +291,7 @@ def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: f
 SEAM_FILL_SOLID = 0.25
 
 
-def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float, *, pairs=None,
+def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float, *, continuity=None,
                    to_silhouette: np.ndarray | None = None) -> np.ndarray:
     """Where a layer's render repeats its front neighbour's surface (H×W bool; ``seam_fill``):
     within ``reach_px`` (image px) of a continuous surface crossing the seam between them
@@ -302,14 +302,14 @@ def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float, *, p
     surface only, stopping at silhouettes, and repeating every front slice within reach measured
     the same within 0.1-0.5 dB on the bundled scenes, either way: the simple disc is kept.)
 
-    ``pairs`` (:func:`app.optics.seams.continuous_pairs`) and ``to_silhouette``
+    ``continuity`` (:func:`app.optics.seams.surface_continuity`) and ``to_silhouette``
     (:func:`silhouette_distance`) of the map, where they are already made (they do not depend on
     the seam)."""
     import cv2
 
     from app.optics.seams import crossing_pixels
 
-    crossing = crossing_pixels(layer_map, boundary, pairs=pairs)
+    crossing = crossing_pixels(layer_map, boundary, continuity=continuity)
     if not crossing.any():
         return crossing
     distance = cv2.distanceTransform(np.where(crossing, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
@@ -318,28 +318,27 @@ def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float, *, p
     # depth, or the sky) a slice is thin (fur, a light's cap), its blurred coverage stays well
     # under 1, the crack α_front α_back is small, and a copy would count the slice twice.
     if to_silhouette is None:
-        to_silhouette = silhouette_distance(layer_map)
+        to_silhouette = silhouette_distance(layer_map, continuity)
     mask &= to_silhouette > SEAM_FILL_SOLID * float(reach_px)
     return mask
 
 
-def silhouette_distance(layer_map: np.ndarray) -> np.ndarray:
+def silhouette_distance(layer_map: np.ndarray, continuity=None) -> np.ndarray:
     """Each pixel's distance (px, float32) to the nearest silhouette of a layer map: a jump in
     depth of :data:`app.optics.seams.CONTINUOUS_JUMP_LAYERS` or more between 4-neighbours, or the
-    background at infinity."""
+    background at infinity (``continuity``: the map's
+    :func:`app.optics.seams.surface_continuity`, where it is already made)."""
     import cv2
 
-    from app.optics.seams import CONTINUOUS_JUMP_LAYERS
+    from app.optics.seams import surface_continuity
 
-    layer_map = np.asarray(layer_map, np.float64)
+    layer_map = np.asarray(layer_map)
+    continuous_down, continuous_right = surface_continuity(layer_map) if continuity is None else continuity
     silhouette = ~np.isfinite(layer_map)
-    with np.errstate(invalid="ignore"):
-        down = ~(np.abs(layer_map[1:, :] - layer_map[:-1, :]) < CONTINUOUS_JUMP_LAYERS)
-        right = ~(np.abs(layer_map[:, 1:] - layer_map[:, :-1]) < CONTINUOUS_JUMP_LAYERS)
-    silhouette[1:, :] |= down
-    silhouette[:-1, :] |= down
-    silhouette[:, 1:] |= right
-    silhouette[:, :-1] |= right
+    silhouette[1:, :] |= ~continuous_down
+    silhouette[:-1, :] |= ~continuous_down
+    silhouette[:, 1:] |= ~continuous_right
+    silhouette[:, :-1] |= ~continuous_right
     return cv2.distanceTransform(np.where(silhouette, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
 
 
@@ -350,11 +349,11 @@ class SeamFill:
     def __init__(self, renderer, plan, margin: float = 0.0):
         self.renderer, self.plan, self.margin = renderer, plan, margin
         self._layer_map = None
-        self._to_silhouette = None     # of the layer map, for every seam
+        self._continuity = self._to_silhouette = None     # of the layer map, for every seam
 
     def release(self) -> None:
         """Drop the maps (made again if another mask is asked for)."""
-        self._layer_map = self._to_silhouette = None
+        self._layer_map = self._continuity = self._to_silhouette = None
 
     def mask_for(self, layer) -> np.ndarray | None:
         index = self.plan.layers.index(layer)
@@ -367,13 +366,16 @@ class SeamFill:
                 self._layer_map = np.where(np.isfinite(depth), self.plan.layer_of(np.where(np.isfinite(depth), depth,
                                                                                            self.plan.lens.focus_mm)),
                                            np.nan)
-            # Kept: the same for every seam (the surface pairs are not: four maps of float64,
-            # 0.2 GB at the digital layers' size, for 0.05 s a seam).
-            self._to_silhouette = silhouette_distance(self._layer_map)
+            # Kept: the same for every seam (two bool maps and a float32 one).
+            from app.optics.seams import surface_continuity
+
+            self._continuity = surface_continuity(self._layer_map)
+            self._to_silhouette = silhouette_distance(self._layer_map, self._continuity)
         boundary = front.index + 0.5 if front.back_layer is None else front.back_layer
         k = self.renderer.output.width_px / self.plan.output.width_px       # image px per output px
         # The front slice's edge is translucent within its blur; the copy's own edge, within this
         # layer's blur, must lie behind where the front slice is opaque again.
         reach = (abs(front.coc_px) + abs(layer.coc_px)) * k + 1.0
-        mask = seam_fill_mask(self._layer_map, boundary, reach, to_silhouette=self._to_silhouette)
+        mask = seam_fill_mask(self._layer_map, boundary, reach, continuity=self._continuity,
+                              to_silhouette=self._to_silhouette)
         return mask if mask.any() else None

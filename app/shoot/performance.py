@@ -17,6 +17,8 @@ changes the picture beyond float rounding.
   (``mallopt`` missing) nothing is done.
 - ``parallel_kernels``: the compositor's fused kernels (:mod:`app.compose.kernels`) run with
   numba's threads instead of in the compositor's own thread (measured slower here: see there).
+- ``threaded_after_last_capture``: the work left after the last photo (its layer's matte and
+  blend, the picture) runs with numba's threads: then nothing else of the shot needs the cores.
 
 Defaults are what measured best (see the issue-13 note in the shot benchmark).
 """
@@ -42,6 +44,7 @@ class PerformanceOptions:
     free_render_targets: bool = True
     allocator_mmap_threshold_mb: float = 4.0
     parallel_kernels: bool = False
+    threaded_after_last_capture: bool = True
 
     def __post_init__(self):
         bands = self.digital_render_bands
@@ -55,7 +58,7 @@ class PerformanceOptions:
     def off(cls) -> "PerformanceOptions":
         """As before issue 13's memory work (for comparison)."""
         return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0,
-                   parallel_kernels=True)
+                   parallel_kernels=True, threaded_after_last_capture=False)
 
     @classmethod
     def from_config(cls, config) -> "PerformanceOptions":

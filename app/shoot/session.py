@@ -30,6 +30,7 @@ import numpy as np
 import app
 from app.colour import linear_to_srgb8
 from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
+from app.compose import kernels
 from app.compose.shot_compositor import ShotCompositor
 from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError, StationBusyError
 from app.optics.lens import OutputFormat, VirtualLens
@@ -171,7 +172,6 @@ class ShotSession:
         try:
             self._started_device = self.station.clock.now()
             self._started_wall = time.perf_counter()
-            from app.compose import kernels
             from app.shoot.performance import apply_allocator_policy
 
             apply_allocator_policy(self.request.performance)
@@ -315,12 +315,13 @@ class ShotSession:
                         hide_interiors=request.fidelity.hide_interiors), phase="rendering")
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                     self._rendered_layers.add(number)
+                    final = number == len(plan.layers)
                     if lean.free_render_targets and number == last_digital:
                         digital_renderer.release()
                         digital_renderer = None
                         if digital_fill is not None:
                             digital_fill.release()
-                    worker.put(layer, "digital", (colour, alpha))
+                    worker.put(layer, "digital", (colour, alpha), final=final)
                     continue
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
                 self._rendered_layers.add(number)
@@ -424,7 +425,8 @@ class ShotSession:
                             self._photo_count = sum(self._photos_per_layer(False))
                             self._schedule(targets, start_steps, self._photos_per_layer(False))
                     if role != "check":
-                        worker.put(layer, role, photo.pixels, (highlight, support, gain))
+                        worker.put(layer, role, photo.pixels, (highlight, support, gain),
+                                   final=number == len(plan.layers) and index == len(frames) - 1)
                     worker.raise_if_failed()
                     index += 1
         finally:
@@ -770,11 +772,12 @@ class _CompositorWorker:
         self.thread = threading.Thread(target=self._run, name="compositor", daemon=True)
         self.thread.start()
 
-    def put(self, layer, role: str, pixels, highlight=None):
+    def put(self, layer, role: str, pixels, highlight=None, *, final: bool = False):
+        """``final``: the shot's last item (after it, only the picture is left to make)."""
         while True:
             self.raise_if_failed()
             try:
-                self.queue.put((layer, role, pixels, highlight), timeout=0.5)
+                self.queue.put((layer, role, pixels, highlight, final), timeout=0.5)
                 return
             except queue.Full:
                 continue
@@ -805,35 +808,42 @@ class _CompositorWorker:
                 item = self.queue.get()
                 if item is self._DONE:
                     return
-                layer, role, pixels, extra = item
-                if role == "digital":
-                    done = self.compositor.add_layer(*pixels)
-                elif role == "stored plates":
-                    from app.shoot.plates import camera_from_stored
-
-                    plate_1, plate_2, grid = pixels
-                    self.compositor.add_stored_plates(layer.index, plate_1, plate_2,
-                                                      camera_from_stored(grid.factor, grid.camera_size, plate_1.shape[:2]),
-                                                      layer.focus.scale)
-                    continue
-                else:
-                    if layers_dir is not None:
-                        write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
-                    highlight, support, gain = extra or (None, None, 1.0)
-                    done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale, highlight=highlight,
-                                                     support=support, layer_gain=gain)
-                if done is None:
-                    continue
-                self._layers_done += 1
-                image = self.compositor.srgb_image()
-                if layers_dir is not None:
-                    write_image(Path(layers_dir) / f"layer{layer.index:+d}-alpha.png",
-                               np.round(done[1] * 65535).astype(np.uint16))
-                    write_image(Path(layers_dir) / f"partial-{self._layers_done:02d}.png", image)
-                self.session.on_event(PartialResult(layers_done=self._layers_done, layer_count=len(self.plan.layers),
-                                                    image=image))
+                layer, role, pixels, extra, final = item
+                # After the last capture nothing else of the shot runs: its work may take both cores.
+                with kernels.threaded(final and self.session.request.performance.threaded_after_last_capture):
+                    self._take(layer, role, pixels, extra, layers_dir)
         except BaseException as error:   # handed to the capture thread, which fails the shot with it
             self.error = error
+
+    def _take(self, layer, role, pixels, extra, layers_dir):
+        """One item: a photo, a digital layer or a layer's stored plates; a completed layer is
+        blended and its partial result emitted."""
+        if role == "digital":
+            done = self.compositor.add_layer(*pixels)
+        elif role == "stored plates":
+            from app.shoot.plates import camera_from_stored
+
+            plate_1, plate_2, grid = pixels
+            self.compositor.add_stored_plates(layer.index, plate_1, plate_2,
+                                              camera_from_stored(grid.factor, grid.camera_size, plate_1.shape[:2]),
+                                              layer.focus.scale)
+            return
+        else:
+            if layers_dir is not None:
+                write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
+            highlight, support, gain = extra or (None, None, 1.0)
+            done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale, highlight=highlight,
+                                             support=support, layer_gain=gain)
+        if done is None:
+            return
+        self._layers_done += 1
+        image = self.compositor.srgb_image()
+        if layers_dir is not None:
+            write_image(Path(layers_dir) / f"layer{layer.index:+d}-alpha.png",
+                        np.round(done[1] * 65535).astype(np.uint16))
+            write_image(Path(layers_dir) / f"partial-{self._layers_done:02d}.png", image)
+        self.session.on_event(PartialResult(layers_done=self._layers_done, layer_count=len(self.plan.layers),
+                                            image=image))
 
 
 def _check_camera_sees_picture(compositor: ShotCompositor, output: OutputFormat) -> None:

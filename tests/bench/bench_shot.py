@@ -467,7 +467,8 @@ def _report_memory(bench, output, quick: bool) -> None:
         # The [performance] measures off (issue 13's memory work undone), for comparison.
         off = Path(tmp) / "performance-off.toml"
         off.write_text("schema_version = 1\n[performance]\ndigital_render_bands = 1\nfree_render_targets = false\n"
-                       "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n")
+                       "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n"
+                       "threaded_after_last_capture = false\n")
         peak_tiny, wall_tiny = _peak_rss_kib(tiny)
         peak_off, wall_off = _peak_rss_kib([*big, "--config", str(off), "--out", str(Path(tmp) / "off.png")])
         peak_big, wall_big = _peak_rss_kib(big)

@@ -171,6 +171,18 @@ def test_the_kernels_compute_the_same_with_and_without_threads():
         np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
 
 
+def test_threaded_turns_the_threads_on_for_its_block_only():
+    kernels.set_parallel(False)
+    with kernels.threaded(True):
+        assert kernels._parallel
+    assert not kernels._parallel
+    with kernels.threaded(False):
+        assert not kernels._parallel
+    with pytest.raises(RuntimeError), kernels.threaded(True):
+        raise RuntimeError("a failing layer")
+    assert not kernels._parallel                      # restored after a failure too
+
+
 # -- the options -------------------------------------------------------------------------------
 
 def test_options_are_checked_and_come_from_the_configuration(tmp_path):
@@ -181,7 +193,8 @@ def test_options_are_checked_and_come_from_the_configuration(tmp_path):
     assert assembly.performance_options(load_config(None)) == PerformanceOptions()
     path = tmp_path / "config.toml"
     path.write_text("schema_version = 1\n[performance]\ndigital_render_bands = 1\nfree_render_targets = false\n"
-                    "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n")
+                    "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n"
+                    "threaded_after_last_capture = false\n")
     assert assembly.performance_options(load_config(path)) == PerformanceOptions.off()
     request = assembly.shot_request(load_config(path), scene="room-spheres")
     assert request.performance == PerformanceOptions.off()
