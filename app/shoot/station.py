@@ -137,9 +137,14 @@ def open_virtual_station(preset: str = "ideal", *, rig: Rig | None = None, realt
                           download_bytes_per_s=sensor.download_bytes_per_s,
                           buffered=sensor.buffered and camera == "virtual")
     virtual = VirtualStation(model, clock=VirtualClock(realtime=realtime), camera=camera)
+    # In real time the visitor waits for the host's simulation of every photo too: one photo's,
+    # timed now, is the remaining-time estimate's first figure for it (app.shoot.timing; each shot
+    # then measures its own).
+    host_excess = virtual.host_photo_s() if realtime else None
     return Station(rig=model.rig, display=virtual.display, focus=virtual.focus, camera=virtual.camera,
                    clock=virtual.clock, calibration=calibration_from_virtual_truth(virtual), kind=f"virtual ({preset})",
-                   virtual=virtual, plates=PlateKeeper() if plates is None else plates, camera_timing=timing)
+                   virtual=virtual, plates=PlateKeeper() if plates is None else plates, camera_timing=timing,
+                   host_excess_per_photo=host_excess)
 
 
 def open_station(config, *, virtual_preset: str = "ideal", realtime: bool = False, calibration=None,

@@ -230,3 +230,15 @@ def test_the_session_measures_the_host_lag_only_in_real_time(scene, gl_context, 
         else:
             assert station.host_excess_per_photo is None
         assert all(b.elapsed_s >= a.elapsed_s for a, b in zip(progress, progress[1:]))
+
+
+def test_a_real_time_virtual_station_starts_from_one_photos_simulation():
+    """Before its first shot has measured anything, a virtual station in real time knows what one
+    photo's simulation costs the host (the estimate's first figure for the lag per photo); an
+    instant one adds nothing for the host."""
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=True) as station:
+        assert station.host_excess_per_photo is not None and station.host_excess_per_photo > 0.0
+        assert station.virtual.display.frames_shown == 0          # timed off the display: nothing shown
+        assert ShotTimer(station, overlap=True).host_excess_per_photo == station.host_excess_per_photo
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        assert station.host_excess_per_photo is None

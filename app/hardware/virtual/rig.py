@@ -266,11 +266,13 @@ class VirtualStation:
         return v_s / u_s
 
     # -- what the camera sees -------------------------------------------------------------
-    def photograph(self, *, capture_index: int, exposure_scale: float = 1.0) -> tuple[np.ndarray, dict]:
+    def photograph(self, *, capture_index: int, exposure_scale: float = 1.0,
+                   frame: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
         """What the camera records now; ``exposure_scale`` multiplies the sensor's nominal exposure
-        (a longer or shorter shutter time)."""
+        (a longer or shorter shutter time); ``frame``: of this display frame instead of the one on
+        show (:meth:`host_photo_s`)."""
         model = self.model
-        screen, extension = self._blurred_screen()
+        screen, extension = self._blurred_screen(frame)
         sensor = model.sensor
         rng = np.random.default_rng([model.seed, capture_index]) if model.noise else None
         rgb = np.empty((sensor.height_px, sensor.width_px, 3), np.uint8)
@@ -295,19 +297,34 @@ class VirtualStation:
         screen, extension = self._blurred_screen()
         return screen.irradiance(), extension
 
-    def _blurred_screen(self):
+    def host_photo_s(self) -> float:
+        """The host seconds one photo's simulation takes (the optics, the sensor, the JPEG file and
+        its decoding), timed on a frame of the display's size that is not plain (a plain one skips
+        the convolution): what the virtual rig in real time adds to every photo beyond the
+        modelled camera, known before a shot has measured it."""
+        import time
+
+        frame = np.zeros((self.model.display.height_px, self.model.display.width_px, 3), np.uint8)
+        frame[::2, ::2] = 255
+        started = time.perf_counter()
+        rgb, _ = self.photograph(capture_index=2**31, frame=frame)
+        decode_jpeg(self.model.sensor.encode_jpeg(rgb))
+        return time.perf_counter() - started
+
+    def _blurred_screen(self, frame: np.ndarray | None = None):
         model = self.model
         self.helicoid.follow(self.tic.true_position_steps)
         extension = self.helicoid.extension_mm
         misalignment = None if model.misalignment is None else np.array(model.misalignment)
         oversample = 3 if model.display.subpixel_stripes else 1
-        radiance = (model.display.radiance_with_stripes(self.display.frame, oversample) if oversample > 1
-                    else self.display.emitted_radiance())
+        frame = self.display.frame if frame is None else frame
+        radiance = (model.display.radiance_with_stripes(frame, oversample) if oversample > 1
+                    else model.display.radiance(frame))
         screen = blurred_screen(radiance, lens=model.lens, extension_mm=extension,
                                 sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
                                 sensor=model.sensor, oversample=oversample, misalignment=misalignment,
                                 standard_magnification=self.standard_magnification, memo=self._defocus_memo,
-                                codes=None if oversample > 1 else self.display.frame)
+                                codes=None if oversample > 1 else frame)
         return screen, extension
 
     def describe(self) -> dict:
