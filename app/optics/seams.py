@@ -69,15 +69,21 @@ def surface_continuity(layer_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 np.abs(layer_map[:, 1:] - layer_map[:, :-1]) < CONTINUOUS_JUMP_LAYERS)
 
 
-def _crossing_counts(layer_map: np.ndarray, continuity, candidates: np.ndarray) -> np.ndarray:
-    """For each candidate boundary, the pairs of continuous surface (:func:`surface_continuity`)
-    that straddle it."""
+def _sorted_pair_ends(layer_map: np.ndarray, continuity) -> tuple[np.ndarray, np.ndarray]:
+    """The lower and the higher layer of every pair of continuous surface
+    (:func:`surface_continuity`), each sorted: made once, searched for every candidate boundary."""
     lows, highs = [], []
     for (a, b), ok in zip(((layer_map[:-1, :], layer_map[1:, :]), (layer_map[:, :-1], layer_map[:, 1:])), continuity):
         a, b = a[ok], b[ok]
         lows.append(np.minimum(a, b))
         highs.append(np.maximum(a, b))
-    low, high = np.sort(np.concatenate(lows)), np.sort(np.concatenate(highs))
+    return np.sort(np.concatenate(lows)), np.sort(np.concatenate(highs))
+
+
+def _crossing_counts(pair_ends: tuple[np.ndarray, np.ndarray], candidates: np.ndarray) -> np.ndarray:
+    """For each candidate boundary, the pairs of continuous surface that straddle it
+    (``pair_ends``: :func:`_sorted_pair_ends`)."""
+    low, high = pair_ends
     # pair straddles c when low < c <= high: #(low < c) - #(high < c)
     return (np.searchsorted(low, candidates, side="left") - np.searchsorted(high, candidates, side="left")).astype(int)
 
@@ -95,14 +101,14 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
         raise InvalidParameterError(f"seam tolerance must be 0..0.5 layers, got {tolerance!r}")
     indices = list(indices)
     values = np.sort(layer_map[np.isfinite(layer_map)])
-    continuity = surface_continuity(layer_map)
+    pair_ends = _sorted_pair_ends(layer_map, surface_continuity(layer_map))
     seams = []
     for index, following in zip(indices[:-1], indices[1:]):
         nominal = index + 0.5
         steps = int(round(tolerance / STEP_LAYERS))
         offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
         candidates = nominal + offsets
-        crossing = _crossing_counts(layer_map, continuity, candidates)
+        crossing = _crossing_counts(pair_ends, candidates)
         near = (np.searchsorted(values, candidates + GUARD_LAYERS, side="right")
                 - np.searchsorted(values, candidates - GUARD_LAYERS, side="left"))
         gaps = np.flatnonzero(crossing == 0)

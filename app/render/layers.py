@@ -30,6 +30,12 @@ mixes ``c = α c_s + (1 − α) c_k`` for both backgrounds at once (two render t
 light and encodes. The farthest layer of a plan (``back_mm = inf``) starts from the scene's
 background at infinity with ``α = 1`` instead of nothing, so the sky belongs to that layer only.
 
+Speed on a software rasteriser (llvmpipe, the virtual rig's), the picture unchanged: a layer's far
+clipping plane is its transitive end (what lies beyond has ``α = 0`` and can hide only more of the
+same, so it need not be rasterised, let alone shaded), and the depth and facing passes use a second
+program compiled without the shading (llvmpipe runs a shader's code behind an early return for the
+whole pixel block anyway).
+
 Antialiasing: ``msaa`` = 0 (one sample per pixel) or 4 (4× multisampling: coverage and depth per
 sample, shading per pixel); the multisampled premultiplied target is box-resolved, which is exact
 for the mix above because it is linear in ``(α c_s, α)``. The reference renderer uses the same

@@ -123,21 +123,23 @@ __all__ = ["FidelityOptions", "layer_support_mask", "seam_fill_mask", "SeamFill"
 
 # --------------------------------------------------------------------------- the shot's use of them
 
-def plan_for_shot(ctx, scene, lens, request, rig, options: FidelityOptions):
+def plan_for_shot(ctx, scene, lens, request, rig, options: FidelityOptions, *, depth_mm=None):
     """The layer plan of a shot (:func:`plan_for_scene` with the request's settings)."""
     return plan_for_scene(scene, lens, request.output, rig, options, near_m=request.near_m, far_m=request.far_m,
-                          antimoire=request.antimoire, ctx=ctx)
+                          antimoire=request.antimoire, ctx=ctx, depth_mm=depth_mm)
 
 
 def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m=None, far_m=None,
-                   antimoire: bool = True, ctx=None):
+                   antimoire: bool = True, ctx=None, depth_mm=None):
     """The layer plan for a scene: the depth range from its pin-hole depth map (unless given),
-    scene-aware seams from the same map, layers under ``digital_coc_px`` marked digital."""
+    scene-aware seams from the same map, layers under ``digital_coc_px`` marked digital.
+    ``depth_mm``: that map (:func:`app.render.layers.scene_depth_map_mm` at ``output``'s size),
+    where it is already rendered."""
     from app.optics.plan import plan_layers
     from app.render.layers import depth_range_m_of, scene_depth_map_mm
 
-    depth = None
-    if near_m is None or far_m is None or options.scene_seams:
+    depth = depth_mm
+    if depth is None and (near_m is None or far_m is None or options.scene_seams):
         depth = scene_depth_map_mm(scene, lens, output, ctx=ctx)
     if near_m is None or far_m is None:
         scene_near, scene_far = depth_range_m_of(depth, scene.name)

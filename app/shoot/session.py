@@ -223,7 +223,15 @@ class ShotSession:
         lens = request.lens
         if lens is None:
             raise InvalidParameterError("the shot request needs a lens (a look at a focus)")
-        plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity)
+        pinhole = depth = None
+        if request.fidelity.highlight_brackets:
+            # One pin-hole render at the output's size for the plan (its depth map) and for the
+            # brackets the time estimate expects (its light).
+            from app.render.layers import LayerRenderer
+
+            with LayerRenderer(ctx, scene, request.output, lens) as renderer:
+                pinhole, depth = renderer.render_pinhole(depth=True)
+        plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity, depth_mm=depth)
         if not plan.feasible:
             raise InfeasibleError("this look cannot be made on this rig: " + "; ".join(plan.infeasible_reasons()))
         self.plan = plan
@@ -236,19 +244,16 @@ class ShotSession:
         if request.fidelity.highlight_brackets and self._bracket_shutter_s is None:
             log.warning("highlight brackets off: the camera's exposure time is not known; the scene is dimmed instead")
         self.scene_gain = 1.0 if self._bracket_shutter_s is not None else self._scene_gain(ctx, scene, lens, request)
-        if self._bracket_shutter_s is not None:
-            self._expected_brackets = self._expect_brackets(ctx, scene, plan)
+        if self._bracket_shutter_s is not None and pinhole is not None and depth is not None:
+            self._expected_brackets = self._expect_brackets(pinhole, depth, plan)
         return scene, plan
 
-    def _expect_brackets(self, ctx, scene, plan: LayerPlan) -> set[int]:
+    def _expect_brackets(self, pinhole: np.ndarray, depth: np.ndarray, plan: LayerPlan) -> set[int]:
         """The layer numbers (from 1) that will likely take highlight frames, for the time estimate
-        until each is rendered (:func:`app.shoot.highlights.layers_expected_to_bracket`)."""
-        from app.render.layers import LayerRenderer
+        until each is rendered (:func:`app.shoot.highlights.layers_expected_to_bracket`), from the
+        scene's pin-hole image and depth at the output's size."""
         from app.shoot.highlights import layers_expected_to_bracket
 
-        with LayerRenderer(ctx, scene, plan.output, plan.lens) as renderer:
-            pinhole, depth = renderer.render_pinhole(depth=True)
-        assert depth is not None
         expected = layers_expected_to_bracket(pinhole, depth, [(layer.front_mm, layer.transitive_end_mm)
                                                                for layer in plan.layers],
                                               min_excess=self.request.fidelity.highlight_gain_max_excess)

@@ -318,8 +318,8 @@ class VirtualStation:
         misalignment = None if model.misalignment is None else np.array(model.misalignment)
         oversample = 3 if model.display.subpixel_stripes else 1
         frame = self.display.frame if frame is None else frame
-        radiance = (model.display.radiance_with_stripes(frame, oversample) if oversample > 1
-                    else model.display.radiance(frame))
+        panel = self.display.model      # the display's own (its brightness may drift: plate checks)
+        radiance = panel.radiance_with_stripes(frame, oversample) if oversample > 1 else panel.radiance(frame)
         screen = blurred_screen(radiance, lens=model.lens, extension_mm=extension,
                                 sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
                                 sensor=model.sensor, oversample=oversample, misalignment=misalignment,
