@@ -33,6 +33,7 @@ from app.colour import srgb8_boundaries
 from app.compose.brackets import merge_highlight
 from app.compose.photometry import camera_from_display_value
 from app.compose.registration import scale_about, warp_to_output
+from app.compose.surface_join import SurfaceJoin
 from app.errors import CameraError, InvalidParameterError
 
 PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight", "highlight_1", "highlight_2")
@@ -44,7 +45,8 @@ class ShotCompositor:
     """Composites one shot. ``backgrounds`` are the two linear colours the display showed."""
 
     def __init__(self, *, output_size: tuple[int, int], output_from_display: np.ndarray, calibration,
-                 backgrounds: tuple, use_plates: bool, camera_size: tuple[int, int], scene_gain: float = 1.0):
+                 backgrounds: tuple, use_plates: bool, camera_size: tuple[int, int], scene_gain: float = 1.0,
+                 surface_join: bool = False):
         self.width, self.height = output_size
         self.output_from_display = np.asarray(output_from_display, np.float64)
         self.calibration = calibration
@@ -59,6 +61,9 @@ class ShotCompositor:
         self.scene_gain = float(scene_gain)
         self.camera_width, self.camera_height = camera_size
         self.blend = IncrementalCompositor(self.height, self.width)
+        # Slices of one surface added, not laid over each other (issue 12, app.compose.surface_join):
+        # each layer's ``join`` says where it continues the surface of the layer before it.
+        self.join = SurfaceJoin(self.height, self.width) if surface_join else None
         self._pending: dict[int, dict[str, np.ndarray]] = {}
         self._gain_cache: dict[float, np.ndarray | float] = {}
         self.last_alpha: np.ndarray | None = None
@@ -98,7 +103,7 @@ class ShotCompositor:
         return warp_to_output(linear, self.output_from_camera(scale), (self.width, self.height))
 
     def add_photo(self, layer_key: int, role: str, pixels: np.ndarray, scale: float, *, highlight=None,
-                  support=None, layer_gain: float = 1.0):
+                  support=None, layer_gain: float = 1.0, join=None):
         """Take one photo; when its layer is complete, matte and blend it.
 
         ``highlight=(weight, exposure)`` on a layer's photos says it has highlight frames
@@ -113,6 +118,8 @@ class ShotCompositor:
         divided out with the scene gain. ``support``
         (H×W in the output frame, 0..1) is where the layer can have content: its matte is zeroed
         elsewhere (the matting's error where the layer is empty would otherwise add up over layers).
+        ``join`` (with ``surface_join``): ``(mask, cover)`` of
+        :meth:`app.compose.surface_join.SurfaceJoin.before` for this layer, or None (nowhere).
 
         Returns ``(colour, alpha)`` of the layer (scene-linear, premultiplied) once it is complete,
         else ``None``.
@@ -128,6 +135,8 @@ class ShotCompositor:
             photos["_gain"] = float(layer_gain)
         if support is not None:
             photos["_support"] = support
+        if join is not None:
+            photos["_join"] = join
         registered = self.register(pixels, scale)
         if role.startswith("plate"):
             # A plate is a uniform background seen through the lens: only slow variations
@@ -190,16 +199,18 @@ class ShotCompositor:
                   for k in (k1, k2))
         gain_map = np.ascontiguousarray(np.asarray(gain, np.float32).reshape(1, 1) if np.ndim(gain) == 0
                                         else np.asarray(gain, np.float32)[..., 0])
+        self._join_before(photos.get("_join"))
         premultiplied, alpha = kernels.matte_scene_under(
             shots[0], shots[1], k1, k2, gain_map, black_level=black, scale=1.0 / (self.scene_gain * photos.get("_gain", 1.0)),
             min_separation=MIN_SEPARATION, acc_colour=self.blend.colour, acc_alpha=self.blend.alpha,
             support=photos.get("_support"))
+        self._join_after()
         self.blend.layers_added += 1
         self._picture = None
         self.last_alpha = alpha
         return premultiplied, alpha
 
-    def add_layer(self, premultiplied: np.ndarray, alpha: np.ndarray):
+    def add_layer(self, premultiplied: np.ndarray, alpha: np.ndarray, join=None):
         """A layer that was not photographed (composited from the renderer: scene-linear
         premultiplied colour and coverage in the output frame), blended in its turn (eq 22)."""
         premultiplied = np.asarray(premultiplied, np.float32)
@@ -208,17 +219,29 @@ class ShotCompositor:
             raise InvalidParameterError(
                 f"a digital layer must be {self.height}x{self.width} (colour and alpha), got {premultiplied.shape} "
                 f"and {alpha.shape}")
+        self._join_before(join)
         self.blend.add(premultiplied, alpha)
+        self._join_after()
         self._picture = None     # the cached picture is the one before this layer
         self.last_alpha = alpha
         return premultiplied, alpha
+
+    def _join_before(self, join) -> None:
+        if self.join is not None:
+            self.join.before(self.blend.colour, self.blend.alpha, *(join if join is not None else (None,)))
+
+    def _join_after(self) -> None:
+        if self.join is not None:
+            self.join.after(self.blend.colour, self.blend.alpha)
 
     # -- results -------------------------------------------------------------------------
     def picture(self) -> tuple[np.ndarray, np.ndarray]:
         """The picture so far (eq 23, uncovered pixels black, clipped at 0) and its 8-bit sRGB
         encoding, from one pass; computed once per layer added. Do not modify them."""
         if self._picture is None:
-            self._picture = kernels.picture(self.blend.colour, self.blend.alpha, srgb8_boundaries())
+            colour, alpha = (self.blend.colour, self.blend.alpha) if self.join is None else \
+                self.join.closed(self.blend.colour, self.blend.alpha)
+            self._picture = kernels.picture(colour, alpha, srgb8_boundaries())
         return self._picture
 
     def linear_image(self) -> np.ndarray:

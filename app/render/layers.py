@@ -150,6 +150,7 @@ uniform float u_inv_focus_mm;
 uniform float u_far_m;              // linear depth buffer: gl_FragDepth = depth / far
 uniform float u_alpha_cutoff;       // < 0: opaque
 uniform int u_fill;                 // 1: seam fill and hidden interiors (see render_layer)
+uniform int u_fill_punch;           // 1: the seam fill draws the previous layer's surface transparent
 uniform float u_fill_front_mm;      // the previous layer's front end
 uniform sampler2D u_fill_mask;      // r: 1 where the previous layer's surface continues into this one;
                                     // g: the draw (1 + index mod 255) whose outside the pin-hole sees, 0 none
@@ -186,6 +187,8 @@ void main() {
     if (u_mode == 2) { out_colour = vec4(u, 0.0, 0.0, 1.0); return; }
     out_colour = vec4(dot(v_normal, u_eye - v_world) < 0.0 ? 0.0 : float(1 + u_draw_id %% 255), 0.0, 0.0, 1.0);
 #else
+    // A punched fill hides what lies behind the previous layer's surface, and shows nothing itself.
+    if (fill && u_fill_punch == 1) { out_colour = vec4(0.0); return; }
     float alpha = 1.0;
     if (u_mode == 0 && !fill) {
         if (u >= u_transitive_end_mm) alpha = 0.0;
@@ -635,6 +638,8 @@ class LayerRenderer:
             p["u_fill"].value = 0 if fill is None else 1
             p["u_fill_front_mm"].value = float(near_mm if fill is None else fill[0])
             p["u_fill_mask"].value = _FILL_MASK_UNIT
+            if "u_fill_punch" in p:
+                p["u_fill_punch"].value = 1 if fill is not None and len(fill) > 2 and fill[2] else 0
             (self._white if fill is None else fill[1]).use(_FILL_MASK_UNIT)
         for name in ("u_back_mm", "u_transitive_end_mm", "u_back_layer", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
             if name in p:
@@ -723,7 +728,7 @@ class LayerRenderer:
     def render_layer(self, plan: LayerPlan, layer: Layer, backgrounds=((0.0, 0.0, 0.05), (0.0, 0.05, 0.0)), *,
                      margin: float = 0.0, encode: bool = True, gain: float = 1.0,
                      dither: float = 0.0, fill_mask: np.ndarray | None = None,
-                     hide_interiors: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                     hide_interiors: bool = False, fill_punch: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Eq 6 for ``layer`` against ``backgrounds`` (two linear RGB triples), from one geometry pass.
 
         Returns two H×W×3 images (``uint8`` encoded, or ``float32`` linear when ``encode=False``),
@@ -746,6 +751,12 @@ class LayerRenderer:
         reaches; drawn, it stands in front of what really lies behind the object and shows through
         the object's blurred edge and the cracks between its slices. Where the pin-hole itself
         sees a back side (an open surface seen from behind), such surfaces stay.
+
+        ``fill_punch`` (with ``fill_mask``): the previous layer's surface is drawn there fully
+        transparent instead of opaque: it still hides what lies behind it (the room behind a
+        floor's front slice, the background at infinity), and adds nothing. For slices that are
+        joined additively (:mod:`app.compose.surface_join`), where this layer must hold its own
+        slice only.
         """
         if not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
             raise InvalidParameterError(f"dither must be between 0 and 4 code values, got {dither!r}")
@@ -779,7 +790,8 @@ class LayerRenderer:
             texture = self._fill_texture(size)
             texture.write(np.ascontiguousarray(channels[::-1]))     # GL rows run bottom-up
             # Without a fill mask the fill range is empty (front end to front end).
-            fill = (plan.layers[index - 1].front_mm if mask is not None else layer.front_mm, texture)
+            fill = (plan.layers[index - 1].front_mm if mask is not None else layer.front_mm, texture,
+                    bool(fill_punch))
         fbo = targets.composite_encoded if encode else targets.composite_linear
         dtype = "f1" if encode else "f4"
         if self.bands == 1:

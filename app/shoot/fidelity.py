@@ -27,6 +27,13 @@
   back layer repeats the front slice's surface near the crossing, opaque, behind the front
   slice's blurred edge; the "over" of two blurred slices otherwise leaves a crack
   ``α_front α_back`` at every seam, through which whatever lies behind the surface shows.
+- ``surface_join``: where a continuous surface crosses a seam, its slices are *added* in the
+  blend (eq 22's "over" with the transmittance in front of the surface, :mod:`app.compose.surface_join`)
+  instead of the back layer repeating the front slice (``seam_fill``, then unused): the back layer
+  holds its own slice only (the front slice drawn there transparent, hiding what lies behind it),
+  and a seam a surface crosses is a clean cut (no eq 6 dissolve). "Over" of two blurred slices of
+  one surface leaves a crack, which the fill closes with the front slice's colour: once the slices
+  are narrower than the blur (σ halved), the front slices weigh ever more.
 - ``highlight_brackets``: a layer whose light exceeds the display's white is shown as a base
   frame (clipped at white) and highlight frames (the excess scaled into range) photographed with
   proportionally longer exposure, merged in linear light before matting; the scene gain is then 1
@@ -67,6 +74,7 @@ class FidelityOptions:
     highlight_gain_max_excess: float = 3.0
     hide_interiors: bool = True
     seam_fill: bool = True
+    surface_join: bool = True
 
     def __post_init__(self):
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:
@@ -85,7 +93,7 @@ class FidelityOptions:
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, highlight_brackets=False, layer_support=False,
-                   seamless_preview=False, hide_interiors=False, seam_fill=False)
+                   seamless_preview=False, hide_interiors=False, seam_fill=False, surface_join=False)
 
     @classmethod
     def from_config(cls, config) -> "FidelityOptions":
@@ -118,7 +126,8 @@ class FidelityOptions:
         return dataclasses.replace(base, **changes)
 
 
-__all__ = ["FidelityOptions", "layer_support_mask", "seam_fill_mask", "SeamFill"]
+__all__ = ["FidelityOptions", "layer_support_mask", "seam_fill_mask", "SeamFill", "surface_join_mask",
+           "SurfaceJoinMasks"]
 
 
 # --------------------------------------------------------------------------- the shot's use of them
@@ -138,6 +147,10 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
     from app.optics.plan import plan_layers
     from app.render.layers import depth_range_m_of, scene_depth_map_mm
 
+    if options.surface_join:
+        # The slices of a surface are added (app.compose.surface_join), not cross-faded: a seam a
+        # surface crosses is a clean cut (eq 6's dissolve would put its range in both layers).
+        output = dataclasses.replace(output, ldot=0.0)
     depth = depth_mm
     if depth is None and (near_m is None or far_m is None or options.scene_seams):
         depth = scene_depth_map_mm(scene, lens, output, ctx=ctx)
@@ -184,7 +197,7 @@ def digital_renderer(ctx, scene, output, lens, *, bands: int = 1):
 
 
 def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None,
-                  hide_interiors: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                  hide_interiors: bool = False, fill_punch: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """A layer composited from the renderer (``digital``): its premultiplied scene-linear colour
     and coverage at output resolution, from eq 6 over black and over white (``c_k = 0`` gives
     ``α c_s``, the difference of the two gives ``1 − α``), each pixel blurred by its own COC radius
@@ -194,7 +207,7 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None,
 
     over_black, over_white = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
                                                    fill_mask=None if fill is None else fill.mask_for(layer),
-                                                   hide_interiors=hide_interiors)
+                                                   hide_interiors=hide_interiors, fill_punch=fill_punch)
     depth = renderer.render_depth(near_mm=layer.front_mm)
     factor = over_black.shape[1] // plan.output.width_px
     if factor > 1:
@@ -381,3 +394,85 @@ class SeamFill:
         mask = seam_fill_mask(self._layer_map, boundary, reach, continuity=self._continuity,
                               to_silhouette=self._to_silhouette)
         return mask if mask.any() else None
+
+
+# --------------------------------------------------------------------------- surface join
+
+def surface_join_mask(layer_map: np.ndarray, boundary: float, reach_px: float, *, continuity=None,
+                      to_silhouette=None) -> np.ndarray:
+    """Where the layer behind ``boundary`` (continuous layers, eq 4) continues the surface of the
+    layer in front of it (H×W bool; ``surface_join``, :mod:`app.compose.surface_join`): the pixels
+    reached from where a continuous surface crosses the seam (:func:`app.optics.seams.crossing_pixels`)
+    within ``reach_px`` by a path that stays on continuous surface (no silhouette pixel,
+    :func:`silhouette_distance`). Along the surface, not as the crow flies: an object standing on
+    the floor near the crossing is not part of it, and the floor hidden behind it in the back
+    layer must not be added to it. (Unlike the seam fill's copy, an addition counts nothing twice,
+    so it goes right up to silhouettes.) ``continuity`` (:func:`app.optics.seams.surface_continuity`)
+    and ``to_silhouette`` (:func:`silhouette_distance`) of the map, where they are already made."""
+    import cv2
+
+    from app.optics.seams import crossing_pixels
+
+    if to_silhouette is None:
+        to_silhouette = silhouette_distance(layer_map, continuity)
+    allowed = (to_silhouette > 0.0).astype(np.uint8)
+    region = (crossing_pixels(layer_map, boundary, continuity=continuity) & (allowed > 0)).astype(np.uint8)
+    if not region.any():
+        return region.astype(bool)
+    # Geodesic dilation, alternating the 4- and the 8-neighbourhood (an octagon, within 8 % of a
+    # disc), one pixel a step.
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    square = np.ones((3, 3), np.uint8)
+    for step in range(int(np.ceil(reach_px)) + 1):
+        grown = cv2.dilate(region, cross if step % 2 == 0 else square) & allowed
+        if np.array_equal(grown, region):
+            break
+        region = grown
+    return region.astype(bool)
+
+
+class SurfaceJoinMasks:
+    """The surface-join masks of a plan's layers at the output's pixels (``surface_join``), from
+    the pin-hole depth map at that size (mm, ``inf`` where no geometry)."""
+
+    def __init__(self, plan, depth_mm: np.ndarray, pad_px: tuple[int, int] = (0, 0)):
+        # ``depth_mm`` may have a margin of ``pad_px`` (x, y) on each side: a surface that crosses
+        # a seam just outside the picture joins its slices inside it too.
+        self.plan, self.pad_px = plan, (int(pad_px[0]), int(pad_px[1]))
+        finite = np.isfinite(depth_mm)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.layer_map = np.where(finite, plan.layer_of(np.where(finite, depth_mm, plan.lens.focus_mm)), np.nan)
+        from app.optics.seams import surface_continuity
+
+        self.continuity = surface_continuity(self.layer_map)
+        self.to_silhouette = silhouette_distance(self.layer_map, self.continuity)
+
+    def mask_for(self, layer) -> tuple[np.ndarray, np.ndarray] | None:
+        """(H×W float32, 1 where ``layer`` continues the surface of the layer in front; H×W float32,
+        the least share of the blur disc that surface covers there), or None: the arguments of
+        :meth:`app.compose.surface_join.SurfaceJoin.before`."""
+        index = self.plan.layers.index(layer)
+        if index == 0:
+            return None
+        front = self.plan.layers[index - 1]
+        boundary = front.index + 0.5 if front.back_layer is None else front.back_layer
+        # The front slice's blurred edge reaches its COC beyond the crossing, the back slice's its
+        # own: a pixel within either sees both slices.
+        reach = abs(front.coc_px) + abs(layer.coc_px) + 1.0
+        mask = surface_join_mask(self.layer_map, boundary, reach, continuity=self.continuity,
+                                 to_silhouette=self.to_silhouette)
+        # The share of a disc of the larger blur that lies on the surface's side of its nearest
+        # silhouette (a half-plane; the edge lies half a pixel beyond the silhouette pixel, which
+        # is the last pixel of the surface): 1 a radius away. Measured on the layer-exact path
+        # (room-spheres, 300 × 200, σ/4, before the punched fill): the edge at the silhouette
+        # pixel itself 39.88 dB, half a pixel beyond 40.21, two pixels beyond 36.64 (a crack
+        # closed where the surface really ends).
+        radius = max(abs(front.coc_px), abs(layer.coc_px), 0.5)
+        t = np.clip((self.to_silhouette + 0.5) / radius, 0.0, 1.0)
+        solid = np.where(mask, 0.5 + (t * np.sqrt(1.0 - t * t) + np.arcsin(t)) / np.pi, 0.0).astype(np.float32)
+        px, py = self.pad_px
+        h, w = self.layer_map.shape
+        mask, solid = mask[py:h - py, px:w - px], solid[py:h - py, px:w - px]
+        if not mask.any():
+            return None
+        return mask.astype(np.float32), solid

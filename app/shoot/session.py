@@ -304,10 +304,15 @@ class ShotSession:
         dither = 1.0 if request.fidelity.dither else 0.0
         from app.shoot.fidelity import SeamFill
 
-        fill = SeamFill(renderer, plan, layout.margin) if request.fidelity.seam_fill else None
-        digital_fill = SeamFill(digital_renderer, plan) if request.fidelity.seam_fill and digital_renderer else None
+        # With surface_join the fill's masks punch the front slice out of the back layer instead.
+        join = request.fidelity.surface_join
+        fill = SeamFill(renderer, plan, layout.margin) if request.fidelity.seam_fill or join else None
+        digital_fill = SeamFill(digital_renderer, plan) if (request.fidelity.seam_fill or join) and digital_renderer \
+            else None
         self._layer_extras = lambda layer: dict(fill_mask=None if fill is None else fill.mask_for(layer),
-                                                hide_interiors=request.fidelity.hide_interiors)
+                                                hide_interiors=request.fidelity.hide_interiors, fill_punch=join)
+        if join:
+            worker.joins = self._surface_join_masks(ctx, scene, plan, layout)
         try:
             for number, (layer, steps) in enumerate(zip(plan.layers, targets), start=1):
                 self._layer_number = number
@@ -317,7 +322,7 @@ class ShotSession:
 
                     colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
                         digital_renderer, plan, layer, fill=digital_fill,
-                        hide_interiors=request.fidelity.hide_interiors), phase="rendering")
+                        hide_interiors=request.fidelity.hide_interiors, fill_punch=join), phase="rendering")
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                     self._rendered_layers.add(number)
                     final = number == len(plan.layers)
@@ -586,6 +591,19 @@ class ShotSession:
                                   output_size=(self.request.output.width_px, self.request.output.height_px),
                                   blur_px=abs(layer.screen_blur_mm) / self.plan.rig.screen_pitch_mm / layout.k)
 
+    @staticmethod
+    def _surface_join_masks(ctx, scene, plan: LayerPlan, layout: DisplayLayout):
+        """The layers' surface-join masks in the output frame (``surface_join``), from a pin-hole
+        depth map at the output's size with the layers' margin (a surface crossing a seam just
+        outside the picture joins inside it too)."""
+        from app.render.layers import LayerRenderer, margin_padding_px
+        from app.shoot.fidelity import SurfaceJoinMasks
+
+        output = layout.output
+        with LayerRenderer(ctx, scene, output, plan.lens, msaa=0) as depth_renderer:
+            depth = depth_renderer.render_depth(margin=layout.margin)
+        return SurfaceJoinMasks(plan, depth, margin_padding_px(output, layout.margin))
+
     def _render(self, renderer, plan, layer, backgrounds, **options):
         """A photographed layer's frames; with ``free_render_targets`` the renderer's targets (a
         few hundred MB on a software GL) are freed once they are read back, so they are not held
@@ -763,6 +781,10 @@ class _CompositorWorker:
         self.thread: threading.Thread | None = None
         self.compositor: ShotCompositor | None = None
         self._layers_done = 0
+        # surface_join: the plan's SurfaceJoinMasks (set before the first layer is put) and each
+        # layer's masks, made on this thread when the layer's first photo comes.
+        self.joins = None
+        self._join_of: dict[int, object] = {}
 
     def start(self, layout: DisplayLayout):
         station = self.session.station
@@ -772,7 +794,7 @@ class _CompositorWorker:
             output_size=(request.output.width_px, request.output.height_px),
             output_from_display=np.linalg.inv(layout.display_from_output()), calibration=station.calibration,
             backgrounds=request.background_colours(), use_plates=request.clean_plates, camera_size=camera_size,
-            scene_gain=self.session.scene_gain)
+            scene_gain=self.session.scene_gain, surface_join=request.fidelity.surface_join)
         _check_camera_sees_picture(self.compositor, request.output)
         self.thread = threading.Thread(target=self._run, name="compositor", daemon=True)
         self.thread.start()
@@ -824,7 +846,7 @@ class _CompositorWorker:
         """One item: a photo, a digital layer or a layer's stored plates; a completed layer is
         blended and its partial result emitted."""
         if role == "digital":
-            done = self.compositor.add_layer(*pixels)
+            done = self.compositor.add_layer(*pixels, join=self._join_for(layer))
         elif role == "stored plates":
             from app.shoot.plates import camera_from_stored
 
@@ -838,9 +860,10 @@ class _CompositorWorker:
                 write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
             highlight, support, gain = extra or (None, None, 1.0)
             done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale, highlight=highlight,
-                                             support=support, layer_gain=gain)
+                                             support=support, layer_gain=gain, join=self._join_for(layer))
         if done is None:
             return
+        self._join_of.pop(layer.index, None)      # two output-sized maps a layer: not kept
         self._layers_done += 1
         image = self.compositor.srgb_image()
         if layers_dir is not None:
@@ -849,6 +872,13 @@ class _CompositorWorker:
             write_image(Path(layers_dir) / f"partial-{self._layers_done:02d}.png", image)
         self.session.on_event(PartialResult(layers_done=self._layers_done, layer_count=len(self.plan.layers),
                                             image=image))
+
+    def _join_for(self, layer):
+        if self.joins is None:
+            return None
+        if layer.index not in self._join_of:
+            self._join_of[layer.index] = self.joins.mask_for(layer)
+        return self._join_of[layer.index]
 
 
 def _check_camera_sees_picture(compositor: ShotCompositor, output: OutputFormat) -> None:

@@ -6,8 +6,10 @@ to the size), PSNR overall / occlusion boundaries / in focus:
 
 - ``paper``: eq 6 layers as they were (``hide_interiors`` and ``seam_fill`` off);
 - ``hide``: ``hide_interiors`` on;
-- ``hide+fill``: both on (the defaults);
-- ``planar exact``: the same layers (both on) composited per aperture ray instead of blurred and
+- ``hide+fill``: both on (the defaults before ``surface_join``);
+- ``hide+join``: ``hide_interiors`` and ``surface_join`` (the defaults): crossed seams clean cuts,
+  the front slice punched out of the back layer, the slices of a surface added in the blend;
+- ``planar exact``: the ``hide+fill`` layers composited per aperture ray instead of blurred and
   blended: for each of N aperture points each unblurred layer is shifted by its COC times the
   point and the shifted layers are blended; the mean over the points. What planar layers can do
   at best: the gap to ``hide+fill`` is the blend's error (the over of blurred layers), the gap to
@@ -27,20 +29,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.compose.blending import IncrementalCompositor
+from app.compose.blending import IncrementalCompositor, normalise
+from app.compose.surface_join import SurfaceJoin
 from app.optics import OutputFormat, Rig
 from app.render.layers import LayerRenderer, margin_padding_px
 from app.render.reference import aperture_samples_mm
-from app.shoot.fidelity import FidelityOptions, SeamFill, disc_kernel, plan_for_scene
+from app.shoot.fidelity import FidelityOptions, SeamFill, SurfaceJoinMasks, disc_kernel, plan_for_scene
 from tests.bench.bench_fidelity import Fidelity, _reference_code_hash
 from tests.bench.quality_tools import LOOKS, ReferenceCache, psnr_db, srgb8
 
 MARGIN = 0.12
 RAY_SAMPLES = 32
-VARIANTS = (("paper", False, False), ("hide", True, False), ("hide+fill", True, True))
+#: (label, hide_interiors, seam_fill, surface_join)
+VARIANTS = (("paper", False, False, False), ("hide", True, False, False), ("hide+fill", True, True, False),
+            ("hide+join", True, False, True))
 
 
-def exact_layers(ctx, scene, lens, plan, *, hide: bool, fill: bool):
+def exact_layers(ctx, scene, lens, plan, *, hide: bool, fill: bool, punch: bool = False):
     """[(layer, premultiplied colour, alpha, (pad_x, pad_y))] with the margin."""
     pad = margin_padding_px(plan.output, MARGIN)
     layers = []
@@ -49,21 +54,37 @@ def exact_layers(ctx, scene, lens, plan, *, hide: bool, fill: bool):
         for layer in plan.layers:
             black, white = renderer.render_layer(plan, layer, ((0, 0, 0), (1, 1, 1)), encode=False, margin=MARGIN,
                                                  fill_mask=masks.mask_for(layer) if fill else None,
-                                                 hide_interiors=hide)
+                                                 hide_interiors=hide, fill_punch=punch)
             alpha = np.clip(1.0 - (white - black).mean(axis=2), 0.0, 1.0).astype(np.float32)
             layers.append((layer, black.astype(np.float32), alpha, pad))
     return layers
 
 
-def blurred_over(layers, size):
+def join_masks(ctx, scene, lens, plan) -> SurfaceJoinMasks:
+    """The plan's surface-join masks at the output's pixels, from a depth map with the margin."""
+    with LayerRenderer(ctx, scene, plan.output, lens, msaa=0) as renderer:
+        depth = renderer.render_depth(margin=MARGIN)
+    return SurfaceJoinMasks(plan, depth, margin_padding_px(plan.output, MARGIN))
+
+
+def blurred_over(layers, size, joins: SurfaceJoinMasks | None = None):
+    """Each layer blurred by its centre's disc and blended under the ones before (eq 22); with
+    ``joins``, the slices of a surface added (``surface_join``)."""
     w, h = size
     blend = IncrementalCompositor(h, w)
+    joined = SurfaceJoin(h, w) if joins is not None else None
     for layer, colour, alpha, (px, py) in layers:
         if abs(layer.coc_px) >= 0.5:
             kernel = disc_kernel(layer.coc_px)
             colour = cv2.filter2D(colour, -1, kernel, borderType=cv2.BORDER_REPLICATE)
             alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+        if joined is not None:
+            joined.before(blend.colour, blend.alpha, *(joins.mask_for(layer) or (None,)))
         blend.add(np.ascontiguousarray(colour[py:py + h, px:px + w]), np.ascontiguousarray(alpha[py:py + h, px:px + w]))
+        if joined is not None:
+            joined.after(blend.colour, blend.alpha)
+    if joined is not None:
+        return normalise(*joined.closed(blend.colour, blend.alpha))
     return blend.image()
 
 
@@ -98,25 +119,30 @@ def run(bench, *, scenes=("room-spheres", "fence", "holiday"), size=(300, 200)) 
     rows = []
     for name in scenes:
         t = fid.truth(name, LOOKS[0])
-        series = {label: [] for label, _, _ in VARIANTS}
+        series = {label: [] for label, *_ in VARIANTS}
         for divisor in (1, 2, 4):
             sized = dataclasses.replace(output, sigma_px=output.sigma_px / divisor)
-            plan = plan_for_scene(t["scene"], t["lens"], sized, Rig(), FidelityOptions(), ctx=ctx)
-            row = [name, round(sized.sigma_px, 3), len(plan.layers)]
-            for label, hide, fill in VARIANTS:
-                layers = exact_layers(ctx, t["scene"], t["lens"], plan, hide=hide, fill=fill)
-                image8 = srgb8(blurred_over(layers, (w, h)))
+            # The plan differs with surface_join (its crossed seams are clean cuts).
+            plans = {join: plan_for_scene(t["scene"], t["lens"], sized, Rig(), FidelityOptions(surface_join=join),
+                                          ctx=ctx) for join in (False, True)}
+            row = [name, round(sized.sigma_px, 3), len(plans[False].layers)]
+            for label, hide, fill, join in VARIANTS:
+                plan = plans[join]
+                layers = exact_layers(ctx, t["scene"], t["lens"], plan, hide=hide, fill=fill or join, punch=join)
+                image8 = srgb8(blurred_over(layers, (w, h), join_masks(ctx, t["scene"], t["lens"], plan) if join else None))
                 s = (psnr_db(image8, t["reference8"]), psnr_db(image8, t["reference8"], t["boundary"]))
                 series[label].append(s[0])
                 row.append(f"{s[0]:.2f} / {s[1]:.2f}")
-            image8 = srgb8(planar_exact(layers, (w, h)))
+                if label == "hide+fill":
+                    fill_layers = layers
+            image8 = srgb8(planar_exact(fill_layers, (w, h)))
             row.append(f"{psnr_db(image8, t['reference8']):.2f} / {psnr_db(image8, t['reference8'], t['boundary']):.2f}")
             rows.append(row)
             print(f"  {name} σ/{divisor}: {row[3:]}", flush=True)
         rows.append([name, "monotone?", ""] + ["yes" if all(b >= a - 0.05 for a, b in zip(v, v[1:])) else "NO"
                                                for v in series.values()] + [""])
     bench.text("PSNR dB overall / occlusion boundaries against the converged reference:")
-    bench.table(["scene", "σ px", "M", *(label for label, _, _ in VARIANTS), "planar exact"], rows)
+    bench.table(["scene", "σ px", "M", *(label for label, *_ in VARIANTS), "planar exact"], rows)
     bench.text(f"Layering bench: {time.perf_counter() - started:.0f} s wall.")
     ctx.release()
 
@@ -131,7 +157,8 @@ def main() -> int:
     args = parser.parse_args()
     bench = Bench(args.out)
     w, h = (int(v) for v in args.size.lower().split("x"))
-    run(bench, scenes=tuple(args.scene) if args.scene else ("room-spheres", "fence", "holiday"), size=(w, h))
+    run(bench, scenes=tuple(args.scene) if args.scene else ("room-spheres", "fence", "holiday", "bust", "night-street",
+                                                             "still-life"), size=(w, h))
     print(f"report: {bench.write('layering.md')}")
     return 0
 

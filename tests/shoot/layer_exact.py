@@ -6,27 +6,38 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from app.compose.blending import IncrementalCompositor
+from app.compose.blending import IncrementalCompositor, normalise
+from app.compose.surface_join import SurfaceJoin
 from app.render.layers import LayerRenderer
-from app.shoot.fidelity import SeamFill, disc_kernel
+from app.shoot.fidelity import SeamFill, SurfaceJoinMasks, disc_kernel
 
 
-def ideal_layered(ctx, scene, plan, lens, *, fill: bool = False, hide: bool = False):
+def ideal_layered(ctx, scene, plan, lens, *, fill: bool = False, hide: bool = False, join: bool = False):
     """Exact layers (premultiplied pair from eq 6 over black and white), each blurred by a disc of
     its centre's COC, blended front to back (eq 22). ``fill``/``hide``: issue 12's seam fill and
-    hidden interiors in the layer renders."""
+    hidden interiors in the layer renders; ``join``: the slices of a surface added
+    (``surface_join``: the fill's masks punch the front slice out of the back layer, and the blend
+    joins them), instead of ``fill``."""
     output = plan.output
     blend = IncrementalCompositor(output.height_px, output.width_px)
+    joined = SurfaceJoin(output.height_px, output.width_px) if join else None
     with LayerRenderer(ctx, scene, output, lens) as renderer:
-        masks = SeamFill(renderer, plan) if fill else None
+        masks = SeamFill(renderer, plan) if fill or join else None
+        joins = SurfaceJoinMasks(plan, renderer.render_depth()) if join else None
         for layer in plan.layers:
             black, white = renderer.render_layer(plan, layer, ((0, 0, 0), (1, 1, 1)), encode=False,
                                                  fill_mask=masks.mask_for(layer) if masks else None,
-                                                 hide_interiors=hide)
+                                                 hide_interiors=hide, fill_punch=join)
             alpha = 1.0 - (white - black).mean(axis=2)
             if abs(layer.coc_px) >= 0.5:
                 kernel = disc_kernel(layer.coc_px)
                 black = cv2.filter2D(black, -1, kernel, borderType=cv2.BORDER_REPLICATE)
                 alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
+            if joined is not None:
+                joined.before(blend.colour, blend.alpha, *(joins.mask_for(layer) or (None,)))
             blend.add(black.astype(np.float32), alpha.astype(np.float32))
+            if joined is not None:
+                joined.after(blend.colour, blend.alpha)
+    if joined is not None:
+        return normalise(*joined.closed(blend.colour, blend.alpha))
     return blend.image()

@@ -53,8 +53,9 @@ def test_thin_bars_at_a_default_seam_come_out_right_with_scene_aware_seams(gl_co
     # eq 6), before a wall at layer 4.2.
     scene = bars_scene(2.56, 4.2, eq6.sigma_mm)
     reference = render_reference(gl_context, scene, LENS, SEAM_OUTPUT, samples=128)
-    plain = plan_for_scene(scene, LENS, SEAM_OUTPUT, Rig(), FidelityOptions(scene_seams=False), near_m=1.0,
-                           far_m=math.inf, ctx=gl_context)
+    # Eq 6 as the paper has it (surface_join would make every seam a clean cut too).
+    plain = plan_for_scene(scene, LENS, SEAM_OUTPUT, Rig(), FidelityOptions(scene_seams=False, surface_join=False),
+                           near_m=1.0, far_m=math.inf, ctx=gl_context)
     aware = plan_for_scene(scene, LENS, SEAM_OUTPUT, Rig(), FidelityOptions(), near_m=1.0, far_m=math.inf,
                            ctx=gl_context)
     seam = next(layer for layer in aware.layers if layer.index == 2)

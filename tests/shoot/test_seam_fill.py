@@ -10,13 +10,17 @@ blending; no camera) against the thin-lens accumulation reference:
   slices of one surface leaves a crack ``α_front α_back`` at each seam, which the sky fills;
 - thin bars near a seam in front of a wall (nothing crosses the seam): the seam fill draws
   nothing, so it cannot double-count them;
-- the masks themselves against an analytic ramp.
+- the masks themselves against an analytic ramp;
+- a striped floor whose slices are narrower than the blur (σ a quarter pixel, ``surface_join``):
+  "over" lets each front slice weigh more than its share of the disc, the join adds the slices;
+- the punched fill: the back layer shows nothing where the front slice is, not even the sky.
 """
 
 from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -145,3 +149,64 @@ def test_a_fill_mask_of_the_wrong_size_is_refused(gl_context):
     with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
         with pytest.raises(InvalidParameterError, match="fill_mask must be 140x200"):
             renderer.render_layer(plan, plan.layers[1], fill_mask=np.ones((10, 10), bool))
+
+
+def striped_floor(near_m, far_m, stripes):
+    """A floor from ``near_m`` to ``far_m`` below the lens in ``stripes`` bands of alternating
+    light and dark (one continuous surface, textured along its depth), under a bright sky."""
+    light = Material(base_colour=(0.6, 0.5, 0.35, 1.0), unlit=True)
+    dark = Material(base_colour=(0.08, 0.07, 0.06, 1.0), unlit=True)
+    edges = np.geomspace(near_m, far_m, stripes + 1)
+    parts = [quad_part((0.0, -0.12, -(a + b) / 2), 1.0, (b - a) / 2, material=light if n % 2 else dark,
+                       axes=((1.0, 0.0, 0.0), (0.0, 0.0, -1.0)))
+             for n, (a, b) in enumerate(zip(edges[:-1], edges[1:]))]
+    return Scene.from_meshes(parts, background_linear=(0.9, 0.9, 0.95), name="striped floor")
+
+
+#: σ a quarter pixel: a floor's slices (a quarter layer each) are a few rows high, narrower than
+#: the blur of the layers around them (2-4 px).
+FINE_OUTPUT = OutputFormat(200, 140, sigma_px=0.25, ldot=0.25)
+
+
+def test_a_floor_whose_slices_are_narrower_than_the_blur_joins_them(gl_context):
+    sigma_mm = plan_layers(LENS, FINE_OUTPUT, Rig(), near_m=1.0).sigma_mm
+    near_m = metres_of_layer(-14.0, sigma_mm)
+    far_m = metres_of_layer(14.0, sigma_mm)
+    scene = striped_floor(near_m, far_m, stripes=8)
+    reference = render_reference(gl_context, scene, LENS, FINE_OUTPUT, samples=128)
+    filled = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), FidelityOptions(surface_join=False), near_m=near_m * 0.98,
+                            far_m=math.inf, ctx=gl_context)
+    joined = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), FidelityOptions(), near_m=near_m * 0.98, far_m=math.inf,
+                            ctx=gl_context)
+    assert len(joined.layers) >= 20
+    assert all(layer.dissolve_layers in (None, 0.0) for layer in joined.layers)     # clean cuts
+    over = psnr8(ideal_layered(gl_context, scene, filled, LENS, fill=True, hide=True), reference)
+    added = psnr8(ideal_layered(gl_context, scene, joined, LENS, join=True, hide=True), reference)
+    # Measured 31.3 (fill, "over") -> 35.3 dB (join).
+    assert added > over + 3.0, (over, added)
+
+
+def test_a_punched_fill_hides_what_lies_behind_the_front_slice_and_adds_nothing(gl_context, plan_sigma_mm):
+    near_m, far_m = metres_of_layer(-6.0, plan_sigma_mm), metres_of_layer(4.0, plan_sigma_mm)
+    scene = striped_floor(near_m, far_m, stripes=10)
+    plan = plan_for_scene(scene, LENS, OUTPUT, Rig(), FidelityOptions(), near_m=near_m * 0.98, far_m=math.inf,
+                          ctx=gl_context)
+    farthest = plan.layers[-1]
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        mask = SeamFill(renderer, plan).mask_for(farthest)
+        assert mask is not None
+        plain = renderer.render_layer(plan, farthest, ((0, 0, 0), (1, 1, 1)), encode=False)
+        punched = renderer.render_layer(plan, farthest, ((0, 0, 0), (1, 1, 1)), encode=False, fill_mask=mask,
+                                        fill_punch=True)
+        depth = renderer.render_depth()
+    alpha = 1.0 - (punched[1] - punched[0]).mean(axis=2)
+    # The previous layer's floor (the fill draws that layer's depths only), the sky behind it.
+    # Pixels cut by an edge (4× multisampling) left out: a pixel away from them by one.
+    front = mask & (depth < farthest.front_mm) & (depth >= plan.layers[-2].front_mm)
+    front = cv2.erode(front.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    assert front.sum() > 50
+    np.testing.assert_allclose(alpha[front], 0.0, atol=1e-6)
+    np.testing.assert_allclose(punched[0][front], 0.0, atol=1e-6)
+    # Without the sky behind it the plain layer is opaque there; elsewhere nothing changed.
+    assert float(np.min(1.0 - (plain[1] - plain[0]).mean(axis=2)[front])) > 0.99
+    np.testing.assert_array_equal(punched[0][~mask], plain[0][~mask])

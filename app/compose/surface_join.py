@@ -1,0 +1,114 @@
+"""Joining the slices of one continuous surface additively (beyond the paper; issue 12).
+
+Eq 22 puts every layer *under* the ones before it: ``C += (1 − α_a) C_k``. That is right where a
+nearer layer occludes a farther one, and wrong where two layers hold neighbouring slices of one
+surface (a floor, a sphere cut by a seam), which do not occlude each other: a lens sees, at a
+pixel near the seam, the share ``a_f`` of its disc that falls on the front slice and the share
+``a_b`` on the back one, ``C = a_f F_f + a_b F_b``, and the blurred layers are exactly
+``C_f = a_f F_f`` and ``C_b = a_b F_b`` (eq 3's disc, per layer). "Over" gives
+``C_f + (1 − a_f) C_b``: a crack ``a_f a_b`` through which what lies behind the surface shows, and
+once the slices are narrower than the blur (σ halved: every disc covers three slices or more) the
+front slices weigh ever more.
+
+Here, where a layer's content continues the surface of the layer before it (a mask the caller
+makes, :func:`app.shoot.fidelity.surface_join_masks`), it is *added* with the transmittance that
+lay in front of the surface, ``T_s = 1 − α_a`` before the surface's first slice:
+``C += T_s C_k``, ``α_a += T_s α_k``. The surface's own coverage ``S`` (what its slices added to
+``α_a``) is taken out of the accumulated alpha before the layer's "under" and put back after, so
+that any "under" kernel does the addition (``1 − (α_a − S) = T_s``). Where the coverages of the
+slices sum past 1 (camera noise, a slice's dissolve), the accumulators are scaled back to
+``α_a = 1``: the picture stays the weighted mean (eq 23) and later layers get no negative share.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from app.errors import InvalidParameterError
+
+
+class SurfaceJoin:
+    """The surface's coverage ``S`` and premultiplied colour of one incremental blend, carried from
+    layer to layer. Call :meth:`before` and :meth:`after` around each layer's "under", front to
+    back, on the blend's own accumulators (changed in place), and read the picture through
+    :meth:`closed`."""
+
+    def __init__(self, height: int, width: int):
+        self.shape = (int(height), int(width))
+        self.surface_alpha = np.zeros(self.shape, np.float32)
+        self.surface_colour = np.zeros((*self.shape, 3), np.float32)
+        self.cover = np.zeros(self.shape, np.float32)  # the least coverage of the surface joined here
+        self._before: tuple[np.ndarray, np.ndarray] | None = None
+        self._joined = False
+
+    def before(self, acc_colour: np.ndarray, acc_alpha: np.ndarray, mask, cover=None) -> None:
+        """Before a layer's "under": ``mask`` (H×W, 1 where the layer continues the surface of the
+        layer before it, 0 elsewhere; None: nowhere); ``cover`` (H×W, 0..1, within ``mask``): the
+        least share of the blur disc that the surface covers there (1 a disc's radius away from its
+        silhouettes; 0: no bound), which its slices together must reach."""
+        if acc_alpha.shape != self.shape:
+            raise InvalidParameterError(f"accumulated alpha must be {self.shape}, got {acc_alpha.shape}")
+        mask = None if mask is None else np.asarray(mask, np.float32) > 0.5
+        if mask is not None and mask.shape != self.shape:
+            raise InvalidParameterError(f"a surface-join mask must be {self.shape}, got {mask.shape}")
+        # A surface that this layer does not continue is complete: full coverage where it is solid.
+        self._close(acc_colour, acc_alpha, self.cover > 0 if mask is None else (self.cover > 0) & ~mask)
+        self._before = (acc_colour.copy(), acc_alpha.copy())
+        if mask is None:
+            self.surface_alpha[...] = 0.0
+            self.surface_colour[...] = 0.0
+            self.cover[...] = 0.0
+            self._joined = False
+            return
+        self.surface_alpha *= mask
+        self.surface_colour *= mask[..., None]
+        self.cover = np.where(mask, 1.0 if cover is None else np.asarray(cover, np.float32), 0.0).astype(np.float32)
+        acc_alpha -= self.surface_alpha
+        self._joined = True
+
+    def after(self, acc_colour: np.ndarray, acc_alpha: np.ndarray) -> None:
+        """After the layer's "under": the surface's coverage back into ``acc_alpha``; the
+        accumulators scaled back where they passed full coverage."""
+        if self._before is None:
+            raise InvalidParameterError("SurfaceJoin.after without before")
+        colour_before, alpha_before = self._before
+        if self._joined:
+            acc_alpha += self.surface_alpha
+            over = acc_alpha > 1.0
+            if over.any():
+                # The slices' coverages sum past 1 (they overlap: a slice's spill beside the blur of
+                # a nearer one, camera noise): the nearer keep their share, this layer adds only
+                # what is left ("over" where the surface is already opaque).
+                added = acc_alpha - alpha_before
+                factor = np.where(over, (1.0 - alpha_before) / np.maximum(added, 1e-6), 1.0).astype(np.float32)
+                acc_colour[...] = colour_before + (acc_colour - colour_before) * factor[..., None]
+                acc_alpha[...] = np.where(over, 1.0, acc_alpha)
+        # What this layer added is the surface's from now on, for a layer that continues it.
+        self.surface_alpha += acc_alpha - alpha_before
+        self.surface_colour += acc_colour - colour_before
+        np.maximum(self.surface_alpha, 0.0, out=self.surface_alpha)
+        self._before = None
+
+    def _close(self, acc_colour, acc_alpha, where) -> None:
+        """Scale the surface's share up to its least coverage ``cover × T_s`` (``T_s = 1 − (α_a −
+        S)``) at ``where``, never down: where the blurs of the slices differ (a sharp slice beside
+        a blurred one) their sum falls short of the surface's coverage by a crack."""
+        if not where.any():
+            return
+        s = self.surface_alpha[where]
+        t = (1.0 - (acc_alpha[where] - s)) * self.cover[where]
+        factor = np.where(s > 1e-3, np.maximum(t / np.maximum(s, 1e-3), 1.0), 1.0).astype(np.float32)
+        acc_colour[where] += self.surface_colour[where] * (factor - 1.0)[:, None]
+        acc_alpha[where] = np.where(s > 1e-3, np.minimum(acc_alpha[where] - s + s * factor, 1.0), acc_alpha[where])
+
+    def closed(self, acc_colour: np.ndarray, acc_alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The accumulators as they are once every open surface is complete (copies where any is
+        open; the accumulators themselves otherwise): for the picture after the last layer."""
+        if not (self.cover > 0).any():
+            return acc_colour, acc_alpha
+        colour, alpha = acc_colour.copy(), acc_alpha.copy()
+        self._close(colour, alpha, self.cover > 0)
+        return colour, alpha
+
+
+__all__ = ["SurfaceJoin"]
