@@ -204,7 +204,7 @@ class ShotCompositor:
             shots[0], shots[1], k1, k2, gain_map, black_level=black, scale=1.0 / (self.scene_gain * photos.get("_gain", 1.0)),
             min_separation=MIN_SEPARATION, acc_colour=self.blend.colour, acc_alpha=self.blend.alpha,
             support=photos.get("_support"))
-        self._join_after()
+        self._join_after(premultiplied, alpha)
         self.blend.layers_added += 1
         self._picture = None
         self.last_alpha = alpha
@@ -221,7 +221,7 @@ class ShotCompositor:
                 f"and {alpha.shape}")
         self._join_before(join)
         self.blend.add(premultiplied, alpha)
-        self._join_after()
+        self._join_after(premultiplied, alpha)
         self._picture = None     # the cached picture is the one before this layer
         self.last_alpha = alpha
         return premultiplied, alpha
@@ -230,9 +230,9 @@ class ShotCompositor:
         if self.join is not None:
             self.join.before(self.blend.colour, self.blend.alpha, *(join if join is not None else (None,)))
 
-    def _join_after(self) -> None:
+    def _join_after(self, premultiplied, alpha) -> None:
         if self.join is not None:
-            self.join.after(self.blend.colour, self.blend.alpha)
+            self.join.after(self.blend.colour, self.blend.alpha, premultiplied, alpha)
 
     # -- results -------------------------------------------------------------------------
     def picture(self) -> tuple[np.ndarray, np.ndarray]:

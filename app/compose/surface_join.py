@@ -27,19 +27,28 @@ import numpy as np
 from app.errors import InvalidParameterError
 
 
+def _box(mask: np.ndarray):
+    """The rows and columns (two slices) that hold every set pixel of ``mask``, or None."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return None
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
+
+
 class SurfaceJoin:
-    """The surface's coverage ``S`` and premultiplied colour of one incremental blend, carried from
-    layer to layer. Call :meth:`before` and :meth:`after` around each layer's "under", front to
-    back, on the blend's own accumulators (changed in place), and read the picture through
-    :meth:`closed`."""
+    """The coverage ``S`` and premultiplied colour of the surface that the last layer added to
+    (H×W, per pixel), carried from layer to layer. Call :meth:`before` and :meth:`after` around
+    each layer's "under", front to back, on the blend's own accumulators (changed in place), and
+    read the picture through :meth:`closed`. Dense work is kept to the masks' bounding boxes
+    (the work after a shot's last capture counts)."""
 
     def __init__(self, height: int, width: int):
         self.shape = (int(height), int(width))
         self.surface_alpha = np.zeros(self.shape, np.float32)
         self.surface_colour = np.zeros((*self.shape, 3), np.float32)
-        self.cover = np.zeros(self.shape, np.float32)  # the least coverage of the surface joined here
-        self._before: tuple[np.ndarray, np.ndarray] | None = None
-        self._joined = False
+        self.cover = np.zeros(self.shape, np.float32)    # the least coverage of the surface joined here
+        self._cover_box = None
+        self._mask = self._box = self._transmit = None
 
     def before(self, acc_colour: np.ndarray, acc_alpha: np.ndarray, mask, cover=None) -> None:
         """Before a layer's "under": ``mask`` (H×W, 1 where the layer continues the surface of the
@@ -48,66 +57,79 @@ class SurfaceJoin:
         silhouettes; 0: no bound), which its slices together must reach."""
         if acc_alpha.shape != self.shape:
             raise InvalidParameterError(f"accumulated alpha must be {self.shape}, got {acc_alpha.shape}")
-        mask = None if mask is None else np.asarray(mask, np.float32) > 0.5
-        if mask is not None and mask.shape != self.shape:
-            raise InvalidParameterError(f"a surface-join mask must be {self.shape}, got {mask.shape}")
-        # A surface that this layer does not continue is complete: full coverage where it is solid.
-        self._close(acc_colour, acc_alpha, self.cover > 0 if mask is None else (self.cover > 0) & ~mask)
-        self._before = (acc_colour.copy(), acc_alpha.copy())
-        if mask is None:
+        joined = None if mask is None else np.asarray(mask, np.float32) > 0.5
+        if joined is not None and joined.shape != self.shape:
+            raise InvalidParameterError(f"a surface-join mask must be {self.shape}, got {joined.shape}")
+        box = None if joined is None else _box(joined)
+        # A surface that this layer does not continue is complete: its least coverage where known.
+        if self._cover_box is not None:
+            ending = self.cover[self._cover_box] > 0
+            if joined is not None:
+                ending &= ~joined[self._cover_box]
+            self._close(acc_colour, acc_alpha, self._cover_box, ending)
+            self.cover[self._cover_box] = 0.0
+            self._cover_box = None
+        self._mask, self._box = joined, box
+        if box is None:
+            self._mask = None
             self.surface_alpha[...] = 0.0
             self.surface_colour[...] = 0.0
-            self.cover[...] = 0.0
-            self._joined = False
-            return
-        self.surface_alpha *= mask
-        self.surface_colour *= mask[..., None]
-        self.cover = np.where(mask, 1.0 if cover is None else np.asarray(cover, np.float32), 0.0).astype(np.float32)
-        acc_alpha -= self.surface_alpha
-        self._joined = True
+        else:
+            self.surface_alpha *= joined
+            self.surface_colour *= joined[..., None]
+            self.cover[box] = np.where(joined[box], 1.0 if cover is None else np.asarray(cover, np.float32)[box], 0.0)
+            self._cover_box = box
+            acc_alpha[box] -= self.surface_alpha[box]
+        # The share the layer's "under" gives it: T_s where it is joined, 1 − α_a elsewhere.
+        self._transmit = 1.0 - acc_alpha
 
-    def after(self, acc_colour: np.ndarray, acc_alpha: np.ndarray) -> None:
-        """After the layer's "under": the surface's coverage back into ``acc_alpha``; the
-        accumulators scaled back where they passed full coverage."""
-        if self._before is None:
+    def after(self, acc_colour: np.ndarray, acc_alpha: np.ndarray, colour: np.ndarray, alpha: np.ndarray) -> None:
+        """After the layer's "under" of ``(colour, alpha)`` (the layer's premultiplied pair): the
+        surface's coverage back into ``acc_alpha``; where the slices' coverages sum past 1 (they
+        overlap: a slice's spill beside the blur of a nearer one, camera noise), the nearer keep
+        their share and this layer adds only what is left ("over" where the surface is opaque)."""
+        if self._transmit is None:
             raise InvalidParameterError("SurfaceJoin.after without before")
-        colour_before, alpha_before = self._before
-        if self._joined:
-            acc_alpha += self.surface_alpha
-            over = acc_alpha > 1.0
+        added_alpha = self._transmit * alpha
+        added_colour = self._transmit[..., None] * colour
+        box = self._box
+        if box is not None:
+            acc_alpha[box] += self.surface_alpha[box]
+            a = acc_alpha[box]
+            over = a > 1.0
             if over.any():
-                # The slices' coverages sum past 1 (they overlap: a slice's spill beside the blur of
-                # a nearer one, camera noise): the nearer keep their share, this layer adds only
-                # what is left ("over" where the surface is already opaque).
-                added = acc_alpha - alpha_before
-                factor = np.where(over, (1.0 - alpha_before) / np.maximum(added, 1e-6), 1.0).astype(np.float32)
-                acc_colour[...] = colour_before + (acc_colour - colour_before) * factor[..., None]
-                acc_alpha[...] = np.where(over, 1.0, acc_alpha)
+                before = a - added_alpha[box]
+                factor = np.where(over, (1.0 - before) / np.maximum(added_alpha[box], 1e-6), 1.0).astype(np.float32)
+                acc_colour[box] -= added_colour[box] * (1.0 - factor)[..., None]
+                added_colour[box] *= factor[..., None]
+                added_alpha[box] *= factor
+                np.minimum(a, 1.0, out=a)
         # What this layer added is the surface's from now on, for a layer that continues it.
-        self.surface_alpha += acc_alpha - alpha_before
-        self.surface_colour += acc_colour - colour_before
-        np.maximum(self.surface_alpha, 0.0, out=self.surface_alpha)
-        self._before = None
+        self.surface_alpha += added_alpha
+        self.surface_colour += added_colour
+        self._transmit = None
 
-    def _close(self, acc_colour, acc_alpha, where) -> None:
+    def _close(self, acc_colour, acc_alpha, box, where) -> None:
         """Scale the surface's share up to its least coverage ``cover × T_s`` (``T_s = 1 − (α_a −
-        S)``) at ``where``, never down: where the blurs of the slices differ (a sharp slice beside
-        a blurred one) their sum falls short of the surface's coverage by a crack."""
+        S)``) at ``where`` (a bool map of ``box``), never down: where the blurs of the slices
+        differ (a sharp slice beside a blurred one) their sum falls short of the surface's coverage
+        by a crack."""
         if not where.any():
             return
-        s = self.surface_alpha[where]
-        t = (1.0 - (acc_alpha[where] - s)) * self.cover[where]
-        factor = np.where(s > 1e-3, np.maximum(t / np.maximum(s, 1e-3), 1.0), 1.0).astype(np.float32)
-        acc_colour[where] += self.surface_colour[where] * (factor - 1.0)[:, None]
-        acc_alpha[where] = np.where(s > 1e-3, np.minimum(acc_alpha[where] - s + s * factor, 1.0), acc_alpha[where])
+        s = self.surface_alpha[box]
+        a = acc_alpha[box]
+        t = (1.0 - (a - s)) * self.cover[box]
+        factor = np.where(where & (s > 1e-3), np.maximum(t / np.maximum(s, 1e-3), 1.0), 1.0).astype(np.float32)
+        acc_colour[box] += self.surface_colour[box] * (factor - 1.0)[..., None]
+        acc_alpha[box] = np.minimum(a + s * (factor - 1.0), 1.0)
 
     def closed(self, acc_colour: np.ndarray, acc_alpha: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The accumulators as they are once every open surface is complete (copies where any is
         open; the accumulators themselves otherwise): for the picture after the last layer."""
-        if not (self.cover > 0).any():
+        if self._cover_box is None:
             return acc_colour, acc_alpha
         colour, alpha = acc_colour.copy(), acc_alpha.copy()
-        self._close(colour, alpha, self.cover > 0)
+        self._close(colour, alpha, self._cover_box, self.cover[self._cover_box] > 0)
         return colour, alpha
 
 

@@ -80,9 +80,10 @@ def blurred_over(layers, size, joins: SurfaceJoinMasks | None = None):
             alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
         if joined is not None:
             joined.before(blend.colour, blend.alpha, *(joins.mask_for(layer) or (None,)))
-        blend.add(np.ascontiguousarray(colour[py:py + h, px:px + w]), np.ascontiguousarray(alpha[py:py + h, px:px + w]))
+        colour, alpha = np.ascontiguousarray(colour[py:py + h, px:px + w]), np.ascontiguousarray(alpha[py:py + h, px:px + w])
+        blend.add(colour, alpha)
         if joined is not None:
-            joined.after(blend.colour, blend.alpha)
+            joined.after(blend.colour, blend.alpha, colour, alpha)
     if joined is not None:
         return normalise(*joined.closed(blend.colour, blend.alpha))
     return blend.image()

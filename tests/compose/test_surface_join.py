@@ -50,7 +50,7 @@ def blend(layers, *, join: bool, cover=None):
             joined.before(out.colour, out.alpha, mask, cover)
         out.add(colour, alpha)
         if join:
-            joined.after(out.colour, out.alpha)
+            joined.after(out.colour, out.alpha, colour, alpha)
     return joined.closed(out.colour, out.alpha) if join else (out.colour, out.alpha)
 
 
@@ -88,8 +88,9 @@ def test_an_opaque_front_slice_keeps_its_colour_and_a_nearer_occluder_its_share(
     layers = [((0.3, 0.0, 0.0), 0.3, None), ((0.0, 0.7, 0.0), 1.0, None), ((0.0, 0.0, 0.5), 0.5, np.ones((1, 1)))]
     for colour, alpha, mask in layers:
         joined.before(acc.colour, acc.alpha, mask)
-        acc.add(np.asarray(colour, np.float32).reshape(1, 1, 3) * np.float32(1.0), np.full((1, 1), alpha, np.float32))
-        joined.after(acc.colour, acc.alpha)
+        pair = np.asarray(colour, np.float32).reshape(1, 1, 3), np.full((1, 1), alpha, np.float32)
+        acc.add(*pair)
+        joined.after(acc.colour, acc.alpha, *pair)
     np.testing.assert_allclose(acc.alpha, 1.0, atol=1e-6)
     np.testing.assert_allclose(acc.colour[0, 0], (0.3, 0.7 * 0.7, 0.0), atol=1e-6)
 
@@ -102,7 +103,7 @@ def test_without_masks_the_join_is_the_plain_blend():
     for colour, alpha in layers:
         joined.before(out.colour, out.alpha, None)
         out.add(colour, alpha)
-        joined.after(out.colour, out.alpha)
+        joined.after(out.colour, out.alpha, colour, alpha)
     reference = blend(layers, join=False)
     np.testing.assert_array_equal(out.colour, reference[0])
     np.testing.assert_array_equal(out.alpha, reference[1])

@@ -35,9 +35,10 @@ def ideal_layered(ctx, scene, plan, lens, *, fill: bool = False, hide: bool = Fa
                 alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
             if joined is not None:
                 joined.before(blend.colour, blend.alpha, *(joins.mask_for(layer) or (None,)))
-            blend.add(black.astype(np.float32), alpha.astype(np.float32))
+            black, alpha = black.astype(np.float32), alpha.astype(np.float32)
+            blend.add(black, alpha)
             if joined is not None:
-                joined.after(blend.colour, blend.alpha)
+                joined.after(blend.colour, blend.alpha, black, alpha)
     if joined is not None:
         return normalise(*joined.closed(blend.colour, blend.alpha))
     return blend.image()
