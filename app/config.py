@@ -244,7 +244,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("highlight_gain_max_excess", float, 3.0, "Layers at most this far over white (x white) shown at their own gain, not bracketed (0: always bracket)", 0.0, 64.0),
         Setting("hide_interiors", bool, True, "A layer does not draw the inside of an object cut open at its front end"),
         Setting("seam_fill", bool, True, "Where a surface crosses a seam, the back layer repeats it behind the front layer's blurred edge (when surface_join is off)"),
-        Setting("surface_join", bool, True, "Where a surface crosses a seam, its slices are added in the blend instead of laid over each other; such seams are clean cuts"),
+        Setting("surface_join", bool, False, "Where a surface crosses a seam, its slices are added in the blend instead of laid over each other; such seams are clean cuts (for layers finer than the paper's)"),
     ),
     # How a shot spends memory and time (app.shoot.performance), each off-able for comparison.
     "performance": _section(

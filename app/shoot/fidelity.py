@@ -33,7 +33,10 @@
   holds its own slice only (the front slice drawn there transparent, hiding what lies behind it),
   and a seam a surface crosses is a clean cut (no eq 6 dissolve). "Over" of two blurred slices of
   one surface leaves a crack, which the fill closes with the front slice's colour: once the slices
-  are narrower than the blur (σ halved), the front slices weigh ever more.
+  are narrower than the blur (σ halved), the front slices weigh ever more. Off by default: at the
+  paper's σ it measured -0.21 / 0 / +0.21 dB (room-spheres, fence, holiday, 600 × 400), holiday's
+  in-focus pixels -1.25 dB, and it adds about 30 ms after the last capture at 1203 × 800; it is
+  for smaller σ (σ/2: room-spheres +2.15, holiday +2.94 dB on the shot at 300 × 200).
 - ``highlight_brackets``: a layer whose light exceeds the display's white is shown as a base
   frame (clipped at white) and highlight frames (the excess scaled into range) photographed with
   proportionally longer exposure, merged in linear light before matting; the scene gain is then 1
@@ -74,7 +77,7 @@ class FidelityOptions:
     highlight_gain_max_excess: float = 3.0
     hide_interiors: bool = True
     seam_fill: bool = True
-    surface_join: bool = True
+    surface_join: bool = False
 
     def __post_init__(self):
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:

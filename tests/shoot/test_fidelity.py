@@ -115,3 +115,31 @@ def test_the_configuration_s_defaults_are_the_options_defaults():
     from app.config import defaults
 
     assert FidelityOptions(**defaults()["fidelity"]) == FidelityOptions()
+
+
+def test_a_whole_shot_with_surface_join_joins_its_crossed_seams(gl_context):
+    """``surface_join`` (off by default) through a whole shot on the virtual rig: its crossed seams
+    are clean cuts, the compositor adds their slices, and the picture stays that of the shot without
+    it to within a few dB at the paper's σ (measured there: -0.21 to +0.21 dB against references)."""
+    from app.render.scene import load_scene
+    from app.shoot.session import ShotRequest, ShotSession
+    from app.shoot.station import open_virtual_station
+
+    scene = load_scene("room-spheres")
+    lens = VirtualLens(50.0, 1.8, scene.focus_m, 23.7)
+    output = OutputFormat(width_px=240, height_px=160, sigma_px=1.0)
+    rig = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+    pictures, plans = [], []
+    for join in (False, True):
+        with open_virtual_station("ideal", rig=rig, sensor_px=(600, 400)) as station:
+            session = ShotSession(station, ShotRequest(scene=scene, lens=lens, output=output,
+                                                       fidelity=FidelityOptions(surface_join=join)), gl_context=gl_context)
+            result = session.run()
+        assert result.record["fidelity"]["surface_join"] is join
+        pictures.append(result.image)
+        plans.append(session.plan)
+    crossed = [layer for layer in plans[1].layers[:-1] if layer.dissolve_layers == 0.0]
+    assert crossed and all(layer.dissolve_layers in (None, 0.0) for layer in plans[1].layers)
+    assert any(layer.dissolve_layers not in (None, 0.0) for layer in plans[0].layers)     # eq 6's dissolve kept there
+    assert not np.array_equal(pictures[0], pictures[1])      # the join took part
+    assert cv2.PSNR(pictures[0], pictures[1]) > 30.0

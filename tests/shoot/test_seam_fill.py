@@ -176,8 +176,8 @@ def test_a_floor_whose_slices_are_narrower_than_the_blur_joins_them(gl_context):
     reference = render_reference(gl_context, scene, LENS, FINE_OUTPUT, samples=128)
     filled = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), FidelityOptions(surface_join=False), near_m=near_m * 0.98,
                             far_m=math.inf, ctx=gl_context)
-    joined = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), FidelityOptions(), near_m=near_m * 0.98, far_m=math.inf,
-                            ctx=gl_context)
+    joined = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), FidelityOptions(surface_join=True), near_m=near_m * 0.98,
+                            far_m=math.inf, ctx=gl_context)
     assert len(joined.layers) >= 20
     assert all(layer.dissolve_layers in (None, 0.0) for layer in joined.layers)     # clean cuts
     over = psnr8(ideal_layered(gl_context, scene, filled, LENS, fill=True, hide=True), reference)
@@ -189,8 +189,8 @@ def test_a_floor_whose_slices_are_narrower_than_the_blur_joins_them(gl_context):
 def test_a_punched_fill_hides_what_lies_behind_the_front_slice_and_adds_nothing(gl_context, plan_sigma_mm):
     near_m, far_m = metres_of_layer(-6.0, plan_sigma_mm), metres_of_layer(4.0, plan_sigma_mm)
     scene = striped_floor(near_m, far_m, stripes=10)
-    plan = plan_for_scene(scene, LENS, OUTPUT, Rig(), FidelityOptions(), near_m=near_m * 0.98, far_m=math.inf,
-                          ctx=gl_context)
+    plan = plan_for_scene(scene, LENS, OUTPUT, Rig(), FidelityOptions(surface_join=True), near_m=near_m * 0.98,
+                          far_m=math.inf, ctx=gl_context)
     farthest = plan.layers[-1]
     with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
         mask = SeamFill(renderer, plan).mask_for(farthest)
