@@ -6,8 +6,9 @@ to the size), PSNR overall / occlusion boundaries / in focus:
 
 - ``paper``: eq 6 layers as they were (``hide_interiors`` and ``seam_fill`` off);
 - ``hide``: ``hide_interiors`` on;
-- ``hide+fill``: both on (the defaults before ``surface_join``);
-- ``hide+join``: ``hide_interiors`` and ``surface_join`` (the defaults): crossed seams clean cuts,
+- ``hide+fill``: both on (the defaults);
+- ``hide+join``: ``hide_interiors`` and ``surface_join`` (off by default: for finer layers than the
+  paper's): crossed seams clean cuts,
   the front slice punched out of the back layer, the slices of a surface added in the blend;
 - ``planar exact``: the ``hide+fill`` layers composited per aperture ray instead of blurred and
   blended: for each of N aperture points each unblurred layer is shifted by its COC times the
