@@ -306,10 +306,13 @@ class VirtualStation:
 
         frame = np.zeros((self.model.display.height_px, self.model.display.width_px, 3), np.uint8)
         frame[::2, ::2] = 255
-        started = time.perf_counter()
-        rgb, _ = self.photograph(capture_index=2**31, frame=frame)
-        decode_jpeg(self.model.sensor.encode_jpeg(rgb))
-        return time.perf_counter() - started
+        times = []
+        for _ in range(2):     # the first pays the kernels' loading and first allocations: the faster one
+            started = time.perf_counter()
+            rgb, _ = self.photograph(capture_index=2**31, frame=frame)
+            decode_jpeg(self.model.sensor.encode_jpeg(rgb))
+            times.append(time.perf_counter() - started)
+        return min(times)
 
     def _blurred_screen(self, frame: np.ndarray | None = None):
         model = self.model
