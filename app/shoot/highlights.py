@@ -84,11 +84,41 @@ def dither_pattern(height: int, width: int) -> np.ndarray:
 
 
 def encode8(linear: np.ndarray, dither: np.ndarray | None) -> np.ndarray:
-    """Linear light in [0, 1] → 8-bit sRGB for the display, with the renderer's dither."""
-    encoded = linear_to_srgb(linear) * np.float32(255.0)
-    if dither is not None:
-        encoded += dither[..., None] - np.float32(0.5)
-    return np.clip(np.rint(encoded), 0, 255).astype(np.uint8)
+    """Linear light in [0, 1] → 8-bit sRGB for the display, with the renderer's dither. A large
+    frame is encoded in two halves at once (numpy lets go of the interpreter lock in its loops, so
+    the second core works too; the same values, element by element)."""
+    linear = np.asarray(linear)
+    out = np.empty(linear.shape, np.uint8)
+
+    def rows(y0: int, y1: int) -> None:
+        encoded = linear_to_srgb(linear[y0:y1]) * np.float32(255.0)
+        if dither is not None:
+            encoded += dither[y0:y1, ..., None] - np.float32(0.5)
+        out[y0:y1] = np.clip(np.rint(encoded), 0, 255)
+
+    height = linear.shape[0]
+    if linear.ndim < 2 or linear.size < _SPLIT_ENCODE_VALUES:
+        rows(0, height)
+        return out
+    half = height // 2
+    second = _encoder().submit(rows, half, height)
+    rows(0, half)
+    second.result()
+    return out
+
+
+#: Frames with at least this many values are encoded in two threads (:func:`encode8`).
+_SPLIT_ENCODE_VALUES = 1 << 20
+_ENCODER = None
+
+
+def _encoder():
+    global _ENCODER
+    if _ENCODER is None:
+        import concurrent.futures
+
+        _ENCODER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="encode8")
+    return _ENCODER
 
 
 def blurred_peak(frame_linear: np.ndarray, blur_radius_px: float) -> float:
