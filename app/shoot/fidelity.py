@@ -261,17 +261,20 @@ def blur_by_own_coc(colour: np.ndarray, alpha: np.ndarray, radius_px: np.ndarray
     if top == 0:
         return colour, alpha
     pair = np.dstack([colour, alpha[..., None]])
-    stack = [pair]
-    for n in range(1, top + 1):
-        kernel = disc_kernel(n * DIGITAL_BLUR_STEP_PX)
-        stack.append(cv2.filter2D(pair, -1, kernel, borderType=cv2.BORDER_REPLICATE))
     position = np.clip(radius / DIGITAL_BLUR_STEP_PX, 0.0, top)
     lower = np.minimum(np.floor(position).astype(np.int32), top - 1)
-    t = (position - lower)[..., None]
+    t = position - lower             # float64 (int32 with float32): the mix in double, stored as float32
     out = np.zeros_like(pair)
+    # Level by level, two blurs held at a time: the pixels between levels n and n + 1 take their
+    # mix (each pixel once; the whole stack at once was 0.1 GB and a pass over every pixel a level).
+    previous = pair
     for n in range(top):
-        pick = (lower == n)[..., None]
-        out = np.where(pick, (1.0 - t) * stack[n] + t * stack[n + 1], out)
+        following = cv2.filter2D(pair, -1, disc_kernel((n + 1) * DIGITAL_BLUR_STEP_PX), borderType=cv2.BORDER_REPLICATE)
+        pick = lower == n
+        if pick.any():
+            weight = t[pick][:, None]
+            out[pick] = (1.0 - weight) * previous[pick] + weight * following[pick]
+        previous = following
     return np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3])
 
 
