@@ -54,3 +54,21 @@ def test_a_plain_frame_is_blurred_without_a_convolution_and_the_same():
     np.testing.assert_array_equal(defocus_screen(display.radiance(scene), (6.3,) * 3, lens, memo, scene),
                                   defocus_screen(display.radiance(scene), (6.3,) * 3, lens))
     assert memo.reused == 9
+
+
+@pytest.mark.parametrize("radius_px", [2.0, 9.0, 31.0])
+def test_the_defocus_in_two_halves_is_the_whole_frames(radius_px):
+    """The screen's defocus (a large kernel: two halves of the frame convolved at once, each with
+    the kernel's reach beyond the cut) gives the whole frame's convolution, the dark bezel
+    outside it included, value for value."""
+    import cv2
+
+    from app.hardware.virtual.imaging import _SPLIT_CONVOLVE_ROWS, _convolve
+    from app.hardware.virtual.lens import LensModel, psf_kernel
+
+    rng = np.random.default_rng(4)
+    frame = rng.random((_SPLIT_CONVOLVE_ROWS + 45, 400, 3), dtype=np.float32)
+    kernel = psf_kernel(radius_px, LensModel(focal_mm=50.0, f_number=1.8, min_focus_m=0.45))
+    whole = cv2.filter2D(frame, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    np.testing.assert_array_equal(_convolve(frame, kernel), whole)
+    np.testing.assert_array_equal(_convolve(frame[..., 0].copy(), kernel), whole[..., 0])

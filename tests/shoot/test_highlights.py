@@ -307,3 +307,20 @@ def test_the_highlight_photo_is_merged_only_where_its_light_can_reach(gl_context
     assert noise[1] > 1.3 * noise[0], noise
     # The panel's light is the same either way (the mask covers all of its reach).
     assert float(masked.linear.sum()) == pytest.approx(float(unmasked.linear.sum()), rel=0.01)
+
+
+def test_a_large_frame_is_encoded_in_halves_to_the_same_codes():
+    """encode8 splits a large frame between two threads: the codes are those of the formula on
+    the whole frame (sRGB, the renderer's dither, rounding), with and without the dither."""
+    from app.colour import linear_to_srgb
+    from app.shoot.highlights import _SPLIT_ENCODE_VALUES, dither_pattern, encode8
+
+    rng = np.random.default_rng(8)
+    height = _SPLIT_ENCODE_VALUES // (3 * 500) + 7
+    linear = rng.random((height, 500, 3), dtype=np.float32) * np.float32(1.1)
+    pattern = dither_pattern(height, 500)
+    for dither in (pattern, None):
+        expected = linear_to_srgb(linear) * np.float32(255.0)
+        if dither is not None:
+            expected += dither[..., None] - np.float32(0.5)
+        np.testing.assert_array_equal(encode8(linear, dither), np.clip(np.rint(expected), 0, 255).astype(np.uint8))
