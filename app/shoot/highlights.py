@@ -41,6 +41,7 @@ import numpy as np
 from app.compose.brackets import merge_highlight  # noqa: F401  (the merge, in the compositor's layer)
 from app.colour import linear_to_srgb
 from app.errors import InvalidParameterError
+from app.halves import in_two_halves
 
 #: Below this much light over white (linear) a layer is shown as it is (half an 8-bit code at white).
 EXCESS_THRESHOLD = 0.5 / 255.0
@@ -96,29 +97,15 @@ def encode8(linear: np.ndarray, dither: np.ndarray | None) -> np.ndarray:
             encoded += dither[y0:y1, ..., None] - np.float32(0.5)
         out[y0:y1] = np.clip(np.rint(encoded), 0, 255)
 
-    height = linear.shape[0]
     if linear.ndim < 2 or linear.size < _SPLIT_ENCODE_VALUES:
-        rows(0, height)
-        return out
-    half = height // 2
-    second = _encoder().submit(rows, half, height)
-    rows(0, half)
-    second.result()
+        rows(0, linear.shape[0])
+    else:
+        in_two_halves(rows, linear.shape[0])
     return out
 
 
-#: Frames with at least this many values are encoded in two threads (:func:`encode8`).
+#: Frames with at least this many values are encoded in two halves at once (:func:`encode8`).
 _SPLIT_ENCODE_VALUES = 1 << 20
-_ENCODER = None
-
-
-def _encoder():
-    global _ENCODER
-    if _ENCODER is None:
-        import concurrent.futures
-
-        _ENCODER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="encode8")
-    return _ENCODER
 
 
 def blurred_peak(frame_linear: np.ndarray, blur_radius_px: float) -> float:

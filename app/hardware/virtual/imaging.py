@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 
 from app.compose.registration import scale_about
+from app.halves import in_two_halves
 from app.hardware.virtual.lens import LensModel, psf_kernel
 from app.hardware.virtual.sensor import SensorModel
 
@@ -61,16 +62,13 @@ def _convolve(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     # OpenCV's large-kernel convolution (by DFT) keeps to one core: the two halves of the frame
     # at once, each with the kernel's reach of rows beyond the cut (where its own border would be).
     # The same values (measured: 1920 × 1080 × 3, kernels 13 to 63 px, 0.09 → 0.05 s).
-    cut = height // 2
     out = np.empty_like(image)
 
     def half(y0: int, y1: int) -> None:
         lo, hi = max(0, y0 - reach), min(height, y1 + reach)
         out[y0:y1] = cv2.filter2D(image[lo:hi], -1, kernel, borderType=cv2.BORDER_CONSTANT)[y0 - lo:y1 - lo]
 
-    second = _convolver().submit(half, cut, height)
-    half(0, cut)
-    second.result()
+    in_two_halves(half, height)
     return out
 
 
@@ -78,16 +76,6 @@ def _convolve(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 #: with kernels from this side up (smaller ones OpenCV convolves directly, on every core already).
 _SPLIT_CONVOLVE_ROWS = 256
 _SPLIT_CONVOLVE_SIDE = 13
-_CONVOLVER = None
-
-
-def _convolver():
-    global _CONVOLVER
-    if _CONVOLVER is None:
-        import concurrent.futures
-
-        _CONVOLVER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="defocus")
-    return _CONVOLVER
 
 
 class DefocusMemo:

@@ -1,0 +1,26 @@
+"""Row-wise work in two halves at once: the calling thread takes the first half, one helper thread
+the second. numpy's and OpenCV's loops let go of the interpreter lock, so where a step keeps to one
+core (OpenCV's DFT convolution, numpy's element-wise passes) the second core works too, and the
+result is the same value for value."""
+
+from __future__ import annotations
+
+import concurrent.futures
+from collections.abc import Callable
+
+_HELPER: concurrent.futures.ThreadPoolExecutor | None = None
+
+
+def in_two_halves(work: Callable[[int, int], None], rows: int) -> None:
+    """``work(y0, y1)`` for rows ``[0, rows // 2)`` here and ``[rows // 2, rows)`` in the helper
+    thread; returns when both are done (an error of the helper's half is raised here). ``work``
+    writes disjoint rows and must not itself call this (the one helper would wait for itself)."""
+    global _HELPER
+    if _HELPER is None:
+        _HELPER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="second-half")
+    cut = rows // 2
+    second = _HELPER.submit(work, cut, rows)
+    try:
+        work(0, cut)
+    finally:
+        second.result()
