@@ -11,7 +11,7 @@ once the slices are narrower than the blur (σ halved: every disc covers three s
 front slices weigh ever more.
 
 Here, where a layer's content continues the surface of the layer before it (a mask the caller
-makes, :func:`app.shoot.fidelity.surface_join_masks`), it is *added* with the transmittance that
+makes, :class:`app.shoot.fidelity.SurfaceJoinMasks`), it is *added* with the transmittance that
 lay in front of the surface, ``T_s = 1 − α_a`` before the surface's first slice:
 ``C += T_s C_k``, ``α_a += T_s α_k``. The surface's own coverage ``S`` (what its slices added to
 ``α_a``) is taken out of the accumulated alpha before the layer's "under" and put back after, so

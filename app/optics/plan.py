@@ -80,6 +80,12 @@ class Layer:
     def feasible(self) -> bool:
         return self.focus.feasible
 
+    @property
+    def back_boundary(self) -> float:
+        """The boundary behind this layer, in continuous layers (eq 6's ``index + 0.5`` unless
+        scene-aware seams moved it)."""
+        return self.index + 0.5 if self.back_layer is None else self.back_layer
+
     def to_json(self) -> dict:
         def metres(value_mm: float):
             return None if math.isinf(value_mm) else value_mm / 1000.0

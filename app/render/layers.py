@@ -139,7 +139,7 @@ _SCENE_FRAGMENT = """
 #version 330
 #define MAX_LIGHTS %(max_lights)d
 #define SHADED %(shaded)d              // 1: modes 0 and 1 (colour); 0: modes 2 and 3 (no shading)
-uniform int u_mode;                 // 0 layer (eq 6), 1 pin-hole colour, 2 depth (mm)
+uniform int u_mode;                 // 0 layer (eq 6), 1 pin-hole colour, 2 depth (mm), 3 facing
 uniform float u_front_mm;
 uniform float u_back_mm;
 uniform float u_transitive_end_mm;
@@ -599,7 +599,7 @@ class LayerRenderer:
 
     def _draw(self, *, mode: int, near_mm: float, margin: float, fbo, clear, lens_offset_m=(0.0, 0.0),
               layer_uniforms=None, fill=None, band_y0: int = 0) -> None:
-        """``fill``: ``(fill_front_mm, mask_texture)`` of a seam fill (:meth:`render_layer`), or None;
+        """``fill``: ``(fill_front_mm, mask_texture, punch)`` of a seam fill (:meth:`render_layer`), or None;
         ``band_y0``: the band's first row (from the bottom) in a banded renderer."""
         if self._released:
             raise InvalidParameterError("the renderer has been released")
@@ -639,7 +639,7 @@ class LayerRenderer:
             p["u_fill_front_mm"].value = float(near_mm if fill is None else fill[0])
             p["u_fill_mask"].value = _FILL_MASK_UNIT
             if "u_fill_punch" in p:
-                p["u_fill_punch"].value = 1 if fill is not None and len(fill) > 2 and fill[2] else 0
+                p["u_fill_punch"].value = 1 if fill is not None and fill[2] else 0
             (self._white if fill is None else fill[1]).use(_FILL_MASK_UNIT)
         for name in ("u_back_mm", "u_transitive_end_mm", "u_back_layer", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
             if name in p:
@@ -696,7 +696,9 @@ class LayerRenderer:
         self.ctx.disable(moderngl.BLEND)
 
     @staticmethod
-    def _read(fbo, attachment: int, components: int, dtype: str, rows: int | None = None) -> np.ndarray:
+    def _read(fbo, attachment: int, components: int, dtype: str, rows: int | None = None,
+              out: np.ndarray | None = None) -> np.ndarray:
+        """The bottom ``rows`` of an attachment, top row first (into ``out`` where given)."""
         w, h = fbo.size
         h = h if rows is None else rows
         # Into a numpy array, not a bytes object: numpy's large arrays come in huge pages, where
@@ -704,7 +706,10 @@ class LayerRenderer:
         # time on a virtual machine).
         a = np.empty((h, w, components), np.float32 if dtype == "f4" else np.uint8)
         fbo.read_into(a, viewport=(0, 0, w, h), components=components, attachment=attachment, dtype=dtype)
-        return np.ascontiguousarray(a[::-1])
+        if out is None:
+            return np.ascontiguousarray(a[::-1])
+        out[...] = a[::-1]
+        return out
 
     # ------------------------------------------------------------------ public
     def layer_uniforms(self, plan: LayerPlan, layer: Layer) -> dict:
@@ -720,7 +725,7 @@ class LayerRenderer:
         return {
             "u_back_mm": min(layer.back_mm, _BIG), "u_transitive_end_mm": min(layer.transitive_end_mm, _BIG),
             # Eq 6's back end l + 0.5 and dissolve l̇, or where scene-aware seams put them.
-            "u_back_layer": float(layer.index + 0.5 if layer.back_layer is None else layer.back_layer),
+            "u_back_layer": float(layer.back_boundary),
             "u_ldot": max(plan.output.ldot if layer.dissolve_layers is None else layer.dissolve_layers, 1e-9),
             "u_coc_scale": a * f * uf / ((uf - f) * plan.sigma_mm), "u_inv_focus_mm": 1.0 / uf,
         }
@@ -794,20 +799,14 @@ class LayerRenderer:
                     bool(fill_punch))
         fbo = targets.composite_encoded if encode else targets.composite_linear
         dtype = "f1" if encode else "f4"
-        if self.bands == 1:
-            self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin, clear=clear,
-                                     layer_uniforms=uniforms, fill=fill)
-            self._composite(targets, bgs, encode=encode, gain=gain, dither=dither)
-            images = self._read(fbo, 0, 3, dtype), self._read(fbo, 1, 3, dtype)
-        else:
-            w, h = size
-            images = tuple(np.empty((h, w, 3), np.uint8 if encode else np.float32) for _ in range(2))
-            for y0, rows in self._bands(size):
-                self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
-                                         clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0)
-                self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0)
-                for k, image in enumerate(images):
-                    image[h - y0 - rows:h - y0] = self._read(fbo, k, 3, dtype, rows)
+        w, h = size
+        images = tuple(np.empty((h, w, 3), np.uint8 if encode else np.float32) for _ in range(2))
+        for y0, rows in self._bands(size):
+            self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
+                                     clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0)
+            self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0)
+            for k, image in enumerate(images):
+                self._read(fbo, k, 3, dtype, rows, out=image[h - y0 - rows:h - y0])
         self.restore_framebuffer()
         return images
 

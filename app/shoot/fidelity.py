@@ -363,6 +363,19 @@ def silhouette_distance(layer_map: np.ndarray, continuity=None) -> np.ndarray:
     return cv2.distanceTransform(np.where(silhouette, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
 
 
+def seam_maps(plan, depth_mm: np.ndarray):
+    """What the seam masks of a plan need of a pin-hole depth map (mm, ``inf`` where no geometry),
+    none of it depending on the seam: the continuous layer (eq 4) of each pixel (NaN where no
+    geometry), its :func:`app.optics.seams.surface_continuity` and its :func:`silhouette_distance`."""
+    from app.optics.seams import surface_continuity
+
+    finite = np.isfinite(depth_mm)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        layer_map = np.where(finite, plan.layer_of(np.where(finite, depth_mm, plan.lens.focus_mm)), np.nan)
+    continuity = surface_continuity(layer_map)
+    return layer_map, continuity, silhouette_distance(layer_map, continuity)
+
+
 class SeamFill:
     """The seam-fill masks of one renderer's layers (``seam_fill``): the pin-hole depth at the
     renderer's image size (margin included), rendered once, turned into each layer's mask."""
@@ -382,17 +395,10 @@ class SeamFill:
             return None
         front = self.plan.layers[index - 1]
         if self._layer_map is None:
-            depth = self.renderer.render_depth(margin=self.margin)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                self._layer_map = np.where(np.isfinite(depth), self.plan.layer_of(np.where(np.isfinite(depth), depth,
-                                                                                           self.plan.lens.focus_mm)),
-                                           np.nan)
-            # Kept: the same for every seam (two bool maps and a float32 one).
-            from app.optics.seams import surface_continuity
-
-            self._continuity = surface_continuity(self._layer_map)
-            self._to_silhouette = silhouette_distance(self._layer_map, self._continuity)
-        boundary = front.index + 0.5 if front.back_layer is None else front.back_layer
+            # Kept: the same for every seam.
+            self._layer_map, self._continuity, self._to_silhouette = seam_maps(
+                self.plan, self.renderer.render_depth(margin=self.margin))
+        boundary = front.back_boundary
         k = self.renderer.output.width_px / self.plan.output.width_px       # image px per output px
         # The front slice's edge is translucent within its blur; the copy's own edge, within this
         # layer's blur, must lie behind where the front slice is opaque again.
@@ -445,13 +451,7 @@ class SurfaceJoinMasks:
         # ``depth_mm`` may have a margin of ``pad_px`` (x, y) on each side: a surface that crosses
         # a seam just outside the picture joins its slices inside it too.
         self.plan, self.pad_px = plan, (int(pad_px[0]), int(pad_px[1]))
-        finite = np.isfinite(depth_mm)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            self.layer_map = np.where(finite, plan.layer_of(np.where(finite, depth_mm, plan.lens.focus_mm)), np.nan)
-        from app.optics.seams import surface_continuity
-
-        self.continuity = surface_continuity(self.layer_map)
-        self.to_silhouette = silhouette_distance(self.layer_map, self.continuity)
+        self.layer_map, self.continuity, self.to_silhouette = seam_maps(plan, depth_mm)
 
     def mask_for(self, layer) -> tuple[np.ndarray, np.ndarray] | None:
         """(H×W float32, 1 where ``layer`` continues the surface of the layer in front; H×W float32,
@@ -461,7 +461,7 @@ class SurfaceJoinMasks:
         if index == 0:
             return None
         front = self.plan.layers[index - 1]
-        boundary = front.index + 0.5 if front.back_layer is None else front.back_layer
+        boundary = front.back_boundary
         # The front slice's blurred edge reaches its COC beyond the crossing, the back slice's its
         # own: a pixel within either sees both slices.
         reach = abs(front.coc_px) + abs(layer.coc_px) + 1.0

@@ -39,7 +39,7 @@ from app.optics.plan import LayerPlan, margin_output_px
 from app.shoot.plates import plain_frame
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 from app.shoot.fidelity import FidelityOptions
-from app.shoot.performance import PerformanceOptions
+from app.shoot.performance import PerformanceOptions, apply_allocator_policy
 
 if TYPE_CHECKING:
     from app.render.scene import Scene
@@ -172,8 +172,6 @@ class ShotSession:
         try:
             self._started_device = self.station.clock.now()
             self._started_wall = time.perf_counter()
-            from app.shoot.performance import apply_allocator_policy
-
             apply_allocator_policy(self.request.performance)
             kernels.set_parallel(self.request.performance.parallel_kernels)
             ctx, owns_ctx = self._context()

@@ -30,14 +30,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.compose.blending import IncrementalCompositor, normalise
-from app.compose.surface_join import SurfaceJoin
+from app.compose.blending import IncrementalCompositor
 from app.optics import OutputFormat, Rig
 from app.render.layers import LayerRenderer, margin_padding_px
 from app.render.reference import aperture_samples_mm
-from app.shoot.fidelity import FidelityOptions, SeamFill, SurfaceJoinMasks, disc_kernel, plan_for_scene
+from app.shoot.fidelity import FidelityOptions, SeamFill, SurfaceJoinMasks, plan_for_scene
 from tests.bench.bench_fidelity import Fidelity, _reference_code_hash
 from tests.bench.quality_tools import LOOKS, ReferenceCache, psnr_db, srgb8
+from tests.shoot.layer_exact import blur_and_blend
 
 MARGIN = 0.12
 RAY_SAMPLES = 32
@@ -66,28 +66,6 @@ def join_masks(ctx, scene, lens, plan) -> SurfaceJoinMasks:
     with LayerRenderer(ctx, scene, plan.output, lens, msaa=0) as renderer:
         depth = renderer.render_depth(margin=MARGIN)
     return SurfaceJoinMasks(plan, depth, margin_padding_px(plan.output, MARGIN))
-
-
-def blurred_over(layers, size, joins: SurfaceJoinMasks | None = None):
-    """Each layer blurred by its centre's disc and blended under the ones before (eq 22); with
-    ``joins``, the slices of a surface added (``surface_join``)."""
-    w, h = size
-    blend = IncrementalCompositor(h, w)
-    joined = SurfaceJoin(h, w) if joins is not None else None
-    for layer, colour, alpha, (px, py) in layers:
-        if abs(layer.coc_px) >= 0.5:
-            kernel = disc_kernel(layer.coc_px)
-            colour = cv2.filter2D(colour, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-            alpha = cv2.filter2D(alpha, -1, kernel, borderType=cv2.BORDER_REPLICATE)
-        if joined is not None:
-            joined.before(blend.colour, blend.alpha, *(joins.mask_for(layer) or (None,)))
-        colour, alpha = np.ascontiguousarray(colour[py:py + h, px:px + w]), np.ascontiguousarray(alpha[py:py + h, px:px + w])
-        blend.add(colour, alpha)
-        if joined is not None:
-            joined.after(blend.colour, blend.alpha, colour, alpha)
-    if joined is not None:
-        return normalise(*joined.closed(blend.colour, blend.alpha))
-    return blend.image()
 
 
 def planar_exact(layers, size, samples: int = RAY_SAMPLES):
@@ -131,7 +109,7 @@ def run(bench, *, scenes=("room-spheres", "fence", "holiday"), size=(300, 200)) 
             for label, hide, fill, join in VARIANTS:
                 plan = plans[join]
                 layers = exact_layers(ctx, t["scene"], t["lens"], plan, hide=hide, fill=fill or join, punch=join)
-                image8 = srgb8(blurred_over(layers, (w, h), join_masks(ctx, t["scene"], t["lens"], plan) if join else None))
+                image8 = srgb8(blur_and_blend(layers, (w, h), join_masks(ctx, t["scene"], t["lens"], plan) if join else None))
                 s = (psnr_db(image8, t["reference8"]), psnr_db(image8, t["reference8"], t["boundary"]))
                 series[label].append(s[0])
                 row.append(f"{s[0]:.2f} / {s[1]:.2f}")

@@ -137,8 +137,5 @@ class VirtualDisplay(Display):
     def frame(self) -> np.ndarray:
         return self._frame
 
-    def emitted_radiance(self) -> np.ndarray:
-        return self.model.radiance(self._frame)
-
     def close(self) -> None:
         self._closed = True

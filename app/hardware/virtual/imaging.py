@@ -141,19 +141,6 @@ def _defocus_field_varying(radiance, blur_px, lens):
     return out
 
 
-def image_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, sensor_to_screen_mm: float,
-                 pitch_mm: float, sensor: SensorModel, oversample: int = 1, standard_magnification: float | None = None,
-                 misalignment: np.ndarray | None = None, memo: DefocusMemo | None = None,
-                 codes: np.ndarray | None = None) -> np.ndarray:
-    """The irradiance on the sensor (relative, H_c×W_c×3 float32) for the screen's radiance
-    (display samples, ``oversample`` per pixel) with the lens at ``extension_mm``."""
-    screen = blurred_screen(radiance, lens=lens, extension_mm=extension_mm, sensor_to_screen_mm=sensor_to_screen_mm,
-                            pitch_mm=pitch_mm, sensor=sensor, oversample=oversample,
-                            standard_magnification=standard_magnification, misalignment=misalignment, memo=memo,
-                            codes=codes)
-    return screen.irradiance()
-
-
 class BlurredScreen:
     """The screen's light after the lens (its defocus PSF and the sensor pixel's footprint, in
     screen samples) and where it lands on the sensor: :meth:`irradiance` of the whole sensor or
@@ -186,7 +173,8 @@ def blurred_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float
                    pitch_mm: float, sensor: SensorModel, oversample: int = 1, standard_magnification: float | None = None,
                    misalignment: np.ndarray | None = None, memo: DefocusMemo | None = None,
                    codes: np.ndarray | None = None) -> BlurredScreen:
-    """:func:`image_screen` up to the warp onto the sensor (:class:`BlurredScreen`)."""
+    """The screen's light after the lens (``radiance``: display samples, ``oversample`` per pixel;
+    the lens at ``extension_mm``), ready to be warped onto the sensor (:class:`BlurredScreen`)."""
     radiance = np.ascontiguousarray(radiance, dtype=np.float32)
     h_s, w_s, _ = radiance.shape
     blur_px = tuple(lens.screen_blur_mm(extension_mm, sensor_to_screen_mm, channel_offset_mm=offset)
