@@ -251,7 +251,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("digital_render_bands", int, 4, "A digital layer is rendered in this many bands (smaller render "
                 "targets; 1: all at once)", 1, 64, operator_editable=False),
         Setting("free_render_targets", bool, True, "Free the layer renderer's targets once a layer's frames are read "
-                "back, and the digital renderer after the last digital layer", operator_editable=False),
+                "back unless the next layer is photographed too, and the digital renderer after the last digital "
+                "layer", operator_editable=False),
         Setting("allocator_mmap_threshold_mb", float, 4.0, "Memory blocks at least this large get their own map, "
                 "returned when freed (0: the C library's default, which lets the heap keep them)", 0.0, 32.0,
                 operator_editable=False),

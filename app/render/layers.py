@@ -220,6 +220,7 @@ uniform int u_encode;               // 0 linear, 1 sRGB (IEC 61966-2-1 piecewise
 uniform float u_gamma;
 uniform float u_dither;             // amplitude in 8-bit code values (0: plain rounding, 1: one code)
 uniform vec2 u_origin;              // this band's first pixel in the whole image (banded renders)
+uniform float u_flag_over;          // > 0: out_1's alpha is 1 where a linear value exceeds it, else 0
 layout(location = 0) out vec4 out_1;
 layout(location = 1) out vec4 out_2;
 
@@ -241,8 +242,12 @@ float dither_offset() {
 
 void main() {
     vec4 p = texelFetch(u_premultiplied, ivec2(gl_FragCoord.xy), 0);
-    vec3 c1 = encode(u_gain * p.rgb + (1.0 - p.a) * u_background_1);
-    vec3 c2 = encode(u_gain * p.rgb + (1.0 - p.a) * u_background_2);
+    vec3 l1 = u_gain * p.rgb + (1.0 - p.a) * u_background_1;
+    vec3 l2 = u_gain * p.rgb + (1.0 - p.a) * u_background_2;
+    vec3 brightest = max(l1, l2);
+    float over = max(max(brightest.r, brightest.g), brightest.b) > u_flag_over ? 1.0 : 0.0;
+    vec3 c1 = encode(l1);
+    vec3 c2 = encode(l2);
     if (u_encode != 0 && u_dither > 0.0) {
         // Rectangular dither of one code before the 8-bit target rounds: the mean of many pixels
         // is the unquantised value, where plain rounding leaves flat bands (contour rings).
@@ -250,7 +255,7 @@ void main() {
         c1 = clamp(c1 + d, 0.0, 1.0);
         c2 = clamp(c2 + d, 0.0, 1.0);
     }
-    out_1 = vec4(c1, 1.0);
+    out_1 = vec4(c1, u_flag_over > 0.0 ? over : 1.0);
     out_2 = vec4(c2, 1.0);
 }
 """
@@ -304,35 +309,68 @@ def _matrix_bytes(m: np.ndarray) -> bytes:
 
 
 class _Targets:
-    """The framebuffers of one image size (of one band of it, in a banded renderer)."""
+    """The framebuffers of one image size (of one band of it, in a banded renderer). Only the
+    geometry pass's are made at once; the depth pass's, the linear and the 8-bit composites'
+    when first used: a software GL zeroes every target it makes (about 0.1 s for a 4-sample
+    float target at 1800 × 1250), and a layer's render for the display needs neither depth nor
+    linear frames."""
 
     def __init__(self, ctx, size: tuple[int, int], msaa: int):
+        self.ctx = ctx
         self.size = size
         self.premultiplied = ctx.texture(size, 4, dtype="f4")
         self.premultiplied.filter = (moderngl.NEAREST, moderngl.NEAREST)    # NEAREST: read with texelFetch anyway
-        self.depth_buffer = ctx.depth_renderbuffer(size)
+        self._depth_buffer = self._depth = self._linear = self._encoded = None
+        self.made: list = [self.premultiplied]
         if msaa:
             self.ms_colour = ctx.renderbuffer(size, 4, samples=msaa, dtype="f4")
             self.ms_depth = ctx.depth_renderbuffer(size, samples=msaa)
             self.scene = ctx.framebuffer([self.ms_colour], self.ms_depth)
             self.resolved = ctx.framebuffer([self.premultiplied])
+            self.made += [self.ms_colour, self.ms_depth, self.scene, self.resolved]
         else:
-            self.ms_colour = self.ms_depth = None
             self.scene = ctx.framebuffer([self.premultiplied], self.depth_buffer)
-            self.resolved = None
-        self.depth_texture = ctx.texture(size, 1, dtype="f4")
-        self.depth = ctx.framebuffer([self.depth_texture], self.depth_buffer)
-        self.out_linear = [ctx.texture(size, 4, dtype="f4") for _ in range(2)]
-        self.composite_linear = ctx.framebuffer(self.out_linear)
-        self.out_encoded = [ctx.texture(size, 4, dtype="f1") for _ in range(2)]
-        self.composite_encoded = ctx.framebuffer(self.out_encoded)
+            self.made.append(self.scene)
+
+    @property
+    def depth_buffer(self):
+        if self._depth_buffer is None:
+            self._depth_buffer = self.ctx.depth_renderbuffer(self.size)
+            self.made.append(self._depth_buffer)
+        return self._depth_buffer
+
+    @property
+    def depth(self):
+        """Single-sampled depth (and facing) passes: one float per pixel centre."""
+        if self._depth is None:
+            texture = self.ctx.texture(self.size, 1, dtype="f4")
+            self._depth = self.ctx.framebuffer([texture], self.depth_buffer)
+            self.made += [texture, self._depth]
+        return self._depth
+
+    @property
+    def composite_linear(self):
+        """The two backgrounds' composites in linear light (RGBA32F)."""
+        if self._linear is None:
+            textures = [self.ctx.texture(self.size, 4, dtype="f4") for _ in range(2)]
+            self._linear = self.ctx.framebuffer(textures)
+            self.made += [*textures, self._linear]
+        return self._linear
+
+    @property
+    def composite_encoded(self):
+        """The two backgrounds' composites in 8-bit codes (RGBA8; alpha: the over-white flag)."""
+        if self._encoded is None:
+            textures = [self.ctx.texture(self.size, 4, dtype="f1") for _ in range(2)]
+            self._encoded = self.ctx.framebuffer(textures)
+            self.made += [*textures, self._encoded]
+        return self._encoded
 
     def release(self):
-        for obj in (self.scene, self.resolved, self.depth, self.composite_linear, self.composite_encoded,
-                    self.premultiplied, self.depth_buffer, self.ms_colour, self.ms_depth, self.depth_texture,
-                    *self.out_linear, *self.out_encoded):
-            if obj is not None:
-                obj.release()
+        # Framebuffers before their attachments, the reverse of making.
+        for obj in reversed(self.made):
+            obj.release()
+        self.made.clear()
 
 
 class LayerRenderer:
@@ -672,8 +710,10 @@ class LayerRenderer:
             self.ctx.copy_framebuffer(targets.resolved, targets.scene)
 
     def _composite(self, targets: _Targets, backgrounds, *, encode: bool, fbo=None, blend_add: bool = False,
-                   gain: float = 1.0, dither: float = 0.0, band_y0: int = 0):
+                   gain: float = 1.0, dither: float = 0.0, band_y0: int = 0, flag_over: float = 0.0):
         c = self.composite
+        if "u_flag_over" in c:
+            c["u_flag_over"].value = float(flag_over)
         if "u_origin" in c:
             c["u_origin"].value = (0.0, float(band_y0))
         c["u_premultiplied"].value = 0
@@ -763,6 +803,27 @@ class LayerRenderer:
         joined additively (:mod:`app.compose.surface_join`), where this layer must hold its own
         slice only.
         """
+        return self._render_layer(plan, layer, backgrounds, margin=margin, encode=encode, gain=gain, dither=dither,
+                                  fill_mask=fill_mask, hide_interiors=hide_interiors, fill_punch=fill_punch)[0]
+
+    def render_layer_for_display(self, plan: LayerPlan, layer: Layer, backgrounds, *, over_white: float,
+                                 margin: float = 0.0, dither: float = 0.0, fill_mask: np.ndarray | None = None,
+                                 hide_interiors: bool = False, fill_punch: bool = False):
+        """:meth:`render_layer`'s 8-bit frames, and its linear frames too where some pixel of either
+        is brighter than ``over_white`` (the display's white, 1, plus a rounding allowance): light
+        the display cannot show, which highlight brackets split off (:mod:`app.shoot.highlights`).
+        Returns ``(frames, linear frames or None)``. The test is made as the frames are encoded (a
+        flag in the first 8-bit target's alpha), so a layer within the display's range is read
+        back once, in 8 bits, and encoded by the GPU: no 32-byte-a-pixel linear read-back and no
+        encoding on the CPU (about 0.2 s a layer at 1800 × 1250 on llvmpipe)."""
+        if not (math.isfinite(over_white) and over_white > 0):
+            raise InvalidParameterError(f"over_white must be a positive level, got {over_white!r}")
+        return self._render_layer(plan, layer, backgrounds, margin=margin, encode=True, gain=1.0, dither=dither,
+                                  fill_mask=fill_mask, hide_interiors=hide_interiors, fill_punch=fill_punch,
+                                  over_white=over_white)
+
+    def _render_layer(self, plan, layer, backgrounds, *, margin, encode, gain, dither, fill_mask, hide_interiors,
+                      fill_punch, over_white: float | None = None):
         if not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
             raise InvalidParameterError(f"dither must be between 0 and 4 code values, got {dither!r}")
         uniforms = self.layer_uniforms(plan, layer)
@@ -801,14 +862,31 @@ class LayerRenderer:
         dtype = "f1" if encode else "f4"
         w, h = size
         images = tuple(np.empty((h, w, 3), np.uint8 if encode else np.float32) for _ in range(2))
-        for y0, rows in self._bands(size):
+        bands = self._bands(size)
+        flagged = False
+        for y0, rows in bands:
             self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
                                      clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0)
-            self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0)
+            self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0,
+                            flag_over=over_white or 0.0)
             for k, image in enumerate(images):
-                self._read(fbo, k, 3, dtype, rows, out=image[h - y0 - rows:h - y0])
+                if k == 0 and over_white is not None:
+                    rgba = self._read(fbo, 0, 4, dtype, rows)
+                    image[h - y0 - rows:h - y0] = rgba[:, :, :3]
+                    flagged = flagged or bool(rgba[:, :, 3].any())
+                else:
+                    self._read(fbo, k, 3, dtype, rows, out=image[h - y0 - rows:h - y0])
+        linear = None
+        if flagged and len(bands) == 1:
+            # The layer's premultiplied light is still in its target: composited again, linear.
+            self._composite(targets, bgs, encode=False, gain=gain)
+            linear = tuple(self._read(targets.composite_linear, k, 3, "f4") for k in range(2))
+        elif flagged:
+            linear = self._render_layer(plan, layer, backgrounds, margin=margin, encode=False, gain=gain,
+                                        dither=0.0, fill_mask=fill_mask, hide_interiors=hide_interiors,
+                                        fill_punch=fill_punch)[0]
         self.restore_framebuffer()
-        return images
+        return images, linear
 
     def render_pinhole(self, *, margin: float = 0.0, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The all-in-focus image (``float32`` linear H×W×3, background at infinity where no geometry)

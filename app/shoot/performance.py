@@ -5,10 +5,12 @@ changes the picture beyond float rounding.
   twice the output's pixels with 4× multisampling, whose render targets are 0.6 GB at 1203 × 800;
   drawn in this many horizontal bands, one after another, the targets are that much smaller
   (:class:`app.render.layers.LayerRenderer` ``bands``). 1 draws the whole image at once.
-- ``free_render_targets``: the photographed layers' render targets are freed as soon as a
-  layer's frames are read back (made again for the next layer's render), so they are not held
-  through the photos nor beside the digital layers' renderer, which is freed as soon as the last
-  digital layer is done.
+- ``free_render_targets``: the photographed layers' render targets are freed once a layer's
+  frames are read back where the next layer is digital or there is none, so they are not held
+  beside the digital layers' renderer (freed as soon as the last digital layer is done) nor
+  through the last photos; between two photographed layers they are kept (a software GL zeroes
+  every target it makes: 0.05-0.1 s a layer, and the shot's peak is at a layer's render, when
+  they exist anyway: measured +21 MiB of peak against freeing them after every layer).
 - ``allocator_mmap_threshold_mb``: glibc's malloc serves blocks at least this large from their
   own memory maps, returned to the system when freed. Its default raises that threshold up to
   32 MB as blocks are freed, after which a shot's many 6-30 MB frames come from the heap, whose

@@ -37,6 +37,8 @@ JSON that refers to it), checked on load (format, version, fingerprint, hash, sh
 
 from __future__ import annotations
 
+import functools
+
 import hashlib
 import io
 import json
@@ -354,12 +356,20 @@ class PlateKeeper:
 
 
 def plain_frame(display_size: tuple[int, int], background_linear) -> np.ndarray:
-    """A whole display frame of one linear colour, encoded for the display."""
+    """A whole display frame of one linear colour, encoded for the display (a new array)."""
+    return _plain_frame(tuple(int(v) for v in display_size), tuple(float(v) for v in np.ravel(background_linear))).copy()
+
+
+@functools.lru_cache(maxsize=4)
+def _plain_frame(display_size: tuple[int, int], background_linear: tuple[float, ...]) -> np.ndarray:
+    # Made once per colour (a shot shows two, on every layer's frames): filling a frame by
+    # broadcasting a pixel costs ten times a copy of it (20 ms against 2 ms at 1920 × 1080).
     from app.colour import linear_to_srgb8
 
     dw, dh = display_size
     frame = np.empty((dh, dw, 3), np.uint8)
     frame[:] = linear_to_srgb8(np.asarray(background_linear, np.float32))
+    frame.setflags(write=False)
     return frame
 
 

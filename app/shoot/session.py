@@ -602,26 +602,43 @@ class ShotSession:
             depth = depth_renderer.render_depth(margin=layout.margin)
         return SurfaceJoinMasks(plan, depth, margin_padding_px(output, layout.margin))
 
-    def _render(self, renderer, plan, layer, backgrounds, **options):
-        """A photographed layer's frames; with ``free_render_targets`` the renderer's targets (a
-        few hundred MB on a software GL) are freed once they are read back, so they are not held
-        through the frames' preparation and the photos (the next render makes them again)."""
-        images = renderer.render_layer(plan, layer, backgrounds, **options)
-        if self.request.performance.free_render_targets:
+    def _render(self, renderer, plan, layer, backgrounds, *, for_display: bool = False, **options):
+        """A photographed layer's frames (``for_display``: :meth:`LayerRenderer.render_layer_for_display`);
+        with ``free_render_targets`` the renderer's targets (a few hundred MB on a software GL) are
+        freed once they are read back, so they are not held through the frames' preparation and
+        the photos (the next render makes them again)."""
+        render = renderer.render_layer_for_display if for_display else renderer.render_layer
+        images = render(plan, layer, backgrounds, **options)
+        if self.request.performance.free_render_targets and not self._next_renders_here(plan, layer):
             renderer.release_targets()
         return images
+
+    @staticmethod
+    def _next_renders_here(plan, layer) -> bool:
+        """Whether the layer after ``layer`` is photographed too (rendered by the same renderer):
+        its targets are then kept for it. A software GL zeroes each target it makes (about 0.1 s
+        a layer at 1431 × 951); the shot's peak memory is at a layer's render, when they exist
+        anyway. Before a digital layer (whose renderer is larger) and after the last render they
+        are freed."""
+        following = plan.layers[plan.layers.index(layer) + 1:]
+        return bool(following) and not following[0].digital
 
     def _brackets(self, renderer, plan, layer, layout, backgrounds):
         """The layer's frames with highlight brackets (None where brackets are off)."""
         if self._bracket_shutter_s is None:
             return None
-        from app.shoot.highlights import bracket_frames
+        from app.shoot.highlights import EXCESS_THRESHOLD, Brackets, bracket_frames
 
-        over = self._timed(layer.index, "render", lambda: self._render(
-            renderer, plan, layer, backgrounds, margin=layout.margin, encode=False, **self._layer_extras(layer)),
-            phase="rendering")
-        blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
         fidelity = self.request.fidelity
+        # The frames for the display at once; the linear renders only where the layer has light
+        # beyond the display's white (most layers have none).
+        frames, over = self._timed(layer.index, "render", lambda: self._render(
+            renderer, plan, layer, backgrounds, for_display=True, over_white=1.0 + EXCESS_THRESHOLD,
+            margin=layout.margin, dither=1.0 if fidelity.dither else 0.0, **self._layer_extras(layer)),
+            phase="rendering")
+        if over is None:
+            return Brackets(base=frames, highlight=None, excess_scale=0.0, exposure=1.0)
+        blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
         brackets = bracket_frames(*over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
                                   dither=fidelity.dither, backgrounds=backgrounds, shared=fidelity.shared_highlight,
                                   gain_max_excess=fidelity.highlight_gain_max_excess)

@@ -261,6 +261,32 @@ def test_bad_arguments_are_refused(gl_context, plan):
     r.release()   # safe twice
 
 
+@pytest.mark.parametrize("msaa, bands", [(0, 1), (4, 1), (4, 3)])
+def test_frames_for_the_display_carry_linear_renders_only_when_light_exceeds_white(gl_context, plan, msaa, bands):
+    # One unlit plane inside a middle layer; its colour scaled past the display's white in one
+    # channel makes the layer need its linear renders (highlight brackets), not otherwise.
+    layer = plan.layers[len(plan.layers) // 2]
+    depth = layer_depth_m(plan, layer.index)
+    for colour, bright in ((SURFACE, False), ((1.6, 0.4, 0.1), True)):
+        scene = planes(unlit_plane(depth, colour, half_size_m=0.05))
+        with LayerRenderer(gl_context, scene, OUTPUT, LENS, msaa=msaa, bands=bands) as r:
+            frames, linear = r.render_layer_for_display(plan, layer, BACKGROUNDS, over_white=1.0 + 0.5 / 255,
+                                                        dither=1.0)
+            encoded = r.render_layer(plan, layer, BACKGROUNDS, dither=1.0)
+            exact = r.render_layer(plan, layer, BACKGROUNDS, encode=False)
+        for got, want in zip(frames, encoded):      # the same 8-bit frames as render_layer's
+            np.testing.assert_array_equal(got, want)
+        if bright:
+            assert linear is not None and max(float(x.max()) for x in linear) > 1.5
+            for got, want in zip(linear, exact):
+                np.testing.assert_array_equal(got, want)
+        else:
+            assert linear is None and max(float(x.max()) for x in exact) <= 1.0
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS, msaa=0) as r:
+        with pytest.raises(InvalidParameterError, match="over_white"):
+            r.render_layer_for_display(plan, layer, BACKGROUNDS, over_white=float("nan"))
+
+
 def test_clipping_a_layer_at_its_transitive_end_changes_nothing_but_rounding(gl_context):
     """Eq 6 gives everything beyond a layer's transitive end α = 0 and it can hide only what lies
     still farther, so clipping it away (the renderer's default, to spare the shading) leaves the

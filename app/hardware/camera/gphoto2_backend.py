@@ -695,12 +695,12 @@ def decode_image_bytes(data: bytes, file_name: str, image_format: str) -> tuple[
         if data.rfind(b"\xff\xd9") < 2:
             raise CameraError(f"the JPEG {file_name!r} ({len(data)} bytes) is truncated: no end-of-image marker",
                               remedy="try again; if it persists, check the camera's card and USB cable")
-        flags = cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION
-        bgr = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
-        if bgr is None:
+        flags = cv2.IMREAD_COLOR_RGB | cv2.IMREAD_IGNORE_ORIENTATION
+        rgb = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
+        if rgb is None:
             raise CameraError(f"could not decode the JPEG {file_name!r} ({len(data)} bytes)",
                               remedy="try again; if it persists, check the camera's card")
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), False
+        return rgb, False
     extension = os.path.splitext(file_name)[1].lower()
     if extension in RAW_FILE_EXTENSIONS or image_format == "raw":
         return _decode_raw(data, file_name), True

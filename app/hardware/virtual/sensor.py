@@ -150,8 +150,9 @@ def _encode_kernel(irradiance, exposure, lut, out):
 
 def decode_jpeg(data: bytes) -> np.ndarray:
     """JPEG bytes → RGB uint8; a corrupt file is a camera error (what the camera delivered is bad)."""
-    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    # Decoded straight into RGB (OpenCV ≥ 4.10): no channel swap of a 6-Mpx frame after it.
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
     if image is None:
         raise CameraError(f"the camera's file is not a decodable JPEG ({len(data)} bytes)",
                           remedy="try again; if it persists, check the camera")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return image
