@@ -144,6 +144,28 @@ TimeoutStartSec=600s
 """
 
 
+# The kernel's one line on a process killed by a signal it did not handle ("bokeh-booth[123]:
+# segfault at 0 ip ... in swrast_dri.so[...]": the faulting thread, the library) is logged at
+# KERN_INFO, below the console level that "quiet" sets, and journald forwards no kernel messages
+# to the console: the test's copy prints info messages on the serial console, so a crash of a
+# native thread (faulthandler then marks no Python thread) names its library in serial.log.
+SYSCTL_TEXT = """# make image-test only: kernel info messages (unhandled signals) on the serial console
+kernel.printk = 7 4 1 7
+debug.exception-trace = 1
+"""
+SYSCTL_FILE = "99-image-test.conf"
+
+#: What serial.log says of a process that died of a signal (collected into report.json).
+NATIVE_FAULT = re.compile(r"^.*(?:segfault at|traps: |general protection fault|"
+                          r"bokeh-booth-kiosk\.service: Main process exited, code=(?:dumped|killed), "
+                          r"status=(?!9/|15/)).*$", re.MULTILINE)    # not the test's own SIGKILL, nor a stop
+
+
+def native_faults(serial_text: str) -> list[str]:
+    """The serial log's lines on processes killed by a fault (the kernel's and systemd's)."""
+    return [m.group(0).strip() for m in NATIVE_FAULT.finditer(serial_text)]
+
+
 def prepare_disk(image: Path, out: Path, rootfs: Path, head: tuple[int, int]) -> Path:
     """A copy of the image with the test's settings on the data partition, and on the root the kill
     hook and the emulator's longer watchdog (this copy only)."""
@@ -165,11 +187,14 @@ def prepare_disk(image: Path, out: Path, rootfs: Path, head: tuple[int, int]) ->
     _extract(disk, root_part, root_fs)
     drop_in = out / "image-test.conf"
     drop_in.write_text(WATCHDOG_DROP_IN)
+    sysctl = out / SYSCTL_FILE
+    sysctl.write_text(SYSCTL_TEXT)
     debugfs(root_fs, "cd /usr/lib/systemd/system", f"write {kill_unit} {KILL_UNIT}",
             "cd /etc/systemd/system/multi-user.target.wants",
             f"symlink {KILL_UNIT} /usr/lib/systemd/system/{KILL_UNIT}",
             f"mkdir /etc/systemd/system/{KIOSK_UNIT}.d",
-            f"cd /etc/systemd/system/{KIOSK_UNIT}.d", f"write {drop_in} image-test.conf")
+            f"cd /etc/systemd/system/{KIOSK_UNIT}.d", f"write {drop_in} image-test.conf",
+            "cd /usr/lib/sysctl.d", f"write {sysctl} {SYSCTL_FILE}")
     _put_back(disk, root_part, root_fs)
     data_fs.unlink()
     root_fs.unlink()
@@ -466,7 +491,11 @@ def run(args) -> int:
             boot.screendump(0, "head0-ui-after-kill")
     finally:
         boot.stop()
+        faults = native_faults(boot.text())
+        for line in faults:
+            log(f"native fault: {line}")
         report = {"milestones_s": boot.milestones, "notes": boot.notes, "head_size": list(head),
+                  "native_faults": faults,
                   "accelerator": "kvm" if "accel=kvm" in " ".join(qemu_command(disk, out, head, vars_file)) else "tcg"}
         (out / "report.json").write_text(json.dumps(report, indent=2) + "\n")
         for leftover in ("disk.img", "OVMF_VARS.fd"):
