@@ -411,6 +411,7 @@ class LayerRenderer:
         # The framebuffer bound before us (a Qt widget's, or none): bound again after each public
         # call and at release, so that no released framebuffer of ours stays bound.
         self._outer_fbo = ctx.fbo
+        self._last_for_display = None       # (size, backgrounds) of the last render_layer_for_display
         check_render_size(ctx, (output.width_px, output.height_px), msaa)
         self.focal_px = pixel_focal_length_px(lens, output)
         overdraw = estimated_overdraw(scene, self.focal_px, (output.width_px, output.height_px))
@@ -575,6 +576,7 @@ class LayerRenderer:
     def release_targets(self) -> None:
         """Free the render targets (kept between renders of one size otherwise); the next render
         makes them again. The shaders, geometry and textures stay."""
+        self._last_for_display = None
         self.restore_framebuffer()
         for t in self._targets.values():
             t.release()
@@ -705,6 +707,7 @@ class LayerRenderer:
 
     def _premultiplied_pass(self, targets: _Targets, **kwargs) -> None:
         """Geometry into the (multisampled) scene target, resolved into ``targets.premultiplied``."""
+        self._last_for_display = None       # the kept light is overwritten
         self._draw(fbo=targets.scene, **kwargs)
         if self.msaa:
             self.ctx.copy_framebuffer(targets.resolved, targets.scene)
@@ -822,6 +825,25 @@ class LayerRenderer:
                                   fill_mask=fill_mask, hide_interiors=hide_interiors, fill_punch=fill_punch,
                                   over_white=over_white)
 
+    def frames_again_at_gain(self, gain: float, *, dither: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The last :meth:`render_layer_for_display`'s 8-bit frames again with the layer's own light
+        scaled by ``gain`` (the backgrounds not), from its premultiplied light still in the render
+        target: no geometry pass, no linear read-back, the encoding on the GPU. A layer a little
+        brighter than white is shown so (:func:`app.shoot.highlights.layer_gain_to_fit`). Only
+        until the next render or :meth:`release_targets`, and for an unbanded renderer."""
+        last = self._last_for_display
+        if last is None or last[0] not in self._targets or self.bands != 1:
+            raise InvalidParameterError("no layer's light is kept to show again (render_layer_for_display first, "
+                                        "on an unbanded renderer, before its targets are released)")
+        if not (math.isfinite(gain) and gain > 0) or not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
+            raise InvalidParameterError(f"bad gain {gain!r} or dither {dither!r}")
+        size, bgs = last
+        targets = self._targets[size]
+        self._composite(targets, bgs, encode=True, gain=gain, dither=dither)
+        frames = tuple(self._read(targets.composite_encoded, k, 3, "f1") for k in range(2))
+        self.restore_framebuffer()
+        return frames
+
     def _render_layer(self, plan, layer, backgrounds, *, margin, encode, gain, dither, fill_mask, hide_interiors,
                       fill_punch, over_white: float | None = None):
         if not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
@@ -877,6 +899,7 @@ class LayerRenderer:
                 else:
                     self._read(fbo, k, 3, dtype, rows, out=image[h - y0 - rows:h - y0])
         linear = None
+        self._last_for_display = (size, bgs) if over_white is not None else None
         if flagged and len(bands) == 1:
             # The layer's premultiplied light is still in its target: composited again, linear.
             self._composite(targets, bgs, encode=False, gain=gain)

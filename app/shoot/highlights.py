@@ -148,7 +148,8 @@ def layer_gain_to_fit(over_1: np.ndarray, over_2: np.ndarray, backgrounds, *, sp
 
 
 def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: float, max_exposure: float,
-                   dither: bool, backgrounds=None, shared: bool = False, gain_max_excess: float = 0.0) -> Brackets | None:
+                   dither: bool, backgrounds=None, shared: bool = False, gain_max_excess: float = 0.0,
+                   frames_at_gain=None) -> Brackets | None:
     """The frames for a layer whose light over the two backgrounds is ``over_1``, ``over_2``
     (linear float, H×W×3, at the display's resolution); ``highlight`` is ``None`` where it fits
     under white (the base frames are then the layer as it is).
@@ -167,6 +168,9 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
     most this is not bracketed but shown at its own gain (:func:`layer_gain_to_fit`, in
     ``Brackets.gain``; the compositor divides it out): no photo more, at the cost of
     ``log2(1 + E)`` bits of its 8 that the dither and the lens's blur mostly hide.
+    ``frames_at_gain(gain)``, where given, makes those frames (the renderer's
+    :meth:`~app.render.layers.LayerRenderer.frames_again_at_gain`: the same formula encoded on the
+    GPU from the layer's exact premultiplied light, within one code of the encoding here).
     """
     if over_1.shape != over_2.shape or over_1.ndim != 3:
         raise InvalidParameterError(f"the two renders differ in shape: {over_1.shape} vs {over_2.shape}")
@@ -185,6 +189,9 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
         excess_scale = float(excess.max())
         if excess_scale <= gain_max_excess:
             gain = layer_gain_to_fit(over_1, over_2, backgrounds, split=(premultiplied, alpha))
+            if frames_at_gain is not None:
+                return Brackets(base=tuple(frames_at_gain(gain)), highlight=None, excess_scale=0.0, exposure=1.0,
+                                gain=gain)
             base = tuple(encode8(np.minimum(gain * premultiplied + (1.0 - alpha) * np.asarray(b, np.float32), 1.0),
                                  pattern) for b in backgrounds)
             return Brackets(base=base, highlight=None, excess_scale=0.0, exposure=1.0, gain=gain)

@@ -602,16 +602,22 @@ class ShotSession:
             depth = depth_renderer.render_depth(margin=layout.margin)
         return SurfaceJoinMasks(plan, depth, margin_padding_px(output, layout.margin))
 
-    def _render(self, renderer, plan, layer, backgrounds, *, for_display: bool = False, **options):
+    def _render(self, renderer, plan, layer, backgrounds, *, for_display: bool = False, keep_targets: bool = False,
+                **options):
         """A photographed layer's frames (``for_display``: :meth:`LayerRenderer.render_layer_for_display`);
         with ``free_render_targets`` the renderer's targets (a few hundred MB on a software GL) are
         freed once they are read back, so they are not held through the frames' preparation and
-        the photos (the next render makes them again)."""
+        the photos (the next render makes them again); ``keep_targets``: the caller frees them
+        (:meth:`_release_after`) once done with the layer's light in them."""
         render = renderer.render_layer_for_display if for_display else renderer.render_layer
         images = render(plan, layer, backgrounds, **options)
+        if not keep_targets:
+            self._release_after(renderer, plan, layer)
+        return images
+
+    def _release_after(self, renderer, plan, layer) -> None:
         if self.request.performance.free_render_targets and not self._next_renders_here(plan, layer):
             renderer.release_targets()
-        return images
 
     @staticmethod
     def _next_renders_here(plan, layer) -> bool:
@@ -632,16 +638,23 @@ class ShotSession:
         fidelity = self.request.fidelity
         # The frames for the display at once; the linear renders only where the layer has light
         # beyond the display's white (most layers have none).
+        dither = 1.0 if fidelity.dither else 0.0
         frames, over = self._timed(layer.index, "render", lambda: self._render(
             renderer, plan, layer, backgrounds, for_display=True, over_white=1.0 + EXCESS_THRESHOLD,
-            margin=layout.margin, dither=1.0 if fidelity.dither else 0.0, **self._layer_extras(layer)),
+            margin=layout.margin, dither=dither, keep_targets=True, **self._layer_extras(layer)),
             phase="rendering")
-        if over is None:
-            return Brackets(base=frames, highlight=None, excess_scale=0.0, exposure=1.0)
-        blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
-        brackets = bracket_frames(*over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
-                                  dither=fidelity.dither, backgrounds=backgrounds, shared=fidelity.shared_highlight,
-                                  gain_max_excess=fidelity.highlight_gain_max_excess)
+        try:
+            if over is None:
+                return Brackets(base=frames, highlight=None, excess_scale=0.0, exposure=1.0)
+            blur_display_px = abs(layer.screen_blur_mm) / plan.rig.screen_pitch_mm
+            brackets = bracket_frames(
+                *over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
+                dither=fidelity.dither, backgrounds=backgrounds, shared=fidelity.shared_highlight,
+                gain_max_excess=fidelity.highlight_gain_max_excess,
+                # A layer shown at its own gain: its frames encoded again by the GPU from its light.
+                frames_at_gain=lambda gain: renderer.frames_again_at_gain(gain, dither=dither))
+        finally:
+            self._release_after(renderer, plan, layer)
         if brackets.highlight is not None:
             self.highlight_layers.append({"layer": layer.index, "excess_scale": round(brackets.excess_scale, 4),
                                           "exposure": round(brackets.exposure, 4), "frames": len(brackets.highlight)})

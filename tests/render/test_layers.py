@@ -287,6 +287,24 @@ def test_frames_for_the_display_carry_linear_renders_only_when_light_exceeds_whi
             r.render_layer_for_display(plan, layer, BACKGROUNDS, over_white=float("nan"))
 
 
+def test_frames_again_at_a_gain_are_the_layer_rendered_at_that_gain(gl_context, plan):
+    layer = plan.layers[len(plan.layers) // 2]
+    scene = planes(unlit_plane(layer_depth_m(plan, layer.index), (1.6, 0.4, 0.1), half_size_m=0.05))
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS, msaa=4) as r:
+        with pytest.raises(InvalidParameterError, match="no layer"):
+            r.frames_again_at_gain(0.5)
+        r.render_layer_for_display(plan, layer, BACKGROUNDS, over_white=1.0 + 0.5 / 255, dither=1.0)
+        again = r.frames_again_at_gain(0.6, dither=1.0)
+        with pytest.raises(InvalidParameterError, match="gain"):
+            r.frames_again_at_gain(float("inf"))
+        expected = r.render_layer(plan, layer, BACKGROUNDS, gain=0.6, dither=1.0)
+        with pytest.raises(InvalidParameterError, match="no layer"):
+            r.frames_again_at_gain(0.6)      # another render overwrote the kept light
+    for got, want in zip(again, expected):
+        np.testing.assert_array_equal(got, want)
+    assert max(int(f.max()) for f in again) < 255      # 1.6 × 0.6 < 1: within white now
+
+
 def test_clipping_a_layer_at_its_transitive_end_changes_nothing_but_rounding(gl_context):
     """Eq 6 gives everything beyond a layer's transitive end α = 0 and it can hide only what lies
     still farther, so clipping it away (the renderer's default, to spare the shading) leaves the

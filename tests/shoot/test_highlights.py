@@ -324,3 +324,34 @@ def test_a_large_frame_is_encoded_in_halves_to_the_same_codes():
         if dither is not None:
             expected += dither[..., None] - np.float32(0.5)
         np.testing.assert_array_equal(encode8(linear, dither), np.clip(np.rint(expected), 0, 255).astype(np.uint8))
+
+
+def test_a_layer_at_its_own_gain_is_encoded_by_the_gpu_within_a_code_of_the_cpu(gl_context):
+    """The shot's own-gain frames come from the renderer again (frames_again_at_gain): the same
+    gain as bracket_frames computes from the linear renders, and the same frames within one code
+    (float rounding of the two encodings) of those it would encode itself."""
+    from app.optics import plan_layers
+    from app.shoot.highlights import EXCESS_THRESHOLD
+
+    scene = panel_scene(radiance=1.5)            # excess 0.5: under the default gain_max_excess
+    backgrounds = ShotRequest(scene=None).background_colours()
+    plan = plan_layers(LENS, OUTPUT, Rig(), near_m=1.0)
+    layer = next(layer for layer in plan.layers if layer.front_mm <= 2200.0 < layer.back_mm)
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        frames, over = renderer.render_layer_for_display(plan, layer, backgrounds, over_white=1.0 + EXCESS_THRESHOLD,
+                                                         dither=1.0)
+        assert over is not None
+        gains = []
+
+        def again(gain):
+            gains.append(gain)
+            return renderer.frames_again_at_gain(gain, dither=1.0)
+
+        gpu = bracket_frames(*over, blur_radius_px=0.0, max_exposure=8.0, dither=True, backgrounds=backgrounds,
+                             gain_max_excess=3.0, frames_at_gain=again)
+    cpu = bracket_frames(*over, blur_radius_px=0.0, max_exposure=8.0, dither=True, backgrounds=backgrounds,
+                         gain_max_excess=3.0)
+    assert gpu.highlight is None and gains == [gpu.gain] and gpu.gain == pytest.approx(cpu.gain) and gpu.gain < 0.7
+    for a, b in zip(gpu.base, cpu.base):
+        assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
+        assert (a != b).mean() < 0.01
