@@ -69,23 +69,30 @@ def surface_continuity(layer_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 np.abs(layer_map[:, 1:] - layer_map[:, :-1]) < CONTINUOUS_JUMP_LAYERS)
 
 
-def _sorted_pair_ends(layer_map: np.ndarray, continuity) -> tuple[np.ndarray, np.ndarray]:
+def _pair_ends(layer_map: np.ndarray, continuity) -> tuple[np.ndarray, np.ndarray]:
     """The lower and the higher layer of every pair of continuous surface
-    (:func:`surface_continuity`), each sorted: made once, searched for every candidate boundary."""
+    (:func:`surface_continuity`): made once, counted against every candidate boundary."""
     lows, highs = [], []
     for (a, b), ok in zip(((layer_map[:-1, :], layer_map[1:, :]), (layer_map[:, :-1], layer_map[:, 1:])), continuity):
         a, b = a[ok], b[ok]
         lows.append(np.minimum(a, b))
         highs.append(np.maximum(a, b))
-    return np.sort(np.concatenate(lows)), np.sort(np.concatenate(highs))
+    return np.concatenate(lows), np.concatenate(highs)
 
 
-def _crossing_counts(pair_ends: tuple[np.ndarray, np.ndarray], candidates: np.ndarray) -> np.ndarray:
-    """For each candidate boundary, the pairs of continuous surface that straddle it
-    (``pair_ends``: :func:`_sorted_pair_ends`)."""
-    low, high = pair_ends
-    # pair straddles c when low < c <= high: #(low < c) - #(high < c)
-    return (np.searchsorted(low, candidates, side="left") - np.searchsorted(high, candidates, side="left")).astype(int)
+def _counts_below(data: np.ndarray, thresholds: np.ndarray, *, inclusive: bool = False) -> np.ndarray:
+    """For each threshold ``t``: how many of ``data`` are ``< t`` (``<= t`` when ``inclusive``).
+    Each datum is placed among the few sorted thresholds (not the data sorted: a million values
+    against a few dozen thresholds); ``d < t_j`` exactly when ``j`` is at least the number of
+    thresholds ``<= d``, so a cumulative count of those places is the answer, exactly."""
+    thresholds = np.asarray(thresholds, np.float64)
+    order = np.argsort(thresholds, kind="stable")
+    ordered = thresholds[order]
+    places = np.searchsorted(ordered, data, side="left" if inclusive else "right")
+    counts = np.cumsum(np.bincount(places, minlength=ordered.size + 1))[:ordered.size]
+    out = np.empty(ordered.size, np.int64)
+    out[order] = counts
+    return out
 
 
 def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: float) -> list[Seam]:
@@ -100,17 +107,22 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
     if not 0.0 <= tolerance <= 0.5:
         raise InvalidParameterError(f"seam tolerance must be 0..0.5 layers, got {tolerance!r}")
     indices = list(indices)
-    values = np.sort(layer_map[np.isfinite(layer_map)])
-    pair_ends = _sorted_pair_ends(layer_map, surface_continuity(layer_map))
+    values = layer_map[np.isfinite(layer_map)]
+    low, high = _pair_ends(layer_map, surface_continuity(layer_map))
+    steps = int(round(tolerance / STEP_LAYERS))
+    offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
+    every = np.concatenate([index + 0.5 + offsets for index in indices[:-1]]) if len(indices) > 1 else np.empty(0)
+    # Every seam's candidates counted at once: a pair straddles c when low < c <= high, i.e.
+    # #(low < c) - #(high < c); the pixels near c are #(value <= c + guard) - #(value < c - guard).
+    crossing_all = _counts_below(low, every) - _counts_below(high, every)
+    near_all = (_counts_below(values, every + GUARD_LAYERS, inclusive=True)
+                - _counts_below(values, every - GUARD_LAYERS))
     seams = []
-    for index, following in zip(indices[:-1], indices[1:]):
+    for k, index in enumerate(indices[:-1]):
         nominal = index + 0.5
-        steps = int(round(tolerance / STEP_LAYERS))
-        offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
-        candidates = nominal + offsets
-        crossing = _crossing_counts(pair_ends, candidates)
-        near = (np.searchsorted(values, candidates + GUARD_LAYERS, side="right")
-                - np.searchsorted(values, candidates - GUARD_LAYERS, side="left"))
+        candidates = every[k * offsets.size:(k + 1) * offsets.size]
+        crossing = crossing_all[k * offsets.size:(k + 1) * offsets.size]
+        near = near_all[k * offsets.size:(k + 1) * offsets.size]
         gaps = np.flatnonzero(crossing == 0)
         if gaps.size:
             best = int(gaps[np.lexsort((np.abs(offsets[gaps]), near[gaps]))[0]])
