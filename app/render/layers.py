@@ -352,19 +352,21 @@ class _Targets:
     def composite_linear(self):
         """The two backgrounds' composites in linear light (RGBA32F)."""
         if self._linear is None:
-            textures = [self.ctx.texture(self.size, 4, dtype="f4") for _ in range(2)]
-            self._linear = self.ctx.framebuffer(textures)
-            self.made += [*textures, self._linear]
+            self._linear = self._composite_pair("f4")
         return self._linear
 
     @property
     def composite_encoded(self):
         """The two backgrounds' composites in 8-bit codes (RGBA8; alpha: the over-white flag)."""
         if self._encoded is None:
-            textures = [self.ctx.texture(self.size, 4, dtype="f1") for _ in range(2)]
-            self._encoded = self.ctx.framebuffer(textures)
-            self.made += [*textures, self._encoded]
+            self._encoded = self._composite_pair("f1")
         return self._encoded
+
+    def _composite_pair(self, dtype: str):
+        textures = [self.ctx.texture(self.size, 4, dtype=dtype) for _ in range(2)]
+        framebuffer = self.ctx.framebuffer(textures)
+        self.made += [*textures, framebuffer]
+        return framebuffer
 
     def release(self):
         # Framebuffers before their attachments, the reverse of making.
