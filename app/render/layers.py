@@ -282,6 +282,13 @@ def margin_padding_px(output: OutputFormat, margin: float) -> tuple[int, int]:
     return pad
 
 
+def _check_gain_and_dither(gain: float, dither: float) -> None:
+    if not (math.isfinite(gain) and gain > 0):
+        raise InvalidParameterError(f"gain must be a positive number, got {gain!r}")
+    if not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
+        raise InvalidParameterError(f"dither must be between 0 and 4 code values, got {dither!r}")
+
+
 def _background(value, what: str) -> tuple[float, float, float]:
     try:
         c = tuple(float(v) for v in value)
@@ -837,8 +844,7 @@ class LayerRenderer:
         if last is None or last[0] not in self._targets or self.bands != 1:
             raise InvalidParameterError("no layer's light is kept to show again (render_layer_for_display first, "
                                         "on an unbanded renderer, before its targets are released)")
-        if not (math.isfinite(gain) and gain > 0) or not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
-            raise InvalidParameterError(f"bad gain {gain!r} or dither {dither!r}")
+        _check_gain_and_dither(gain, dither)
         size, bgs = last
         targets = self._targets[size]
         self._composite(targets, bgs, encode=True, gain=gain, dither=dither)
@@ -848,15 +854,12 @@ class LayerRenderer:
 
     def _render_layer(self, plan, layer, backgrounds, *, margin, encode, gain, dither, fill_mask, hide_interiors,
                       fill_punch, over_white: float | None = None):
-        if not (math.isfinite(dither) and 0.0 <= dither <= 4.0):
-            raise InvalidParameterError(f"dither must be between 0 and 4 code values, got {dither!r}")
+        _check_gain_and_dither(gain, dither)
         uniforms = self.layer_uniforms(plan, layer)
         bgs = (_background(backgrounds[0], "backgrounds[0]"), _background(backgrounds[1], "backgrounds[1]")) \
             if len(backgrounds) == 2 else None
         if bgs is None:
             raise InvalidParameterError(f"backgrounds must be two RGB triples, got {backgrounds!r}")
-        if not (math.isfinite(gain) and gain > 0):
-            raise InvalidParameterError(f"gain must be a positive number, got {gain!r}")
         size = self.image_size(margin)
         targets = self._targets_for(size)
         is_farthest = math.isinf(layer.back_mm)

@@ -38,7 +38,6 @@ JSON that refers to it), checked on load (format, version, fingerprint, hash, sh
 from __future__ import annotations
 
 import functools
-
 import hashlib
 import io
 import json

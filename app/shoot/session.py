@@ -602,17 +602,12 @@ class ShotSession:
             depth = depth_renderer.render_depth(margin=layout.margin)
         return SurfaceJoinMasks(plan, depth, margin_padding_px(output, layout.margin))
 
-    def _render(self, renderer, plan, layer, backgrounds, *, for_display: bool = False, keep_targets: bool = False,
-                **options):
-        """A photographed layer's frames (``for_display``: :meth:`LayerRenderer.render_layer_for_display`);
-        with ``free_render_targets`` the renderer's targets (a few hundred MB on a software GL) are
-        freed once they are read back, so they are not held through the frames' preparation and
-        the photos (the next render makes them again); ``keep_targets``: the caller frees them
-        (:meth:`_release_after`) once done with the layer's light in them."""
-        render = renderer.render_layer_for_display if for_display else renderer.render_layer
-        images = render(plan, layer, backgrounds, **options)
-        if not keep_targets:
-            self._release_after(renderer, plan, layer)
+    def _render(self, renderer, plan, layer, backgrounds, **options):
+        """A photographed layer's frames; with ``free_render_targets`` the renderer's targets (a
+        few hundred MB on a software GL) are freed once they are read back (:meth:`_release_after`),
+        so they are not held through the frames' preparation and the photos."""
+        images = renderer.render_layer(plan, layer, backgrounds, **options)
+        self._release_after(renderer, plan, layer)
         return images
 
     def _release_after(self, renderer, plan, layer) -> None:
@@ -637,12 +632,12 @@ class ShotSession:
 
         fidelity = self.request.fidelity
         # The frames for the display at once; the linear renders only where the layer has light
-        # beyond the display's white (most layers have none).
+        # beyond the display's white. The targets are freed once the layer's light in them has
+        # served (a layer at its own gain is encoded again from it).
         dither = 1.0 if fidelity.dither else 0.0
-        frames, over = self._timed(layer.index, "render", lambda: self._render(
-            renderer, plan, layer, backgrounds, for_display=True, over_white=1.0 + EXCESS_THRESHOLD,
-            margin=layout.margin, dither=dither, keep_targets=True, **self._layer_extras(layer)),
-            phase="rendering")
+        frames, over = self._timed(layer.index, "render", lambda: renderer.render_layer_for_display(
+            plan, layer, backgrounds, over_white=1.0 + EXCESS_THRESHOLD, margin=layout.margin, dither=dither,
+            **self._layer_extras(layer)), phase="rendering")
         try:
             if over is None:
                 return Brackets(base=frames, highlight=None, excess_scale=0.0, exposure=1.0)
