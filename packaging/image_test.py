@@ -144,11 +144,13 @@ TimeoutStartSec=600s
 """
 
 
-# The kernel's one line on a process killed by a signal it did not handle ("bokeh-booth[123]:
+# The kernel's one line on a process killed by a fault it did not handle ("bokeh-booth[123]:
 # segfault at 0 ip ... in swrast_dri.so[...]": the faulting thread, the library) is logged at
 # KERN_INFO, below the console level that "quiet" sets, and journald forwards no kernel messages
-# to the console: the test's copy prints info messages on the serial console, so a crash of a
-# native thread (faulthandler then marks no Python thread) names its library in serial.log.
+# to the console: the test's copy prints info messages on the serial console. The kiosk's own
+# faulthandler handles SIGSEGV (it prints every Python thread's stack, then re-raises), so for
+# the kiosk that line does not come (seen: three focus-screen crashes, no kernel line); its
+# "Fatal Python error" and the session's "exited with status -11" are collected instead.
 SYSCTL_TEXT = """# make image-test only: kernel info messages (unhandled signals) on the serial console
 kernel.printk = 7 4 1 7
 debug.exception-trace = 1
@@ -156,7 +158,8 @@ debug.exception-trace = 1
 SYSCTL_FILE = "99-image-test.conf"
 
 #: What serial.log says of a process that died of a signal (collected into report.json).
-NATIVE_FAULT = re.compile(r"^.*(?:segfault at|traps: |general protection fault|"
+NATIVE_FAULT = re.compile(r"^.*(?:segfault at|traps: |general protection fault|Fatal Python error: |"
+                          r"the kiosk exited with status -(?!9;|15;)|"
                           r"bokeh-booth-kiosk\.service: Main process exited, code=(?:dumped|killed), "
                           r"status=(?!9/|15/)).*$", re.MULTILINE)    # not the test's own SIGKILL, nor a stop
 
@@ -236,7 +239,10 @@ class Qmp:
 
 def qemu_command(disk: Path, out: Path, head: tuple[int, int], vars_file: Path) -> list[str]:
     accel = "kvm" if os.access("/dev/kvm", os.R_OK | os.W_OK) and os.environ.get("IMAGE_TEST_KVM") == "1" else "tcg"
-    return ["qemu-system-x86_64", "-machine", f"q35,accel={accel}", "-cpu", "max", "-smp", str(min(4, os.cpu_count() or 2)),
+    # IMAGE_TEST_CPU: the emulated CPU model (QEMU's -cpu), e.g. "max,avx=off,avx2=off" to see
+    # whether the focus-screen crash follows the JIT's AVX code under TCG (packaging/README.md).
+    cpu = os.environ.get("IMAGE_TEST_CPU", "max")
+    return ["qemu-system-x86_64", "-machine", f"q35,accel={accel}", "-cpu", cpu, "-smp", str(min(4, os.cpu_count() or 2)),
             "-m", "3072",
             "-drive", f"if=pflash,format=raw,readonly=on,file={OVMF_CODE}",
             "-drive", f"if=pflash,format=raw,file={vars_file}",

@@ -1,6 +1,6 @@
 """packaging/image_test.py's reading of a crash in serial.log (the booted image itself: `make
-image-test`). The sample lines are the kernel's and systemd's own formats (arch/x86 show_signal_msg,
-systemd's service exit message), not the test's invention."""
+image-test`). The sample lines are the kernel's, systemd's, Python's faulthandler's and the appliance
+session's own formats (the last two copied from a crash on the booted image)."""
 
 from __future__ import annotations
 
@@ -25,14 +25,19 @@ def test_the_kernels_and_systemds_lines_on_a_fault_are_collected_and_nothing_els
         "in swrast_dri.so[7f3a9b800000+1a3c000] likely on CPU 2 (core 2, socket 0)",
         "[  410.901] traps: bokeh-booth[598] general protection fault ip:7f3a9c1d2e4f sp:7f3a2bffe9a0 error:0",
         "[  411.020] systemd[1]: bokeh-booth-kiosk.service: Main process exited, code=dumped, status=11/SEGV",
+        "[  236.515] bokeh-booth[394]: Fatal Python error: Segmentation fault",
+        "[  236.966] bokeh-booth[369]: 2026-12-20 15:03:37,315 ERROR app.appliance.session: session: the kiosk "
+        "exited with status -11; ending the session (systemd restarts it)",
         "[  450.000] systemd[1]: bokeh-booth-kiosk.service: Main process exited, code=killed, status=6/ABRT",
         "[  520.000] systemd[1]: bokeh-booth-kiosk.service: Main process exited, code=killed, status=9/KILL",
+        "[  520.100] bokeh-booth[364]: 2026-12-20 15:10:10,789 ERROR app.appliance.session: session: the kiosk "
+        "exited with status -9; ending the session (systemd restarts it)",
         "[  530.000] kiosk: focus -> shooting",
     ])
     faults = image_test.native_faults(serial)
-    assert len(faults) == 4      # not the test's own SIGKILL
+    assert len(faults) == 6      # not the test's own SIGKILL
     assert "swrast_dri.so" in faults[0] and "general protection" in faults[1] and "status=11/SEGV" in faults[2]
-    assert "status=6/ABRT" in faults[3]
+    assert "Segmentation fault" in faults[3] and "status -11" in faults[4] and "status=6/ABRT" in faults[5]
     assert image_test.native_faults("[ 1.0] kiosk started (0 pictures)\n") == []
 
 
