@@ -1,4 +1,4 @@
-"""Row-wise work in two halves at once: the calling thread takes the first half, one helper thread
+"""Work in two halves at once (rows of a frame, or two independent jobs): the calling thread takes the first half, one helper thread
 the second. numpy's and OpenCV's loops let go of the interpreter lock, so where a step keeps to one
 core (OpenCV's DFT convolution, numpy's element-wise passes) the second core works too, and the
 result is the same value for value."""
@@ -15,12 +15,18 @@ def in_two_halves(work: Callable[[int, int], None], rows: int) -> None:
     """``work(y0, y1)`` for rows ``[0, rows // 2)`` here and ``[rows // 2, rows)`` in the helper
     thread; returns when both are done (an error of the helper's half is raised here). ``work``
     writes disjoint rows and must not itself call this (the one helper would wait for itself)."""
+    cut = rows // 2
+    both_at_once(lambda: work(0, cut), lambda: work(cut, rows))
+
+
+def both_at_once(first: Callable[[], None], second: Callable[[], None]) -> None:
+    """``first()`` here and ``second()`` in the helper thread at the same time; returns when both
+    are done (an error of the helper's is raised here). Neither may itself call this."""
     global _HELPER
     if _HELPER is None:
         _HELPER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="second-half")
-    cut = rows // 2
-    second = _HELPER.submit(work, cut, rows)
+    later = _HELPER.submit(second)
     try:
-        work(0, cut)
+        first()
     finally:
-        second.result()
+        later.result()

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from app.compose.registration import scale_about
-from app.halves import in_two_halves
+from app.halves import both_at_once
 from app.hardware.virtual.lens import LensModel, psf_kernel
 from app.hardware.virtual.sensor import SensorModel
 
@@ -53,29 +53,83 @@ def natural_vignetting(sensor: SensorModel, image_distance_mm: float) -> np.ndar
 
 
 def _convolve(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """``image`` (H×W or H×W×C float32) correlated with ``kernel`` as OpenCV's ``filter2D`` does
+    it, outside the frame dark (the display's bezel)."""
     if kernel.shape == (1, 1):
         return image * kernel[0, 0]
-    # Outside the display is its dark bezel.
-    height, reach = image.shape[0], kernel.shape[0] // 2
-    if kernel.shape[0] < _SPLIT_CONVOLVE_SIDE or height < _SPLIT_CONVOLVE_ROWS or height < 8 * reach:
+    if kernel.shape[0] < _DFT_KERNEL_SIDE or image.shape[0] < _DFT_MIN_ROWS:
+        # Small kernels OpenCV applies directly, on every core already.
         return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_CONSTANT)
-    # OpenCV's large-kernel convolution (by DFT) keeps to one core: the two halves of the frame
-    # at once, each with the kernel's reach of rows beyond the cut (where its own border would be).
-    # The same values (measured: 1920 × 1080 × 3, kernels 13 to 63 px, 0.09 → 0.05 s).
+    return _correlate_by_dft(image, kernel)
+
+
+#: Kernels from this side up are applied through the frame's spectrum (:func:`_correlate_by_dft`),
+#: on frames of at least this many rows; smaller ones by ``filter2D`` directly.
+_DFT_KERNEL_SIDE = 13
+_DFT_MIN_ROWS = 256
+
+
+def _correlate_by_dft(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """The large-kernel correlation through one padded DFT per pair of channels.
+
+    Why not ``filter2D``: its DFT path keeps to one core, transforms the kernel again for every
+    call and every channel, and tiles the frame. Here two real channels travel as one complex
+    frame (the kernel is real, so the real part of the result is the first channel's and the
+    imaginary part the second's), the kernel's spectrum is kept for the layer's next photo (the
+    same focus, the same kernel), and an odd channel is transformed on the second core at the
+    same time. The same values to float32 rounding (≈ 1e-7 of the frame's scale; measured
+    against a float64 correlation)."""
+    planes = [image] if image.ndim == 2 else [image[..., c] for c in range(image.shape[2])]
+    h, w = planes[0].shape
+    kernel = np.ascontiguousarray(kernel, np.float32)
+    spectra = _kernel_spectra(kernel.tobytes(), kernel.shape, (h, w))
+    pad_h, pad_w = spectra.padded
+    ry, rx = kernel.shape[0] // 2, kernel.shape[1] // 2
     out = np.empty_like(image)
+    result = [out] if image.ndim == 2 else [out[..., c] for c in range(image.shape[2])]
 
-    def half(y0: int, y1: int) -> None:
-        lo, hi = max(0, y0 - reach), min(height, y1 + reach)
-        out[y0:y1] = cv2.filter2D(image[lo:hi], -1, kernel, borderType=cv2.BORDER_CONSTANT)[y0 - lo:y1 - lo]
+    def pair(c: int) -> None:
+        packed = np.zeros((pad_h, pad_w, 2), np.float32)
+        packed[:h, :w, 0] = planes[c]
+        packed[:h, :w, 1] = planes[c + 1]
+        spectrum = cv2.mulSpectrums(cv2.dft(packed, flags=cv2.DFT_COMPLEX_OUTPUT), spectra.complex, 0)
+        back = cv2.idft(spectrum, flags=cv2.DFT_SCALE)
+        result[c][...] = back[ry:ry + h, rx:rx + w, 0]
+        result[c + 1][...] = back[ry:ry + h, rx:rx + w, 1]
 
-    in_two_halves(half, height)
+    def single(c: int) -> None:
+        padded = np.zeros((pad_h, pad_w), np.float32)
+        padded[:h, :w] = planes[c]
+        spectrum = cv2.mulSpectrums(cv2.dft(padded), spectra.packed_real, 0)
+        result[c][...] = cv2.idft(spectrum, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)[ry:ry + h, rx:rx + w]
+
+    jobs = [functools.partial(pair, c) for c in range(0, len(planes) - 1, 2)]
+    if len(planes) % 2:
+        jobs.append(functools.partial(single, len(planes) - 1))
+    if len(jobs) == 1:
+        jobs[0]()
+    else:     # OpenCV's DFT lets go of the interpreter lock: the second core takes the rest
+        both_at_once(jobs[0], lambda: [job() for job in jobs[1:]])
     return out
 
 
-#: Frames with at least this many rows are convolved in two halves at once (:func:`_convolve`),
-#: with kernels from this side up (smaller ones OpenCV convolves directly, on every core already).
-_SPLIT_CONVOLVE_ROWS = 256
-_SPLIT_CONVOLVE_SIDE = 13
+class _KernelSpectra:
+    def __init__(self, kernel: np.ndarray, frame: tuple[int, int]):
+        kh, kw = kernel.shape
+        # The linear (not circular) correlation fits: the frame plus the kernel's reach, padded to
+        # a size the DFT is fast at.
+        self.padded = (cv2.getOptimalDFTSize(frame[0] + kh - 1), cv2.getOptimalDFTSize(frame[1] + kw - 1))
+        flipped = np.zeros(self.padded, np.float32)
+        # Correlation is convolution with the kernel turned by 180° (filter2D's convention).
+        flipped[:kh, :kw] = kernel[::-1, ::-1]
+        self.complex = cv2.dft(flipped, flags=cv2.DFT_COMPLEX_OUTPUT)
+        self.packed_real = cv2.dft(flipped)
+
+
+@functools.lru_cache(maxsize=2)
+def _kernel_spectra(kernel_bytes: bytes, shape: tuple[int, int], frame: tuple[int, int]) -> _KernelSpectra:
+    kernel = np.frombuffer(kernel_bytes, np.float32).reshape(shape)
+    return _KernelSpectra(kernel, frame)
 
 
 class DefocusMemo:
@@ -160,13 +214,23 @@ class BlurredScreen:
         # The inverse map (camera px → screen samples) given to OpenCV as such, shifted to the
         # band's first row: every band samples the screen where the whole frame would.
         band_from_top = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, float(y0)], [0.0, 0.0, 1.0]])
-        irradiance = cv2.warpPerspective(self.blurred, self.screen_from_camera @ band_from_top,
-                                         (sensor.width_px, y1 - y0),
-                                         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        inverse = self.screen_from_camera @ band_from_top
+        size, flags = (sensor.width_px, y1 - y0), cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+        if _is_affine(inverse):
+            # An aligned camera (the ideal rig): no division per pixel, 1.5× faster. Both warps
+            # sample at 1/32 px; their rounding differs by that step in a few per cent of pixels.
+            irradiance = cv2.warpAffine(self.blurred, inverse[:2], size, flags=flags,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        else:
+            irradiance = cv2.warpPerspective(self.blurred, inverse, size, flags=flags,
+                                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         if sensor.natural_vignetting:
             irradiance *= _vignetting_at(sensor, self.image_distance_mm)[y0:y1, :, None]
         return irradiance
+
+
+def _is_affine(homography: np.ndarray) -> bool:
+    return homography[2, 0] == 0.0 and homography[2, 1] == 0.0 and homography[2, 2] == 1.0
 
 
 def blurred_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, sensor_to_screen_mm: float,
