@@ -9,9 +9,12 @@ this benchmark alone (``--quick`` for the small rig).
    little such area; motor and display work while the last photo downloads), with the first shot
    of a fresh station between them (its own plates, overlapped devices). Per step group: count,
    wall time, modelled device time; photos per picture, modelled station time, wall time,
-   compositing after the last capture. Then the highlight and plate-check policies (issue 12
-   item 4 with issue 13 item 1) on the same station: photos and modelled time of each.
-2. The compositor's kernels as the *after* shot called them (its last call of each, same arrays),
+   compositing after the last capture. The *after* shot is taken three times in a row and each
+   compared with its own modelled time (the verdict: the median). Then the highlight and
+   plate-check policies (issue 12 item 4 with issue 13 item 1) on the same station: photos and
+   modelled time of each.
+2. The compositor's kernels as a further *after* shot called them (its last call of each, same
+   arrays; recorded in an untimed shot, since copying the arguments slows it),
    against a numpy copy of every array each reads or writes, interleaved, median of 7 rounds.
 3. How fine the stored plate grid must be: linear interpolation between grid positions against
    the plate each position photographs without noise, beside one plate's camera noise, on the
@@ -49,6 +52,8 @@ TARGET_PLATE_DB = 0.2
 TARGET_BLEND_RATIO = 2.0
 TARGET_MATTE_RATIO = 3.0
 TARGET_PEAK_BYTES = 1 << 30
+#: Stored-plates shots timed after the first (the wall-time verdict is their median).
+AFTER_REPEATS = 2
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # Runs the command given after it and prints the peak RSS (KiB) of that child alone.
@@ -136,10 +141,15 @@ def run(bench) -> None:
         runs["fresh"] = _shoot(ctx, station, scene, lens, output)
         grid_device, grid_wall, grid_photos = _build_plates(station)
         loads.append(os.getloadavg()[0])
+        runs["after"] = _shoot(ctx, station, scene, lens, output)
+        # The same shot twice more: one shot's wall time varies by a second on this shared
+        # machine. The timed shots run as the product does; the kernels' arguments are recorded
+        # (copied at every call, which slows a shot) in a further shot of their own.
+        repeats = [_shoot(ctx, station, scene, lens, output) for _ in range(AFTER_REPEATS)]
         from tests.bench.kernel_ratios import recording
 
         with recording() as kernel_calls:
-            runs["after"] = _shoot(ctx, station, scene, lens, output)
+            recorded_wall = _shoot(ctx, station, scene, lens, output)[2]
         policies = _run_policies(ctx, station, scene, lens, output, runs["after"])
     labels = {"before": "before: plates in every shot, devices one after another",
               "fresh": "after, a fresh station's first shot: its own plates, devices overlapped",
@@ -184,8 +194,15 @@ def run(bench) -> None:
                f"{_verdict(station_s, TARGET_STATION_S)}); before {runs['before'][0].record['device_time_s']:.2f} s.")
     bench.text(f"Compositing after the last capture: {composite:.3f} s (target ≤ {TARGET_COMPOSITE_S} s: "
                f"{_verdict(composite, TARGET_COMPOSITE_S, fmt='.3f')}) at load {loads[-1]:.1f}.")
-    bench.text(f"Virtual shot wall time {after_wall:.1f} s vs its modelled station time {station_s:.1f} s (target: wall ≤ "
-               f"modelled: {_verdict(after_wall, station_s, fmt='.1f')}) at load {loads[-1]:.1f}.")
+    shots = [runs["after"], *repeats]
+    # Each shot against its own modelled time: a repeat starts where the last one left the motor.
+    excess = sorted(wall - result.record["device_time_s"] for result, _, wall in shots)
+    median = excess[len(excess) // 2]
+    listing = ", ".join(f"{wall:.2f} vs {result.record['device_time_s']:.2f}" for result, _, wall in shots)
+    bench.text(f"Virtual shot wall time vs its modelled station time, stored plates, {len(shots)} shots in a row: "
+               f"{listing} s; median wall − modelled {median:+.2f} s (target: wall ≤ modelled: "
+               f"{_verdict(median, 0.0, fmt='.2f')}) at load {loads[-1]:.1f}. The kernel-recording shot (its "
+               f"arrays copied at every kernel call, for the ratios below; not a product figure): {recorded_wall:.2f} s.")
 
     _report_policies(bench, policies, layers)
     _report_kernels(bench, kernel_calls)
