@@ -91,6 +91,14 @@ def _unhang(s):
     s.camera.hang_at_capture = None
 
 
+def _corrupt(s):
+    s.camera.corrupt_at_capture = s.camera.captures
+
+
+def _uncorrupt(s):
+    s.camera.corrupt_at_capture = None
+
+
 def _lose_window(s):
     s.display.fail_after = s.display.frames_shown
 
@@ -106,6 +114,8 @@ SHOT_FAULTS = [
             r"capture \d+ failed: the camera did not answer") for k in (1, 4, 7)),
     *(Fault(f"camera times out at photo {k}", capture_step(k), _hang, _unhang, DeviceTimeoutError,
             r"capture \d+ did not finish within 20 s") for k in (2, 8)),
+    *(Fault(f"the camera's file arrives cut short at photo {k}", capture_step(k), _corrupt, _uncorrupt, CameraError,
+            r"the camera's file is not a decodable JPEG") for k in (3, 8)),
     Fault("motor stalls on the way to layer 2", ("focus", 2), lambda s: s.virtual.tic.set_stalled(True),
           lambda s: s.virtual.tic.set_stalled(False), FocusError,
           r"focus motor stalled at \d+ steps on its way to \d+", rehome=True),

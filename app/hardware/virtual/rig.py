@@ -103,6 +103,7 @@ class VirtualCamera(Camera):
         self.captures = 0
         self.fail_at_capture: int | None = None      # fault injection: capture number k (0-based) fails
         self.hang_at_capture: int | None = None      # fault injection: capture k never returns in time
+        self.corrupt_at_capture: int | None = None   # fault injection: capture k's file arrives cut short
         self.last_jpeg: bytes | None = None
         self._ready_at = 0.0                         # station clock: the last download is done
         self._closed = False
@@ -146,6 +147,8 @@ class VirtualCamera(Camera):
         rgb, metadata = self.station.photograph(capture_index=k, exposure_scale=shutter_s / model.sensor.shutter_s)
         metadata["shutter_s"] = shutter_s
         jpeg = model.sensor.encode_jpeg(rgb)
+        if self.corrupt_at_capture is not None and k == self.corrupt_at_capture:
+            jpeg = jpeg[:len(jpeg) // 2]             # a transfer broken off half-way
         self.last_jpeg = jpeg
         self._ready_at = clock.now() + model.sensor.download_s(len(jpeg))
         if not model.sensor.buffered:
