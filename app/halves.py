@@ -1,7 +1,7 @@
-"""Work in two halves at once (rows of a frame, or two independent jobs): the calling thread takes the first half, one helper thread
-the second. numpy's and OpenCV's loops let go of the interpreter lock, so where a step keeps to one
-core (OpenCV's DFT convolution, numpy's element-wise passes) the second core works too, and the
-result is the same value for value."""
+"""Work in two halves at once (the rows of a frame, or two independent jobs): the calling thread
+takes the first half, one helper thread the second. numpy's and OpenCV's loops let go of the
+interpreter lock, so where a step keeps to one core (OpenCV's DFT, numpy's element-wise passes)
+the second core works too, and the result is the same value for value."""
 
 from __future__ import annotations
 

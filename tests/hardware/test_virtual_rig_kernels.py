@@ -107,3 +107,70 @@ def test_an_aligned_cameras_warp_samples_where_the_perspective_warp_does():
     assert abs(float(got[inside].mean() - perspective[inside].mean())) < 1e-4
     # A band of rows is the same pixels as the whole frame's.
     np.testing.assert_array_equal(screen.irradiance((50, 120)), got[50:120])
+
+
+def _bilinear_reference(blurred: np.ndarray, inverse: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """The screen sampled at each sensor pixel's exact position, bilinear, dark outside (float64)."""
+    h, w = shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    sx = inverse[0, 0] * xs + inverse[0, 1] * ys + inverse[0, 2]
+    sy = inverse[1, 0] * xs + inverse[1, 1] * ys + inverse[1, 2]
+    x0, y0 = np.floor(sx).astype(int), np.floor(sy).astype(int)
+    fx, fy = (sx - x0)[..., None], (sy - y0)[..., None]
+    padded = np.zeros((blurred.shape[0] + 4, blurred.shape[1] + 4, 3))
+    padded[2:-2, 2:-2] = blurred
+
+    def at(yy, xx):
+        inside = (yy >= -2) & (yy < blurred.shape[0] + 2) & (xx >= -2) & (xx < blurred.shape[1] + 2)
+        return np.where(inside[..., None], padded[np.clip(yy + 2, 0, padded.shape[0] - 1),
+                                                  np.clip(xx + 2, 0, padded.shape[1] - 1)], 0.0)
+
+    return ((1 - fy) * ((1 - fx) * at(y0, x0) + fx * at(y0, x0 + 1))
+            + fy * ((1 - fx) * at(y0 + 1, x0) + fx * at(y0 + 1, x0 + 1)))
+
+
+@pytest.mark.parametrize("exposure_scale", [1.0, 2.7])
+def test_the_noiseless_sensor_in_one_pass_is_the_exact_bilinear_sample_through_the_tone_curve(exposure_scale):
+    """The ideal rig's photo made in one pass (sample, exposure, tone table) against numpy: the
+    screen sampled bilinearly at each pixel's exact position in double precision, dark beyond the
+    screen's edge (the map reaches past it on every side here), then the sensor's encoding; and
+    against the warp path it replaces (OpenCV rounds positions to 1/32 px)."""
+    from app.hardware.virtual.imaging import BlurredScreen
+
+    sensor = SensorModel(width_px=310, height_px=215, natural_vignetting=False)
+    ys, xs = np.mgrid[0:110, 0:160].astype(np.float32)
+    blurred = np.stack([np.sin(xs / 9.0) * 0.5 + 0.5, np.cos(ys / 7.0) * 0.4 + 0.45, (xs + ys) / 300.0],
+                       axis=-1).astype(np.float32)
+    inverse = np.array([[0.5518, 0.0, -3.3], [0.0, 0.5518, -2.7], [0.0, 0.0, 1.0]])
+    screen = BlurredScreen(blurred, inverse, sensor, 52.0)
+    got = screen.encoded_noiseless(exposure_scale)
+    exact = _bilinear_reference(blurred, inverse, (215, 310)) * exposure_scale
+    expected = sensor.expose_noiseless(exact.astype(np.float32))
+    difference = np.abs(got.astype(int) - expected.astype(int))
+    assert difference.max() <= 1 and (difference > 0).mean() < 0.002      # float32 against float64 at a code's edge
+    # The dark bezel beyond the screen, on all four sides (the map starts 3 px before it, ends 5-8 after).
+    assert (got[:3] == 0).all() and (got[-8:] == 0).all() and (got[:, :4] == 0).all() and (got[:, -12:] == 0).all()
+    assert got[10:-12, 10:-16].min() > 0
+    warped = screen.irradiance()
+    warped *= np.float32(exposure_scale)
+    by_warp = sensor.expose_noiseless(warped)
+    off = np.abs(by_warp.astype(int) - got.astype(int))
+    # The warp's 1/32-px rounding: a few codes where the screen's edge meets the dark bezel.
+    assert off.mean() < 0.1 and off.max() <= 8, (off.mean(), off.max())
+
+
+def test_the_one_pass_sensor_is_only_for_an_axis_aligned_camera_without_vignetting():
+    from app.hardware.virtual.imaging import BlurredScreen
+
+    blurred = np.ones((40, 60, 3), np.float32)
+    plain = SensorModel(width_px=80, height_px=50, natural_vignetting=False)
+    aligned = np.array([[0.7, 0.0, 1.0], [0.0, 0.7, 2.0], [0.0, 0.0, 1.0]])
+    assert BlurredScreen(blurred, aligned, plain, 52.0).encoded_noiseless() is not None
+    turned = aligned.copy()
+    turned[0, 1] = 0.01
+    tilted = aligned.copy()
+    tilted[2, 0] = 1e-6
+    for inverse in (turned, tilted):
+        assert BlurredScreen(blurred, inverse, plain, 52.0).encoded_noiseless() is None
+    vignetted = SensorModel(width_px=80, height_px=50, natural_vignetting=True)
+    assert BlurredScreen(blurred, aligned, vignetted, 52.0).encoded_noiseless() is None

@@ -13,6 +13,7 @@ import functools
 import math
 
 import cv2
+import numba
 import numpy as np
 
 from app.compose.registration import scale_about
@@ -76,36 +77,31 @@ def _correlate_by_dft(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     call and every channel, and tiles the frame. Here two real channels travel as one complex
     frame (the kernel is real, so the real part of the result is the first channel's and the
     imaginary part the second's), the kernel's spectrum is kept for the layer's next photo (the
-    same focus, the same kernel), and an odd channel is transformed on the second core at the
-    same time. The same values to float32 rounding (≈ 1e-7 of the frame's scale; measured
-    against a float64 correlation)."""
+    same focus, the same kernel), and a third channel (alone in its complex frame) is transformed
+    on the second core at the same time. The same values to float32 rounding (≈ 3e-7 of the
+    frame's scale, against a float64 correlation)."""
     planes = [image] if image.ndim == 2 else [image[..., c] for c in range(image.shape[2])]
     h, w = planes[0].shape
     kernel = np.ascontiguousarray(kernel, np.float32)
-    spectra = _kernel_spectra(kernel.tobytes(), kernel.shape, (h, w))
-    pad_h, pad_w = spectra.padded
+    spectra = _kernel_spectrum(kernel.tobytes(), kernel.shape, (h, w))
     ry, rx = kernel.shape[0] // 2, kernel.shape[1] // 2
     out = np.empty_like(image)
     result = [out] if image.ndim == 2 else [out[..., c] for c in range(image.shape[2])]
 
-    def pair(c: int) -> None:
-        packed = np.zeros((pad_h, pad_w, 2), np.float32)
-        packed[:h, :w, 0] = planes[c]
-        packed[:h, :w, 1] = planes[c + 1]
-        spectrum = cv2.mulSpectrums(cv2.dft(packed, flags=cv2.DFT_COMPLEX_OUTPUT), spectra.complex, 0)
-        back = cv2.idft(spectrum, flags=cv2.DFT_SCALE)
-        result[c][...] = back[ry:ry + h, rx:rx + w, 0]
-        result[c + 1][...] = back[ry:ry + h, rx:rx + w, 1]
+    def channels(c: int) -> None:
+        """Channel ``c`` as the real part, ``c + 1`` (where there is one) as the imaginary."""
+        packed = np.zeros((*spectra.padded, 2), np.float32)
+        pair = planes[c:c + 2]
+        for part, plane in enumerate(pair):
+            packed[:h, :w, part] = plane
+        # Two padded complex frames (18 MB each at 1920 × 1080), the transforms in place between them.
+        spectrum = cv2.dft(packed, flags=cv2.DFT_COMPLEX_OUTPUT)
+        cv2.mulSpectrums(spectrum, spectra.complex, 0, spectrum)
+        cv2.idft(spectrum, dst=packed, flags=cv2.DFT_SCALE)
+        for part in range(len(pair)):
+            result[c + part][...] = packed[ry:ry + h, rx:rx + w, part]
 
-    def single(c: int) -> None:
-        padded = np.zeros((pad_h, pad_w), np.float32)
-        padded[:h, :w] = planes[c]
-        spectrum = cv2.mulSpectrums(cv2.dft(padded), spectra.packed_real, 0)
-        result[c][...] = cv2.idft(spectrum, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)[ry:ry + h, rx:rx + w]
-
-    jobs = [functools.partial(pair, c) for c in range(0, len(planes) - 1, 2)]
-    if len(planes) % 2:
-        jobs.append(functools.partial(single, len(planes) - 1))
+    jobs = [functools.partial(channels, c) for c in range(0, len(planes), 2)]
     if len(jobs) == 1:
         jobs[0]()
     else:     # OpenCV's DFT lets go of the interpreter lock: the second core takes the rest
@@ -113,7 +109,7 @@ def _correlate_by_dft(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     return out
 
 
-class _KernelSpectra:
+class _KernelSpectrum:
     def __init__(self, kernel: np.ndarray, frame: tuple[int, int]):
         kh, kw = kernel.shape
         # The linear (not circular) correlation fits: the frame plus the kernel's reach, padded to
@@ -123,13 +119,13 @@ class _KernelSpectra:
         # Correlation is convolution with the kernel turned by 180° (filter2D's convention).
         flipped[:kh, :kw] = kernel[::-1, ::-1]
         self.complex = cv2.dft(flipped, flags=cv2.DFT_COMPLEX_OUTPUT)
-        self.packed_real = cv2.dft(flipped)
 
 
-@functools.lru_cache(maxsize=2)
-def _kernel_spectra(kernel_bytes: bytes, shape: tuple[int, int], frame: tuple[int, int]) -> _KernelSpectra:
+# One kept (18 MB at 1920 × 1080): a layer's photos share their focus, so their kernel.
+@functools.lru_cache(maxsize=1)
+def _kernel_spectrum(kernel_bytes: bytes, shape: tuple[int, int], frame: tuple[int, int]) -> _KernelSpectrum:
     kernel = np.frombuffer(kernel_bytes, np.float32).reshape(shape)
-    return _KernelSpectra(kernel, frame)
+    return _KernelSpectrum(kernel, frame)
 
 
 class DefocusMemo:
@@ -229,8 +225,70 @@ class BlurredScreen:
         return irradiance
 
 
+    def encoded_noiseless(self, exposure_scale: float = 1.0) -> np.ndarray | None:
+        """The noiseless sensor's 8-bit frame (:meth:`SensorModel.expose_noiseless` of
+        :meth:`irradiance` times ``exposure_scale``) in one pass over the sensor: each pixel's
+        bilinear sample of the blurred screen, its exposure and the tone curve's table, with no
+        camera-sized float frame between them (72 MB written and read again at 3008 × 2000).
+        Where the camera is aligned (an axis-aligned map) and without vignetting (the ideal rig); else
+        ``None``. It samples where the warp does, at the exact position (OpenCV rounds it to
+        1/32 px), so a code may differ by one where that rounding crosses a code's edge."""
+        sensor, inverse = self.sensor, self.screen_from_camera
+        if sensor.natural_vignetting or not _is_affine(inverse) or inverse[0, 1] != 0.0 or inverse[1, 0] != 0.0:
+            return None
+        h_s, w_s = self.blurred.shape[:2]
+        if h_s < 2 or w_s < 2:
+            return None
+        rows, row_weights = _taps(inverse[1, 1] * np.arange(sensor.height_px) + inverse[1, 2], h_s)
+        columns, column_weights = _taps(inverse[0, 0] * np.arange(sensor.width_px) + inverse[0, 2], w_s)
+        out = np.empty((sensor.height_px, sensor.width_px, 3), np.uint8)
+        _sample_and_encode(self.blurred, rows, row_weights, columns, column_weights, np.float32(exposure_scale),
+                           np.float32(sensor.exposure), sensor.tone_table(), out)
+        return out
+
+
 def _is_affine(homography: np.ndarray) -> bool:
     return homography[2, 0] == 0.0 and homography[2, 1] == 0.0 and homography[2, 2] == 1.0
+
+
+def _taps(position: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear taps along one axis, as index ``k`` (int64) and the weights of samples ``k`` and
+    ``k + 1`` (float32), both always valid indices: a tap outside ``[0, size)`` (the dark bezel)
+    has no weight, so the edge rows and columns keep only their own tap."""
+    first = np.floor(position)
+    frac = position - first
+    first = first.astype(np.int64)
+    low, high = 1.0 - frac, frac                  # weights of samples first and first + 1
+    k = np.clip(first, 0, size - 2)
+    weights = np.zeros((position.size, 2), np.float64)
+    inside = (first >= 0) & (first <= size - 2)
+    weights[inside, 0], weights[inside, 1] = low[inside], high[inside]
+    before = first == -1                          # only sample 0 (= k) is on the screen
+    weights[before, 0] = high[before]
+    after = first == size - 1                     # only sample size - 1 (= k + 1) is
+    weights[after, 1] = low[after]
+    return k, weights.astype(np.float32)
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)
+def _sample_and_encode(blurred, rows, row_weights, columns, column_weights, exposure_scale, exposure, lut, out):
+    # Separable bilinear sampling (an axis-aligned map: each sensor row samples two screen rows,
+    # each column two screen columns, the same for every row), then the sensor's float32 steps.
+    top = np.float32(65535.0)
+    half = np.float32(0.5)
+    zero = np.float32(0.0)
+    for y in numba.prange(out.shape[0]):
+        r = rows[y]
+        a, b = row_weights[y, 0], row_weights[y, 1]
+        for x in range(out.shape[1]):
+            k = columns[x]
+            p, q = column_weights[x, 0], column_weights[x, 1]
+            for c in range(3):
+                upper = p * blurred[r, k, c] + q * blurred[r, k + 1, c]
+                lower = p * blurred[r + 1, k, c] + q * blurred[r + 1, k + 1, c]
+                signal = (a * upper + b * lower) * exposure_scale
+                code = min(max(signal * exposure * top, zero), top) + half
+                out[y, x, c] = lut[np.int64(np.uint16(code))]
 
 
 def blurred_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, sensor_to_screen_mm: float,

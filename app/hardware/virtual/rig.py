@@ -278,16 +278,19 @@ class VirtualStation:
         screen, extension = self._blurred_screen(frame)
         sensor = model.sensor
         rng = np.random.default_rng([model.seed, capture_index]) if model.noise else None
-        rgb = np.empty((sensor.height_px, sensor.width_px, 3), np.uint8)
-        band = model.band_rows or sensor.height_px
-        # Band by band, top to bottom: the noise generator's stream is drawn in the same order as
-        # for the whole frame at once, so the photo is the same.
-        for y0 in range(0, sensor.height_px, band):
-            y1 = min(sensor.height_px, y0 + band)
-            irradiance = screen.irradiance((y0, y1))
-            if exposure_scale != 1.0:
-                irradiance *= np.float32(exposure_scale)
-            rgb[y0:y1] = sensor.expose(irradiance, rng) if rng is not None else sensor.expose_noiseless(irradiance)
+        # Without noise (the ideal rig) the sensor is made in one pass where it can be.
+        rgb = screen.encoded_noiseless(exposure_scale) if rng is None else None
+        if rgb is None:
+            rgb = np.empty((sensor.height_px, sensor.width_px, 3), np.uint8)
+            band = model.band_rows or sensor.height_px
+            # Band by band, top to bottom: the noise generator's stream is drawn in the same order
+            # as for the whole frame at once, so the photo is the same.
+            for y0 in range(0, sensor.height_px, band):
+                y1 = min(sensor.height_px, y0 + band)
+                irradiance = screen.irradiance((y0, y1))
+                if exposure_scale != 1.0:
+                    irradiance *= np.float32(exposure_scale)
+                rgb[y0:y1] = sensor.expose(irradiance, rng) if rng is not None else sensor.expose_noiseless(irradiance)
         blur_mm = model.lens.screen_blur_mm(extension, model.rig.sensor_to_screen_mm)
         return rgb, {"extension_mm": extension, "screen_blur_mm": blur_mm,
                      "focus_from_sensor_mm": _focus_from_sensor(model.lens, extension),

@@ -67,6 +67,10 @@ class SensorModel:
         np.add(signal, np.float32(0.5), out=signal)
         return lut[signal.astype(np.uint16)]
 
+    def tone_table(self) -> np.ndarray:
+        """The tone curve as 8-bit codes for 16-bit linear signal (0..65535 of full well), read-only."""
+        return self._lut()
+
     def _lut(self) -> np.ndarray:
         if self._lut8 is None:
             ramp = np.arange(65536, dtype=np.float32) / np.float32(65535.0)
