@@ -237,11 +237,17 @@ class Qmp:
         return reply.get("return", {})
 
 
+#: QEMU's CPU model for the test: all of TCG's features but AVX (see qemu_command).
+DEFAULT_CPU = "max,avx=off,avx2=off"
+
+
 def qemu_command(disk: Path, out: Path, head: tuple[int, int], vars_file: Path) -> list[str]:
     accel = "kvm" if os.access("/dev/kvm", os.R_OK | os.W_OK) and os.environ.get("IMAGE_TEST_KVM") == "1" else "tcg"
-    # IMAGE_TEST_CPU: the emulated CPU model (QEMU's -cpu), e.g. "max,avx=off,avx2=off" to see
-    # whether the focus-screen crash follows the JIT's AVX code under TCG (packaging/README.md).
-    cpu = os.environ.get("IMAGE_TEST_CPU", "max")
+    # IMAGE_TEST_CPU: the emulated CPU model (QEMU's -cpu). Without AVX by default: under QEMU
+    # 7.2's TCG the kiosk's llvmpipe segfaults now and then in its AVX code path (the focus
+    # preview's copy_framebuffer), never on a real CPU (packaging/README.md, "The crash on the
+    # focus screen"). "max" brings the crash back.
+    cpu = os.environ.get("IMAGE_TEST_CPU", DEFAULT_CPU)
     return ["qemu-system-x86_64", "-machine", f"q35,accel={accel}", "-cpu", cpu, "-smp", str(min(4, os.cpu_count() or 2)),
             "-m", "3072",
             "-drive", f"if=pflash,format=raw,readonly=on,file={OVMF_CODE}",

@@ -47,3 +47,18 @@ def test_the_test_copy_prints_the_kernels_info_messages_on_the_console():
     # console_loglevel 7: KERN_INFO (6), the level of the unhandled-signal line, reaches the console.
     assert int(settings["kernel.printk"].split()[0]) >= 7
     assert settings["debug.exception-trace"] == "1"
+
+
+def test_the_emulated_cpu_has_no_avx_unless_asked(monkeypatch, tmp_path):
+    """The booted image runs under TCG without AVX (llvmpipe's AVX path segfaults under QEMU 7.2's
+    TCG, never on a real CPU: packaging/README.md); IMAGE_TEST_CPU chooses another model."""
+    image_test = _image_test()
+
+    def cpu_of(command):
+        return command[command.index("-cpu") + 1]
+
+    monkeypatch.delenv("IMAGE_TEST_CPU", raising=False)
+    args = (tmp_path / "disk.img", tmp_path, (800, 600), tmp_path / "vars.fd")
+    assert cpu_of(image_test.qemu_command(*args)) == "max,avx=off,avx2=off"
+    monkeypatch.setenv("IMAGE_TEST_CPU", "max")
+    assert cpu_of(image_test.qemu_command(*args)) == "max"
