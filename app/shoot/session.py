@@ -680,8 +680,9 @@ class ShotSession:
             return
         host0, modelled0, photos0, steps0 = self._host_anchor
         rendering = sum(t.wall_s for t in self.timings[steps0:] if t.step.startswith("render"))
+        plain = sum(step.plain for step in self._photo_steps[photos0:self._photos_taken])
         self._timer_for().saw_host_excess(host_now - host0 - rendering, modelled_now - modelled0,
-                                          self._photos_taken - photos0)
+                                          self._photos_taken - photos0, plain)
 
     def _enter(self, phase: str, layer_number: int, message: str = ""):
         self._check_cancel()
@@ -747,6 +748,9 @@ class ShotSession:
             # A bracketed layer's last one or two photos are its highlight frames: longer and sequential.
             bracket = self._bracketed_layers.get(number)
             frames = self._bracket_frames.get(number, 0)
+            # Beyond its two shots and its highlight frames, a layer's photos are plain (its plates
+            # or the check photo), taken first.
+            plain = max(0, count - 2 - frames)
             # A frame at the shot's own exposure (T = 1) is an ordinary photo: no setting changes.
             sequential = bracket is not None and bracket != 1.0
             if bracket is None and number in self._expected_brackets and number not in self._rendered_layers:
@@ -756,7 +760,7 @@ class ShotSession:
             highlights = range(count - frames, count) if bracket is not None else range(0)
             steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0,
                                 exposure_factor=bracket if k in highlights else 1.0,
-                                overlapped=not (sequential and k in highlights))
+                                overlapped=not (sequential and k in highlights), plain=k < plain)
                       for k in range(count)]
             previous = target
         self._photo_steps = steps

@@ -44,6 +44,7 @@ class Station:
     camera_timing: CameraTiming | None = None  # for the time estimate
     typical_file_bytes: float | None = None  # the last photo's file size (the next shot's first estimate)
     host_excess_per_photo: float | None = None  # virtual rig in real time: the last shot's host lag per photo
+    host_plain_share: float = 1.0               # a plain photo's host lag (a clean plate's) against one with content
     digital_render_s: float | None = None       # the last digital in-focus layer's render (host s)
     lock: threading.Lock = field(default_factory=threading.Lock)
     _homed: bool = False
@@ -141,10 +142,12 @@ def open_virtual_station(preset: str = "ideal", *, rig: Rig | None = None, realt
     # timed now, is the remaining-time estimate's first figure for it (app.shoot.timing; each shot
     # then measures its own).
     host_excess = virtual.host_photo_s() if realtime else None
+    # A plain frame (a plate) is simulated faster: half of a fresh station's photos are.
+    plain_share = min(1.0, virtual.host_photo_s(plain=True) / max(host_excess, 1e-6)) if realtime else 1.0
     return Station(rig=model.rig, display=virtual.display, focus=virtual.focus, camera=virtual.camera,
                    clock=virtual.clock, calibration=calibration_from_virtual_truth(virtual), kind=f"virtual ({preset})",
                    virtual=virtual, plates=PlateKeeper() if plates is None else plates, camera_timing=timing,
-                   host_excess_per_photo=host_excess)
+                   host_excess_per_photo=host_excess, host_plain_share=plain_share)
 
 
 def open_station(config, *, virtual_preset: str = "ideal", realtime: bool = False, calibration=None,

@@ -69,6 +69,7 @@ class PhotoStep:
     overlapped: bool = True       # False: taken after the previous download, its own download waited for
     rendered: bool = False        # the layer's render is done (the host's time for it is spent)
     settled: bool = False         # its frame went up during the focus move, which is done: no settle left
+    plain: bool = False           # a plain frame (a clean plate, a check photo): its host lag is plain_share's
 
 
 class ShotTimer:
@@ -101,6 +102,9 @@ class ShotTimer:
         # Until this shot has measured its own, the last shot's (virtual rig in real time only).
         self.host_excess_per_photo: float | None = getattr(station, "host_excess_per_photo", None)
         self._prior_excess = self.host_excess_per_photo
+        # The virtual camera simulates a plain frame faster than one with content (no
+        # convolution, a small file): its share of the excess (measured when the station opened).
+        self.plain_share: float = float(getattr(station, "host_plain_share", 1.0) or 1.0)
         self.digital_render_s: float | None = getattr(station, "digital_render_s", None)
 
     # -- what is measured along the way ---------------------------------------------------
@@ -117,13 +121,14 @@ class ShotTimer:
         self.digital_render_s = wall_s
         self.station.digital_render_s = wall_s
 
-    def saw_host_excess(self, host_s: float, modelled_s: float, photos: int) -> None:
+    def saw_host_excess(self, host_s: float, modelled_s: float, photos: int, plain: int = 0) -> None:
         """A virtual rig in real time took ``host_s`` on the host (its rendering left out) for
-        ``photos`` photos that the model says take ``modelled_s``: the excess per photo is added to
+        ``photos`` photos (``plain`` of them plain) that the model says take ``modelled_s``: the
+        excess per photo with content (a plain one counts as ``plain_share`` of one) is added to
         those still to take."""
         if photos > 0:
             # One photo's lag swings with the load; the last shot's figure steadies the first few.
-            excess, weight = host_s - modelled_s, float(photos)
+            excess, weight = host_s - modelled_s, float(photos - plain) + self.plain_share * plain
             if self._prior_excess is not None:
                 excess, weight = excess + PRIOR_PHOTOS * self._prior_excess, weight + PRIOR_PHOTOS
             self.host_excess_per_photo = max(0.0, excess / weight)
@@ -155,7 +160,7 @@ class ShotTimer:
         host = (sum(self.host_render_s) / len(self.host_render_s)) if (self.realtime and self.host_render_s) else 0.0
         total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
         if self.host_excess_per_photo is not None:
-            total += self.host_excess_per_photo * len(photos)
+            total += self.host_excess_per_photo * sum(self.plain_share if photo.plain else 1.0 for photo in photos)
         if self.realtime and digital_layers:
             digital = self.digital_render_s if self.digital_render_s is not None else DIGITAL_RENDER_FACTOR * host
             total += digital_layers * digital

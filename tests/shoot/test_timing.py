@@ -216,6 +216,42 @@ def test_a_host_slower_than_the_model_is_added_to_every_photo_left():
         assert timer.remaining_s(photos, download_pending=False, digital_layers=1) == pytest.approx(with_render + 2.5)
 
 
+def test_a_plain_photo_is_priced_at_its_share_of_the_host_lag():
+    """A clean plate or check photo (a plain frame: no convolution, a small file) costs the host
+    ``plain_share`` of a photo with content, in the estimate and in what a shot measures."""
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        station.host_plain_share = 0.25
+        timer = ShotTimer(station, overlap=True)
+        timer.realtime = True
+        shots = [PhotoStep(1, True, 0.0), PhotoStep(1, False, 0.0)]
+        plates = [PhotoStep(1, True, 0.0, plain=True), PhotoStep(1, False, 0.0, plain=True)]
+        base_shots = timer.remaining_s(shots, download_pending=False)
+        base_plates = timer.remaining_s(plates, download_pending=False)
+        # 2 photos with content and 2 plates took 5 s beyond the model: 2 s per photo with content.
+        timer.saw_host_excess(host_s=9.0, modelled_s=4.0, photos=4, plain=2)
+        assert timer.host_excess_per_photo == pytest.approx(5.0 / 2.5)
+        assert timer.remaining_s(shots, download_pending=False) == pytest.approx(base_shots + 2 * 2.0)
+        assert timer.remaining_s(plates, download_pending=False) == pytest.approx(base_plates + 2 * 0.5)
+
+
+def test_the_schedule_marks_the_plates_and_the_check_photo_plain(scene, gl_context):
+    """The session's photo steps: a layer's plates (photographed in the shot) are plain, its shots
+    not; with stored plates only a check photo (where the first layer's own area cannot check
+    them) is."""
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
+        request = ShotRequest(scene=scene, lens=VirtualLens(50.0, 2.8, scene.focus_m, 23.7), output=OUTPUT)
+        session = ShotSession(station, request, gl_context=gl_context)
+        assert session.run().record["plates"]["source"] == "photographed"
+        for number in sorted({step.layer_number for step in session._photo_steps}):
+            own = [step.plain for step in session._photo_steps if step.layer_number == number]
+            assert own[:4] == [True, True, False, False] and not any(own[4:])
+        refresh_plates_when_idle(station, request.background_colours())
+        stored = ShotSession(station, request, gl_context=gl_context)
+        assert stored.run().record["plates"]["source"] == "stored"
+        plain = [step.plain for step in stored._photo_steps]
+        assert plain == [bool(stored._check_photo)] + [False] * (len(plain) - 1)
+
+
 @pytest.mark.parametrize("realtime", [False, True])
 def test_the_session_measures_the_host_lag_only_in_real_time(scene, gl_context, realtime):
     with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=realtime) as station:
@@ -240,5 +276,7 @@ def test_a_real_time_virtual_station_starts_from_one_photos_simulation():
         assert station.host_excess_per_photo is not None and station.host_excess_per_photo > 0.0
         assert station.virtual.display.frames_shown == 0          # timed off the display: nothing shown
         assert ShotTimer(station, overlap=True).host_excess_per_photo == station.host_excess_per_photo
+        # A plain frame (a plate) is simulated faster than one with content.
+        assert 0.0 < station.host_plain_share < 1.0
     with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
-        assert station.host_excess_per_photo is None
+        assert station.host_excess_per_photo is None and station.host_plain_share == 1.0

@@ -303,15 +303,18 @@ class VirtualStation:
         screen, extension = self._blurred_screen()
         return screen.irradiance(), extension
 
-    def host_photo_s(self) -> float:
+    def host_photo_s(self, *, plain: bool = False) -> float:
         """The host seconds one photo's simulation takes (the optics, the sensor, the JPEG file and
-        its decoding), timed on a frame of the display's size that is not plain (a plain one skips
-        the convolution): what the virtual rig in real time adds to every photo beyond the
-        modelled camera, known before a shot has measured it."""
+        its decoding), timed on a frame of the display's size with content, or ``plain`` (one
+        colour, a clean plate's: no convolution, a small file): what the virtual rig in real time
+        adds to such a photo beyond the modelled camera, known before a shot has measured it."""
         import time
 
         frame = np.zeros((self.model.display.height_px, self.model.display.width_px, 3), np.uint8)
-        frame[::2, ::2] = 255
+        if plain:
+            frame[:] = (4, 8, 40)
+        else:
+            frame[::2, ::2] = 255
         times = []
         for _ in range(2):     # the first pays the kernels' loading and first allocations: the faster one
             started = time.perf_counter()
