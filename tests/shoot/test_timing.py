@@ -276,7 +276,8 @@ def test_a_real_time_virtual_station_starts_from_one_photos_simulation():
         assert station.host_excess_per_photo is not None and station.host_excess_per_photo > 0.0
         assert station.virtual.display.frames_shown == 0          # timed off the display: nothing shown
         assert ShotTimer(station, overlap=True).host_excess_per_photo == station.host_excess_per_photo
-        # A plain frame (a plate) is simulated faster than one with content.
-        assert 0.0 < station.host_plain_share < 1.0
+        # A plain frame's (a plate's) share of one with content: timed, so only its range is
+        # certain here (0.84 measured on a quiet host; a loaded one gave 1, the clamp).
+        assert 0.0 < station.host_plain_share <= 1.0
     with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as station:
         assert station.host_excess_per_photo is None and station.host_plain_share == 1.0
