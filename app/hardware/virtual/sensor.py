@@ -68,7 +68,7 @@ class SensorModel:
         return lut[signal.astype(np.uint16)]
 
     def tone_table(self) -> np.ndarray:
-        """The tone curve as 8-bit codes for 16-bit linear signal (0..65535 of full well), read-only."""
+        """The tone curve as 8-bit codes for 16-bit linear signal (0..65535 of full well); shared: not to be written."""
         return self._lut()
 
     def _lut(self) -> np.ndarray:
