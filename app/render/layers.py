@@ -388,12 +388,15 @@ class LayerRenderer:
     ``msaa`` is 0 or 4 (see module doc); ``transfer`` is ``"srgb"`` or a gamma exponent for the
     8-bit encoding; ``clip_beyond_layer`` (default on; off for comparison): a layer's geometry
     beyond its transitive end is clipped away, not drawn at α = 0 (the same picture to float
-    rounding, without shading what eq 6 makes transparent). Use as a context manager or call
-    :meth:`release`.
+    rounding, without shading what eq 6 makes transparent). ``texture_footprint``: textures are
+    filtered (their mip level chosen) for a pixel this many of this image's pixels across; a render
+    at ``n``× a picture's pixels, box-averaged down to it, passes ``n`` so that its textures come
+    out as the picture's own render shows them (only the coverage of edges gains from the
+    supersampling). Use as a context manager or call :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
-                 transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True):
+                 transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True, texture_footprint: float = 1.0):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -404,6 +407,9 @@ class LayerRenderer:
             raise SceneError(f"scene {scene.name}: {len(scene.lights)} lights, the renderer takes at most {MAX_LIGHTS}")
         if isinstance(bands, bool) or not isinstance(bands, int) or not 1 <= bands <= 64:
             raise InvalidParameterError(f"bands must be an integer from 1 to 64, got {bands!r}")
+        if not (isinstance(texture_footprint, (int, float)) and 1.0 <= texture_footprint <= 16.0):
+            raise InvalidParameterError(f"texture_footprint must be a number from 1 to 16, got {texture_footprint!r}")
+        self.texture_footprint = float(texture_footprint)
         self.ctx, self.scene, self.output, self.lens, self.msaa = ctx, scene, output, lens, msaa
         # Render targets one horizontal band of the image tall, the bands drawn one after another
         # through a viewport shifted by whole pixels (the same rasterisation, the same pixels):
@@ -550,7 +556,7 @@ class LayerRenderer:
                     p[name].write(array.tobytes())
             for name, value in (("u_light_count", n), ("u_ambient", tuple(float(v) for v in self.scene.ambient)),
                                 ("u_far_m", self.far_m), ("u_env_levels", float(len(shading.SPECULAR_ROUGHNESS_LEVELS))),
-                                *shading.TEXTURE_UNITS.items()):
+                                ("u_texture_footprint", self.texture_footprint), *shading.TEXTURE_UNITS.items()):
                 if name in p:
                     p[name].value = value
 

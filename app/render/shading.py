@@ -86,6 +86,7 @@ uniform bool u_has_texture[5];      // base, emissive, metallic-roughness, norma
 uniform mat3 u_uv_transform[5];     // KHR_texture_transform (column-major, applied to (u, v, 1))
 uniform int u_uv_set[5];            // TEXCOORD_0 or _1
 uniform bvec2 u_uv_mirror[5];
+uniform float u_texture_footprint;  // image pixels per pixel whose footprint picks the mip level (1: this image's)
 uniform sampler2D u_base_texture;
 uniform sampler2D u_emissive_texture;
 uniform sampler2D u_mr_texture;
@@ -110,12 +111,19 @@ vec2 material_uv(int k, vec2 uv0, vec2 uv1) {
     return (u_uv_transform[k] * vec3(uv, 1.0)).xy;
 }
 
-// Mirrored repeat: fold the coordinate, keep the unfolded derivatives for the mip level.
+// The mip level is chosen for a pixel u_texture_footprint of this image's pixels across: 1 but
+// where the image is rendered finer than the picture and averaged down to it (a supersampled
+// render then filters its textures as the picture's own render would). As a bias: llvmpipe
+// (Mesa 22.3) ignores textureGrad's gradients on an anisotropic texture (checked: scaling them
+// changed nothing), and the bias gives the same level as gradients scaled by the footprint.
+// Mirrored repeat folds the coordinate, so there the unfolded derivatives are passed (scaled),
+// as the fold's kink would otherwise pick a finer level along it.
 vec4 sample_material(sampler2D t, int k, vec2 uv0, vec2 uv1) {
     vec2 uv = material_uv(k, uv0, uv1);
+    if (!u_uv_mirror[k].x && !u_uv_mirror[k].y) return texture(t, uv, log2(u_texture_footprint));
     vec2 folded = 1.0 - abs(mod(uv, 2.0) - 1.0);
     vec2 st = vec2(u_uv_mirror[k].x ? folded.x : uv.x, u_uv_mirror[k].y ? folded.y : uv.y);
-    return textureGrad(t, st, dFdx(uv), dFdy(uv));
+    return textureGrad(t, st, dFdx(uv) * u_texture_footprint, dFdy(uv) * u_texture_footprint);
 }
 
 vec4 material_base(vec2 uv0, vec2 uv1) {

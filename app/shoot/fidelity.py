@@ -9,7 +9,16 @@
 - ``digital_in_focus``: layers whose COC radius is under ``digital_coc_px`` output pixels are not
   photographed; their colour and coverage come straight from the renderer at output resolution
   (what an ideal lens would make of them: no blur), so in-focus edges are as sharp as the
-  renderer's.
+  renderer's. ``digital_texture_filter``: the digital layer's render, made at
+  :data:`DIGITAL_SUPERSAMPLE` × the output's pixels for its edges' coverage, filters textures for
+  the output's pixel (the mip level the pin-hole render and the reference at the output's size
+  use); without it, texture detail finer than an output pixel came out with more contrast than
+  the renderer gives it (fence's crate, 300 × 200: in-focus pixels 28.6 → 37.2 dB, the gather 36.0).
+  It cannot always: llvmpipe (Mesa 22.3) ignores the bias where the finer render magnifies the
+  texture, and a box average of finer samples is a little softer than one sample of the right
+  level. ``digital_pinhole_interior``: so inside the layer's surfaces (the pixel wholly the layer's,
+  no other layer's surface beside it in the pin-hole view) its colour is the pin-hole render's at
+  the output's size, made for planning anyway: the supersampled render gives the edges' coverage.
 - ``layer_support``: where the renderer drew nothing of a layer (beyond its blur's reach), its
   matte is zero instead of the matting's error (camera quantisation and noise over two dark
   backgrounds, ~1 % of alpha): with M layers that leak adds up M times, and it is what made more
@@ -68,6 +77,8 @@ class FidelityOptions:
     seam_tolerance_layers: float = 0.25
     digital_in_focus: bool = True
     digital_coc_px: float = 1.0
+    digital_texture_filter: bool = True
+    digital_pinhole_interior: bool = True
     highlight_brackets: bool = True
     max_highlight_exposure: float = 64.0
     layer_support: bool = True
@@ -95,7 +106,8 @@ class FidelityOptions:
     @classmethod
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
-        return cls(dither=False, scene_seams=False, digital_in_focus=False, highlight_brackets=False, layer_support=False,
+        return cls(dither=False, scene_seams=False, digital_in_focus=False, digital_texture_filter=False,
+                   digital_pinhole_interior=False, highlight_brackets=False, layer_support=False,
                    seamless_preview=False, hide_interiors=False, seam_fill=False, surface_join=False)
 
     @classmethod
@@ -188,24 +200,29 @@ def disc_kernel(radius_px: float) -> np.ndarray:
 DIGITAL_SUPERSAMPLE = 2
 
 
-def digital_renderer(ctx, scene, output, lens, *, bands: int = 1):
+def digital_renderer(ctx, scene, output, lens, *, bands: int = 1, output_texture_filter: bool = True):
     """The renderer for a shot's digital layers (at :data:`DIGITAL_SUPERSAMPLE` × the output;
-    ``bands``: :class:`app.render.layers.LayerRenderer`'s, to bound its targets' memory)."""
+    ``bands``: :class:`app.render.layers.LayerRenderer`'s, to bound its targets' memory).
+    ``output_texture_filter``: textures filtered for the output's pixel, not the render's
+    (``texture_footprint``; the ``digital_texture_filter`` option, see the module doc)."""
     from app.optics.lens import OutputFormat
     from app.render.layers import LayerRenderer
 
+    texture_footprint = float(DIGITAL_SUPERSAMPLE) if output_texture_filter else 1.0
     big = OutputFormat(width_px=output.width_px * DIGITAL_SUPERSAMPLE, height_px=output.height_px * DIGITAL_SUPERSAMPLE,
                        sigma_px=output.sigma_px * DIGITAL_SUPERSAMPLE, ldot=output.ldot)
-    return LayerRenderer(ctx, scene, big, lens, bands=bands)
+    return LayerRenderer(ctx, scene, big, lens, bands=bands, texture_footprint=texture_footprint)
 
 
-def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None,
-                  hide_interiors: bool = False, fill_punch: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide_interiors: bool = False,
+                  fill_punch: bool = False, picture=None) -> tuple[np.ndarray, np.ndarray]:
     """A layer composited from the renderer (``digital``): its premultiplied scene-linear colour
     and coverage at output resolution, from eq 6 over black and over white (``c_k = 0`` gives
     ``α c_s``, the difference of the two gives ``1 − α``), each pixel blurred by its own COC radius
     (eq 3 from the depth of what the layer shows there): the thin lens's own blur of the layer,
-    where a photographed layer gets its centre's blur everywhere."""
+    where a photographed layer gets its centre's blur everywhere. ``picture``: the pin-hole colour
+    and depth (mm) at the output's size, whose colour the layer takes inside its surfaces
+    (:func:`pinhole_interior`)."""
     import cv2
 
     over_black, over_white = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
@@ -224,10 +241,24 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None,
         depth = depth[:h * factor, :w * factor].reshape(h, factor, w, factor).min(axis=(1, 3))
     alpha = np.clip(1.0 - (over_white - over_black).mean(axis=2), 0.0, 1.0).astype(np.float32)
     colour = np.ascontiguousarray(over_black, np.float32)
+    if picture is not None:
+        inside = pinhole_interior(picture[1], layer, alpha)
+        colour[inside] = picture[0][inside]
     # The depth map shows the first surface beyond the front end; only where that surface is the
     # layer's own (before its transitive end) is it the depth of the layer's content.
     own = np.isfinite(depth) & (depth < layer.transitive_end_mm)
     return blur_by_own_coc(colour, alpha, np.where(own, coc_radius_px(plan, depth), np.nan))
+
+
+def pinhole_interior(depth_mm: np.ndarray, layer, alpha: np.ndarray) -> np.ndarray:
+    """Where a layer's colour is the pin-hole render's (H×W bool): the pin-hole view sees the
+    layer's own range there (front end to back end: no dissolve), in the pixel and its 8
+    neighbours (no nearer or farther layer's surface shares the pixel's area), and the layer covers
+    the pixel wholly (``alpha`` 1: nothing of it transparent, hidden interiors and fills aside)."""
+    import cv2
+
+    own = ((depth_mm >= layer.front_mm) & (depth_mm < layer.back_mm)).astype(np.uint8)
+    return (cv2.erode(own, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) > 0) & (alpha >= 1.0 - 1e-5)
 
 
 def coc_radius_px(plan, depth_mm: np.ndarray) -> np.ndarray:

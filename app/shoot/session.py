@@ -156,6 +156,9 @@ class ShotSession:
         # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
         self._expected_brackets: set[int] = set()
         self._rendered_layers: set[int] = set()   # photographed layers rendered, digital ones composited
+        # The pin-hole colour and depth at the output's size (planning), kept for the digital layers'
+        # interiors (FidelityOptions.digital_pinhole_interior) until the last of them is made.
+        self._picture: tuple[np.ndarray, np.ndarray] | None = None
         # Virtual rig in real time: host time, modelled time, photos and steps at the first photo.
         self._host_anchor: tuple[float, float, int, int] | None = None
         self.plates_info: dict = {}
@@ -222,9 +225,10 @@ class ShotSession:
         if lens is None:
             raise InvalidParameterError("the shot request needs a lens (a look at a focus)")
         pinhole = depth = None
-        if request.fidelity.highlight_brackets:
-            # One pin-hole render at the output's size for the plan (its depth map) and for the
-            # brackets the time estimate expects (its light).
+        fidelity = request.fidelity
+        if fidelity.highlight_brackets or (fidelity.digital_in_focus and fidelity.digital_pinhole_interior):
+            # One pin-hole render at the output's size for the plan (its depth map), for the
+            # brackets the time estimate expects (its light) and for the digital layers' interiors.
             from app.render.layers import LayerRenderer
 
             with LayerRenderer(ctx, scene, request.output, lens) as renderer:
@@ -244,6 +248,8 @@ class ShotSession:
         self.scene_gain = 1.0 if self._bracket_shutter_s is not None else self._scene_gain(ctx, scene, lens, request)
         if self._bracket_shutter_s is not None and pinhole is not None and depth is not None:
             self._expected_brackets = self._expect_brackets(pinhole, depth, plan)
+        if fidelity.digital_pinhole_interior and pinhole is not None and any(layer.digital for layer in plan.layers):
+            self._picture = (pinhole, depth)
         return scene, plan
 
     def _expect_brackets(self, pinhole: np.ndarray, depth: np.ndarray, plan: LayerPlan) -> set[int]:
@@ -296,7 +302,8 @@ class ShotSession:
 
         lean = request.performance
         digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens,
-                                                 bands=lean.digital_render_bands) \
+                                                 bands=lean.digital_render_bands,
+                                                 output_texture_filter=request.fidelity.digital_texture_filter) \
             if any(layer.digital for layer in plan.layers) else None
         last_digital = max((n for n, layer in enumerate(plan.layers, start=1) if layer.digital), default=0)
         dither = 1.0 if request.fidelity.dither else 0.0
@@ -320,11 +327,13 @@ class ShotSession:
 
                     colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
                         digital_renderer, plan, layer, fill=digital_fill,
-                        hide_interiors=request.fidelity.hide_interiors, fill_punch=join), phase="rendering")
+                        hide_interiors=request.fidelity.hide_interiors, fill_punch=join, picture=self._picture),
+                        phase="rendering")
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                     self._rendered_layers.add(number)
                     final = number == len(plan.layers)
                     if lean.free_render_targets and number == last_digital:
+                        self._picture = None
                         digital_renderer.release()
                         digital_renderer = None
                         if digital_fill is not None:

@@ -208,6 +208,37 @@ def test_scene_depth_range_from_visible_geometry(gl_context):
     assert scene_depth_range_m(hidden, LENS, OUTPUT, ctx=gl_context) == pytest.approx((2.0, 2.0), rel=1e-5)
 
 
+def _stripes(width_texels: int) -> Texture:
+    """Black and white stripes one texel wide (mipmapped: their mean grey from level 1 on)."""
+    rgba = np.zeros((width_texels, width_texels, 4), np.uint8)
+    rgba[..., :3] = (np.arange(width_texels) % 2 * 255).astype(np.uint8)[None, :, None]
+    rgba[..., 3] = 255
+    return Texture(rgba, "repeat", "repeat", False)
+
+
+def test_a_supersampled_render_filters_textures_for_the_picture_s_pixel(gl_context):
+    """``texture_footprint``: a render at 2x the picture's pixels, box-averaged down to it, shows a
+    texture as the picture's own render does (the mip level of the picture's pixel), where the
+    plain 2x render reads one level finer. Stripes of 192 texels over ~48 px: minified at both
+    sizes (llvmpipe honours the bias only where its own level is already a minification)."""
+    import cv2
+
+    scene = planes(unlit_plane(LENS.focus_m, (1, 1, 1), half_size_m=0.1, texture=_stripes(192)))
+    double = OutputFormat(2 * OUTPUT.width_px, 2 * OUTPUT.height_px, sigma_px=2 * OUTPUT.sigma_px)
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS) as r:
+        picture, _ = r.render_pinhole(depth=False)
+    averaged = {}
+    for footprint in (1.0, 2.0):
+        with LayerRenderer(gl_context, scene, double, LENS, texture_footprint=footprint) as r:
+            image, _ = r.render_pinhole(depth=False)
+        averaged[footprint] = cv2.resize(image, (OUTPUT.width_px, OUTPUT.height_px), interpolation=cv2.INTER_AREA)
+    inside = (slice(50, 70), slice(70, 90))             # well inside the plane
+    assert np.abs(averaged[2.0] - picture)[inside].max() < 1e-4
+    assert np.abs(averaged[1.0] - picture)[inside].mean() > 5e-3      # the finer level's stripes
+    with pytest.raises(InvalidParameterError, match="texture_footprint"):
+        LayerRenderer(gl_context, scene, OUTPUT, LENS, texture_footprint=0.5)
+
+
 def test_margin_widens_the_view_at_the_same_pixel_size(gl_context, plan):
     rng = np.random.default_rng(1)
     texture = Texture(np.concatenate([rng.integers(0, 256, (32, 32, 3), dtype=np.uint8),

@@ -22,7 +22,7 @@ from app.render.reference import render_reference
 from app.render.scene import Material, Scene, quad_part
 from tests.shoot.layer_exact import ideal_layered
 from app.shoot.fidelity import (DIGITAL_SUPERSAMPLE, FidelityOptions, blur_by_own_coc, digital_layer, digital_renderer,
-                                disc_kernel, plan_for_scene)
+                                disc_kernel, pinhole_interior, plan_for_scene)
 
 LENS = VirtualLens(50.0, 1.8, 1.45, 23.7)
 OUTPUT = OutputFormat(160, 120, sigma_px=2.0, ldot=0.25)
@@ -109,6 +109,81 @@ def test_a_digital_layer_of_a_plane_has_its_colour_coverage_and_blur(gl_context)
     assert DIGITAL_SUPERSAMPLE >= 1
     assert alpha[:, OUTPUT.width_px // 2 - 1].mean() == pytest.approx(1.0, abs=0.02)
     assert alpha[:, OUTPUT.width_px // 2].mean() == pytest.approx(0.0, abs=0.02)
+
+
+def test_a_digital_layer_shows_textures_as_the_renderer_does_at_the_picture_s_size(gl_context):
+    """``digital_texture_filter``: the digital layer's supersampled render filters a texture for
+    the output's pixel, so an in-focus textured plane comes out as the pin-hole render at the
+    output's size shows it; without it, one mip level finer (fence's crate: 28.6 → 37.2 dB)."""
+    from app.render.layers import LayerRenderer
+    from app.render.scene import Texture
+
+    plan = plan_layers(LENS, OUTPUT, Rig(), near_m=1.2, far_m=4.0, digital_coc_px=1.0)
+    layer = next(layer for layer in plan.layers if layer.index == 0)
+    rgba = np.zeros((192, 192, 4), np.uint8)                 # stripes a texel wide, 4 texels an output px
+    rgba[..., :3], rgba[..., 3] = (np.arange(192) % 2 * 255).astype(np.uint8)[None, :, None], 255
+    plane = quad_part((0.0, 0.0, -LENS.focus_m), 0.1, 0.1, material=Material(
+        base_colour=(1, 1, 1, 1), unlit=True, base_texture=Texture(rgba, "repeat", "repeat", False)))
+    scene = Scene.from_meshes([plane], name="stripes")
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        picture, _ = renderer.render_pinhole(depth=False)
+    inside = (slice(50, 70), slice(70, 90))
+    errors = {}
+    for on in (True, False):
+        with digital_renderer(gl_context, scene, OUTPUT, LENS, output_texture_filter=on) as renderer:
+            colour, alpha = digital_layer(renderer, plan, layer)
+        assert np.allclose(alpha[inside], 1.0, atol=1e-4)
+        errors[on] = np.abs(colour - picture)[inside].mean()
+    assert errors[True] < 1e-4 < 5e-3 < errors[False]
+
+
+def test_a_digital_layer_takes_the_pin_hole_colour_inside_its_surfaces(gl_context):
+    """``digital_pinhole_interior``: where the texture filter cannot match the picture's own
+    render (stripes of 64 texels over ~48 px: minified at the output's size, magnified at twice
+    it, where llvmpipe ignores the bias), the layer's colour inside the plane is the pin-hole
+    render's exactly; the plane's edge keeps the supersampled render's coverage and colour."""
+    from app.render.layers import LayerRenderer
+    from app.render.scene import Texture
+
+    plan = plan_layers(LENS, OUTPUT, Rig(), near_m=1.2, far_m=4.0, digital_coc_px=1.0)
+    layer = next(layer for layer in plan.layers if layer.index == 0)
+    rgba = np.zeros((64, 64, 4), np.uint8)
+    rgba[..., :3], rgba[..., 3] = (np.arange(64) % 2 * 255).astype(np.uint8)[None, :, None], 255
+    plane = quad_part((0.0, 0.0, -LENS.focus_m), 0.1, 0.1, material=Material(
+        base_colour=(1, 1, 1, 1), unlit=True, base_texture=Texture(rgba, "repeat", "repeat", False)))
+    scene = Scene.from_meshes([plane], name="stripes")
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        picture = renderer.render_pinhole(depth=True)
+    with digital_renderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        plain, plain_alpha = digital_layer(renderer, plan, layer)
+        colour, alpha = digital_layer(renderer, plan, layer, picture=picture)
+    inside = pinhole_interior(picture[1], layer, alpha)
+    on_plane = np.isfinite(picture[1]) & (picture[1] < 1e6)
+    assert 1000 < inside.sum() < on_plane.sum()                  # the plane less its rim
+    np.testing.assert_array_equal(colour[inside], picture[0][inside])
+    assert np.abs(plain - picture[0])[inside].mean() > 5e-3         # the finer level's stripes
+    np.testing.assert_array_equal(colour[~inside], plain[~inside])  # the rim and beyond: as rendered
+    np.testing.assert_array_equal(alpha, plain_alpha)
+
+
+def test_the_pin_hole_interior_is_the_layer_s_own_range_away_from_other_layers():
+    """A synthetic depth map: a square of the layer's range inside a farther surface, one pixel
+    of a nearer surface in it. The interior is the square less its rim and the nearer pixel's
+    3 × 3, and only where the layer's coverage is whole."""
+    from types import SimpleNamespace
+
+    layer = SimpleNamespace(front_mm=1000.0, back_mm=2000.0)
+    depth = np.full((20, 20), 5000.0, np.float32)
+    depth[5:15, 5:15] = 1500.0
+    depth[9, 9] = 800.0
+    alpha = np.ones((20, 20), np.float32)
+    alpha[12, 12] = 0.5
+    inside = pinhole_interior(depth, layer, alpha)
+    expected = np.zeros((20, 20), bool)
+    expected[6:14, 6:14] = True
+    expected[8:11, 8:11] = False
+    expected[12, 12] = False
+    np.testing.assert_array_equal(inside, expected)
 
 
 def test_the_configuration_s_defaults_are_the_options_defaults():
