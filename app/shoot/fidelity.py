@@ -18,7 +18,9 @@
   texture, and a box average of finer samples is a little softer than one sample of the right
   level. ``digital_pinhole_interior``: so inside the layer's surfaces (the pixel wholly the layer's,
   no other layer's surface beside it in the pin-hole view) its colour is the pin-hole render's at
-  the output's size, made for planning anyway: the supersampled render gives the edges' coverage.
+  the output's size (made for planning anyway) where its COC is well under a pixel, the
+  supersampled render's where it nears half a pixel (:data:`PINHOLE_UNTIL_COC_PX`); the
+  supersampled render gives the edges' coverage.
 - ``layer_support``: where the renderer drew nothing of a layer (beyond its blur's reach), its
   matte is zero instead of the matting's error (camera quantisation and noise over two dark
   backgrounds, ~1 % of alpha): with M layers that leak adds up M times, and it is what made more
@@ -222,7 +224,7 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide
     (eq 3 from the depth of what the layer shows there): the thin lens's own blur of the layer,
     where a photographed layer gets its centre's blur everywhere. ``picture``: the pin-hole colour
     and depth (mm) at the output's size, whose colour the layer takes inside its surfaces
-    (:func:`pinhole_interior`)."""
+    (:func:`pinhole_interior`) where its COC is small (:data:`PINHOLE_UNTIL_COC_PX`)."""
     import cv2
 
     over_black, over_white = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
@@ -241,13 +243,31 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide
         depth = depth[:h * factor, :w * factor].reshape(h, factor, w, factor).min(axis=(1, 3))
     alpha = np.clip(1.0 - (over_white - over_black).mean(axis=2), 0.0, 1.0).astype(np.float32)
     colour = np.ascontiguousarray(over_black, np.float32)
-    if picture is not None:
-        inside = pinhole_interior(picture[1], layer, alpha)
-        colour[inside] = picture[0][inside]
     # The depth map shows the first surface beyond the front end; only where that surface is the
     # layer's own (before its transitive end) is it the depth of the layer's content.
     own = np.isfinite(depth) & (depth < layer.transitive_end_mm)
-    return blur_by_own_coc(colour, alpha, np.where(own, coc_radius_px(plan, depth), np.nan))
+    radius = np.where(own, coc_radius_px(plan, depth), np.nan)
+    if picture is not None:
+        inside = pinhole_interior(picture[1], layer, alpha)
+        blend = np.clip((np.nan_to_num(radius[inside], nan=0.0) - PINHOLE_UNTIL_COC_PX)
+                        / (SUPERSAMPLED_FROM_COC_PX - PINHOLE_UNTIL_COC_PX), 0.0, 1.0)[:, None]
+        colour[inside] = (1.0 - blend) * picture[0][inside] + blend * colour[inside]
+    return blur_by_own_coc(colour, alpha, radius)
+
+
+#: Inside a digital layer's surfaces (:func:`pinhole_interior`), its colour is the pin-hole
+#: render's where the pixel's COC radius is under PINHOLE_UNTIL_COC_PX, the supersampled render's
+#: from SUPERSAMPLED_FROM_COC_PX on, mixed linearly in between. The reference's aperture rays
+#: meet the surface within that radius of the pixel's centre: well inside a pixel they see what
+#: the pin-hole render samples at the centre; by half a pixel they average about the pixel's area,
+#: as the 2x render's four samples do (and the single centre sample aliases shading detail).
+#: Measured on bust at 600 x 400 (in-focus MSE by COC radius, pin-hole vs supersampled colour):
+#: under 0.2 px 0.8-1.3 vs 5-9, 0.2-0.3 px 6.4 vs 5.9, 0.3-0.62 px 17-33 vs 7-12. The mix
+#: (0.25-0.5) against the pin-hole colour everywhere, in-focus pixels, 6 scenes at 600 x 400: bust
+#: +3.97 dB, holiday +0.15, still-life +0.21, fence -0.56 (its textured crate, where the 2x
+#: render's texture level differs), the others within 0.01.
+PINHOLE_UNTIL_COC_PX = 0.25
+SUPERSAMPLED_FROM_COC_PX = 0.5
 
 
 def pinhole_interior(depth_mm: np.ndarray, layer, alpha: np.ndarray) -> np.ndarray:

@@ -22,7 +22,8 @@ from app.render.reference import render_reference
 from app.render.scene import Material, Scene, quad_part
 from tests.shoot.layer_exact import ideal_layered
 from app.shoot.fidelity import (DIGITAL_SUPERSAMPLE, FidelityOptions, blur_by_own_coc, digital_layer, digital_renderer,
-                                disc_kernel, pinhole_interior, plan_for_scene)
+                                SUPERSAMPLED_FROM_COC_PX, coc_radius_px, disc_kernel, pinhole_interior,
+                                plan_for_scene)
 
 LENS = VirtualLens(50.0, 1.8, 1.45, 23.7)
 OUTPUT = OutputFormat(160, 120, sigma_px=2.0, ldot=0.25)
@@ -140,8 +141,9 @@ def test_a_digital_layer_shows_textures_as_the_renderer_does_at_the_picture_s_si
 def test_a_digital_layer_takes_the_pin_hole_colour_inside_its_surfaces(gl_context):
     """``digital_pinhole_interior``: where the texture filter cannot match the picture's own
     render (stripes of 64 texels over ~48 px: minified at the output's size, magnified at twice
-    it, where llvmpipe ignores the bias), the layer's colour inside the plane is the pin-hole
-    render's exactly; the plane's edge keeps the supersampled render's coverage and colour."""
+    it, where llvmpipe ignores the bias), the layer's colour inside an in-focus plane is the
+    pin-hole render's exactly; the plane's rim keeps the supersampled render's coverage and colour,
+    and so does a plane whose COC radius is past SUPERSAMPLED_FROM_COC_PX (the mix's end)."""
     from app.render.layers import LayerRenderer
     from app.render.scene import Texture
 
@@ -149,21 +151,28 @@ def test_a_digital_layer_takes_the_pin_hole_colour_inside_its_surfaces(gl_contex
     layer = next(layer for layer in plan.layers if layer.index == 0)
     rgba = np.zeros((64, 64, 4), np.uint8)
     rgba[..., :3], rgba[..., 3] = (np.arange(64) % 2 * 255).astype(np.uint8)[None, :, None], 255
-    plane = quad_part((0.0, 0.0, -LENS.focus_m), 0.1, 0.1, material=Material(
-        base_colour=(1, 1, 1, 1), unlit=True, base_texture=Texture(rgba, "repeat", "repeat", False)))
-    scene = Scene.from_meshes([plane], name="stripes")
-    with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
-        picture = renderer.render_pinhole(depth=True)
-    with digital_renderer(gl_context, scene, OUTPUT, LENS) as renderer:
-        plain, plain_alpha = digital_layer(renderer, plan, layer)
-        colour, alpha = digital_layer(renderer, plan, layer, picture=picture)
-    inside = pinhole_interior(picture[1], layer, alpha)
-    on_plane = np.isfinite(picture[1]) & (picture[1] < 1e6)
-    assert 1000 < inside.sum() < on_plane.sum()                  # the plane less its rim
-    np.testing.assert_array_equal(colour[inside], picture[0][inside])
-    assert np.abs(plain - picture[0])[inside].mean() > 5e-3         # the finer level's stripes
-    np.testing.assert_array_equal(colour[~inside], plain[~inside])  # the rim and beyond: as rendered
-    np.testing.assert_array_equal(alpha, plain_alpha)
+    candidates = np.linspace(LENS.focus_mm, layer.back_mm, 400)
+    blurred_mm = float(candidates[np.argmax(coc_radius_px(plan, candidates) > SUPERSAMPLED_FROM_COC_PX + 0.1)])
+    assert blurred_mm < layer.back_mm
+    for depth_mm, pinhole_inside in ((LENS.focus_mm, True), (blurred_mm, False)):
+        plane = quad_part((0.0, 0.0, -depth_mm / 1000.0), 0.1 * depth_mm / LENS.focus_mm, 0.1 * depth_mm / LENS.focus_mm,
+                          material=Material(base_colour=(1, 1, 1, 1), unlit=True,
+                                            base_texture=Texture(rgba, "repeat", "repeat", False)))
+        scene = Scene.from_meshes([plane], name="stripes")
+        with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
+            picture = renderer.render_pinhole(depth=True)
+        with digital_renderer(gl_context, scene, OUTPUT, LENS) as renderer:
+            plain, plain_alpha = digital_layer(renderer, plan, layer)
+            colour, alpha = digital_layer(renderer, plan, layer, picture=picture)
+        np.testing.assert_array_equal(alpha, plain_alpha)
+        inside = pinhole_interior(picture[1], layer, alpha)
+        assert 1000 < inside.sum() < np.isfinite(picture[1]).sum()       # the plane less its rim
+        np.testing.assert_array_equal(colour[~inside], plain[~inside])  # the rim and beyond: as rendered
+        if pinhole_inside:
+            np.testing.assert_array_equal(colour[inside], picture[0][inside])
+            assert np.abs(plain - picture[0])[inside].mean() > 5e-3     # the finer level's stripes
+        else:
+            np.testing.assert_array_equal(colour[inside], plain[inside])
 
 
 def test_the_pin_hole_interior_is_the_layer_s_own_range_away_from_other_layers():
