@@ -19,7 +19,7 @@ import numpy as np
 from app.compose.registration import scale_about
 from app.halves import both_at_once
 from app.hardware.virtual.lens import LensModel, psf_kernel
-from app.hardware.virtual.sensor import SensorModel
+from app.hardware.virtual.sensor import SensorModel, tone_code
 
 
 def camera_from_screen(*, screen_size: tuple[int, int], oversample: int, pitch_mm: float, magnification: float,
@@ -274,9 +274,6 @@ def _taps(position: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
 def _sample_and_encode(blurred, rows, row_weights, columns, column_weights, exposure_scale, exposure, lut, out):
     # Separable bilinear sampling (an axis-aligned map: each sensor row samples two screen rows,
     # each column two screen columns, the same for every row), then the sensor's float32 steps.
-    top = np.float32(65535.0)
-    half = np.float32(0.5)
-    zero = np.float32(0.0)
     for y in numba.prange(out.shape[0]):
         r = rows[y]
         a, b = row_weights[y, 0], row_weights[y, 1]
@@ -286,9 +283,7 @@ def _sample_and_encode(blurred, rows, row_weights, columns, column_weights, expo
             for c in range(3):
                 upper = p * blurred[r, k, c] + q * blurred[r, k + 1, c]
                 lower = p * blurred[r + 1, k, c] + q * blurred[r + 1, k + 1, c]
-                signal = (a * upper + b * lower) * exposure_scale
-                code = min(max(signal * exposure * top, zero), top) + half
-                out[y, x, c] = lut[np.int64(np.uint16(code))]
+                out[y, x, c] = tone_code((a * upper + b * lower) * exposure_scale * exposure, lut)
 
 
 def blurred_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float, sensor_to_screen_mm: float,

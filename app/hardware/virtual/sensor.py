@@ -129,27 +129,29 @@ class SensorModel:
         return self.download_overhead_s + size_bytes / self.download_bytes_per_s
 
 
+@numba.njit(inline="always", nogil=True, cache=True)    # no fastmath: the same float32 steps in every kernel
+def tone_code(signal, lut):
+    """A pixel's recorded 8-bit value: its exposed signal (float32, 1 = full well) as the 16-bit
+    code the converter makes (clipped, rounded), through the tone table. The one encoding step of
+    every sensor kernel (here, and the one-pass sensor in :mod:`app.hardware.virtual.imaging`)."""
+    top = np.float32(65535.0)
+    code = min(max(signal * top, np.float32(0.0)), top) + np.float32(0.5)
+    return lut[np.int64(np.uint16(code))]
+
+
 @numba.njit(parallel=True, nogil=True, cache=True)    # no fastmath: bit for bit what expose_reference computes
 def _expose_kernel(irradiance, noise, electrons_per_unit, read_variance, per_electron, lut, out):
-    top = np.float32(65535.0)
-    half = np.float32(0.5)
     zero = np.float32(0.0)
     for i in numba.prange(irradiance.size):
         signal = irradiance[i] * electrons_per_unit
         sigma = np.float32(np.sqrt(max(signal, zero) + read_variance))
-        signal = (signal + noise[i] * sigma) * per_electron
-        code = min(max(signal * top, zero), top) + half
-        out[i] = lut[np.int64(np.uint16(code))]
+        out[i] = tone_code((signal + noise[i] * sigma) * per_electron, lut)
 
 
 @numba.njit(parallel=True, nogil=True, cache=True)
 def _encode_kernel(irradiance, exposure, lut, out):
-    top = np.float32(65535.0)
-    half = np.float32(0.5)
-    zero = np.float32(0.0)
     for i in numba.prange(irradiance.size):
-        code = min(max(irradiance[i] * exposure * top, zero), top) + half
-        out[i] = lut[np.int64(np.uint16(code))]
+        out[i] = tone_code(irradiance[i] * exposure, lut)
 
 
 def decode_jpeg(data: bytes) -> np.ndarray:
