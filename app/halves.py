@@ -19,13 +19,20 @@ def in_two_halves(work: Callable[[int, int], None], rows: int) -> None:
     both_at_once(lambda: work(0, cut), lambda: work(cut, rows))
 
 
-def both_at_once(first: Callable[[], None], second: Callable[[], None]) -> None:
-    """``first()`` here and ``second()`` in the helper thread at the same time; returns when both
-    are done (an error of the helper's is raised here). Neither may itself call this."""
+def helper() -> concurrent.futures.ThreadPoolExecutor:
+    """The process's one helper thread (made at the first use and kept: a thread started per call
+    costs more than the halves save on small frames). Its thread runs from this call on."""
     global _HELPER
     if _HELPER is None:
         _HELPER = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="second-half")
-    later = _HELPER.submit(second)
+        _HELPER.submit(lambda: None).result()       # the executor starts its thread at a first job
+    return _HELPER
+
+
+def both_at_once(first: Callable[[], None], second: Callable[[], None]) -> None:
+    """``first()`` here and ``second()`` in the helper thread at the same time; returns when both
+    are done (an error of the helper's is raised here). Neither may itself call this."""
+    later = helper().submit(second)
     try:
         first()
     finally:

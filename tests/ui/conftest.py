@@ -52,6 +52,11 @@ def no_leaked_threads_or_timers(monkeypatch, qapp):
 
     monkeypatch.setattr(QTimer, "start", timer_start)
     monkeypatch.setattr(QThread, "start", thread_start)
+    # app.halves' one helper thread lives as long as the process (by design, not a leak): started
+    # before the count, so that a test that happens to use it first is not blamed for it.
+    from app.halves import helper
+
+    helper()
     threads_before = set(threading.enumerate())
     yield
     qapp.processEvents()
