@@ -332,8 +332,9 @@ class ShotSession:
                     self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                     self._rendered_layers.add(number)
                     final = number == len(plan.layers)
-                    if lean.free_render_targets and number == last_digital:
+                    if number == last_digital:
                         self._picture = None
+                    if lean.free_render_targets and number == last_digital:
                         digital_renderer.release()
                         digital_renderer = None
                         if digital_fill is not None:
