@@ -245,7 +245,8 @@ class ShotSession:
         self._bracket_shutter_s = base_shutter_s(self.station.camera) if request.fidelity.highlight_brackets else None
         if request.fidelity.highlight_brackets and self._bracket_shutter_s is None:
             log.warning("highlight brackets off: the camera's exposure time is not known; the scene is dimmed instead")
-        self.scene_gain = 1.0 if self._bracket_shutter_s is not None else self._scene_gain(ctx, scene, lens, request)
+        self.scene_gain = 1.0 if self._bracket_shutter_s is not None else self._scene_gain(ctx, scene, lens, request,
+                                                                                             pinhole=pinhole)
         if self._bracket_shutter_s is not None and pinhole is not None and depth is not None:
             self._expected_brackets = self._expect_brackets(pinhole, depth, plan)
         if fidelity.digital_pinhole_interior and pinhole is not None and any(layer.digital for layer in plan.layers):
@@ -265,13 +266,15 @@ class ShotSession:
                 if bright and not layer.digital}
 
     @staticmethod
-    def _scene_gain(ctx, scene, lens, request) -> float:
+    def _scene_gain(ctx, scene, lens, request, *, pinhole: np.ndarray | None = None) -> float:
         """How much dimmer than the scene the layers are shown so its highlights fit under the
-        display's white (the display clips at 1, and a clipped highlight loses its bokeh's energy)."""
-        from app.render.layers import LayerRenderer
+        display's white (the display clips at 1, and a clipped highlight loses its bokeh's energy),
+        from the pin-hole image at the output's size (``pinhole``, where planning rendered it)."""
+        if pinhole is None:
+            from app.render.layers import LayerRenderer
 
-        with LayerRenderer(ctx, scene, request.output, lens) as renderer:
-            pinhole, _ = renderer.render_pinhole(depth=False)
+            with LayerRenderer(ctx, scene, request.output, lens) as renderer:
+                pinhole, _ = renderer.render_pinhole(depth=False)
         brightest = float(np.percentile(pinhole.max(axis=2), 99.99))
         return float(np.clip(1.0 / max(brightest, 1e-6), 1.0 / request.max_headroom, 1.0))
 
@@ -334,11 +337,11 @@ class ShotSession:
                     final = number == len(plan.layers)
                     if number == last_digital:
                         self._picture = None
-                    if lean.free_render_targets and number == last_digital:
-                        digital_renderer.release()
-                        digital_renderer = None
-                        if digital_fill is not None:
-                            digital_fill.release()
+                        if lean.free_render_targets:
+                            digital_renderer.release()
+                            digital_renderer = None
+                            if digital_fill is not None:
+                                digital_fill.release()
                     worker.put(layer, "digital", (colour, alpha), final=final)
                     continue
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)

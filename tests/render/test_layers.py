@@ -208,7 +208,7 @@ def test_scene_depth_range_from_visible_geometry(gl_context):
     assert scene_depth_range_m(hidden, LENS, OUTPUT, ctx=gl_context) == pytest.approx((2.0, 2.0), rel=1e-5)
 
 
-def _stripes(width_texels: int) -> Texture:
+def stripes_texture(width_texels: int) -> Texture:
     """Black and white stripes one texel wide (mipmapped: their mean grey from level 1 on)."""
     rgba = np.zeros((width_texels, width_texels, 4), np.uint8)
     rgba[..., :3] = (np.arange(width_texels) % 2 * 255).astype(np.uint8)[None, :, None]
@@ -223,7 +223,7 @@ def test_a_supersampled_render_filters_textures_for_the_picture_s_pixel(gl_conte
     sizes (llvmpipe honours the bias only where its own level is already a minification)."""
     import cv2
 
-    scene = planes(unlit_plane(LENS.focus_m, (1, 1, 1), half_size_m=0.1, texture=_stripes(192)))
+    scene = planes(unlit_plane(LENS.focus_m, (1, 1, 1), half_size_m=0.1, texture=stripes_texture(192)))
     double = OutputFormat(2 * OUTPUT.width_px, 2 * OUTPUT.height_px, sigma_px=2 * OUTPUT.sigma_px)
     with LayerRenderer(gl_context, scene, OUTPUT, LENS) as r:
         picture, _ = r.render_pinhole(depth=False)

@@ -20,6 +20,7 @@ from app.colour import linear_to_srgb8
 from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
 from app.render.reference import render_reference
 from app.render.scene import Material, Scene, quad_part
+from tests.render.test_layers import stripes_texture
 from tests.shoot.layer_exact import ideal_layered
 from app.shoot.fidelity import (DIGITAL_SUPERSAMPLE, FidelityOptions, blur_by_own_coc, digital_layer, digital_renderer,
                                 SUPERSAMPLED_FROM_COC_PX, coc_radius_px, disc_kernel, pinhole_interior,
@@ -117,14 +118,11 @@ def test_a_digital_layer_shows_textures_as_the_renderer_does_at_the_picture_s_si
     the output's pixel, so an in-focus textured plane comes out as the pin-hole render at the
     output's size shows it; without it, one mip level finer (fence's crate: 28.6 → 37.2 dB)."""
     from app.render.layers import LayerRenderer
-    from app.render.scene import Texture
 
     plan = plan_layers(LENS, OUTPUT, Rig(), near_m=1.2, far_m=4.0, digital_coc_px=1.0)
     layer = next(layer for layer in plan.layers if layer.index == 0)
-    rgba = np.zeros((192, 192, 4), np.uint8)                 # stripes a texel wide, 4 texels an output px
-    rgba[..., :3], rgba[..., 3] = (np.arange(192) % 2 * 255).astype(np.uint8)[None, :, None], 255
-    plane = quad_part((0.0, 0.0, -LENS.focus_m), 0.1, 0.1, material=Material(
-        base_colour=(1, 1, 1, 1), unlit=True, base_texture=Texture(rgba, "repeat", "repeat", False)))
+    plane = quad_part((0.0, 0.0, -LENS.focus_m), 0.1, 0.1, material=Material(    # 4 texels an output px
+        base_colour=(1, 1, 1, 1), unlit=True, base_texture=stripes_texture(192)))
     scene = Scene.from_meshes([plane], name="stripes")
     with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
         picture, _ = renderer.render_pinhole(depth=False)
@@ -145,19 +143,15 @@ def test_a_digital_layer_takes_the_pin_hole_colour_inside_its_surfaces(gl_contex
     pin-hole render's exactly; the plane's rim keeps the supersampled render's coverage and colour,
     and so does a plane whose COC radius is past SUPERSAMPLED_FROM_COC_PX (the mix's end)."""
     from app.render.layers import LayerRenderer
-    from app.render.scene import Texture
 
     plan = plan_layers(LENS, OUTPUT, Rig(), near_m=1.2, far_m=4.0, digital_coc_px=1.0)
     layer = next(layer for layer in plan.layers if layer.index == 0)
-    rgba = np.zeros((64, 64, 4), np.uint8)
-    rgba[..., :3], rgba[..., 3] = (np.arange(64) % 2 * 255).astype(np.uint8)[None, :, None], 255
     candidates = np.linspace(LENS.focus_mm, layer.back_mm, 400)
     blurred_mm = float(candidates[np.argmax(coc_radius_px(plan, candidates) > SUPERSAMPLED_FROM_COC_PX + 0.1)])
     assert blurred_mm < layer.back_mm
     for depth_mm, pinhole_inside in ((LENS.focus_mm, True), (blurred_mm, False)):
         plane = quad_part((0.0, 0.0, -depth_mm / 1000.0), 0.1 * depth_mm / LENS.focus_mm, 0.1 * depth_mm / LENS.focus_mm,
-                          material=Material(base_colour=(1, 1, 1, 1), unlit=True,
-                                            base_texture=Texture(rgba, "repeat", "repeat", False)))
+                          material=Material(base_colour=(1, 1, 1, 1), unlit=True, base_texture=stripes_texture(64)))
         scene = Scene.from_meshes([plane], name="stripes")
         with LayerRenderer(gl_context, scene, OUTPUT, LENS) as renderer:
             picture = renderer.render_pinhole(depth=True)
