@@ -244,6 +244,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("shared_highlight", bool, True, "One highlight frame per bracketed layer (the layer's own excess), not one per background"),
         Setting("highlight_support", bool, True, "Merge a highlight photo only where its content can reach (no amplified camera noise elsewhere)"),
         Setting("highlight_gain_max_excess", float, 3.0, "Layers at most this far over white (x white) shown at their own gain, not bracketed (0: always bracket)", 0.0, 64.0),
+        Setting("highlight_ladder_weight", float, 8.0, "A bracketed layer whose highlight photo would be scaled up more than this gets "
+                "more frames: the first carries its light up to this many whites over white, the next the rest (0: one frame)", 0.0, 1024.0),
         Setting("hide_interiors", bool, True, "A layer does not draw the inside of an object cut open at its front end"),
         Setting("seam_fill", bool, True, "Where a surface crosses a seam, the back layer repeats it behind the front layer's blurred edge (when surface_join is off)"),
         Setting("surface_join", bool, False, "Where a surface crosses a seam, its slices are added in the blend instead of laid over each other; such seams are clean cuts (for layers finer than the paper's)"),

@@ -3,7 +3,22 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+
+@dataclass(frozen=True)
+class HighlightMerge:
+    """How one highlight photo of a layer is merged (:meth:`app.compose.shot_compositor.ShotCompositor.add_photo`):
+    the photo's role, its weight ``scale / T`` and exposure ``T`` (multiples of the shot's), the
+    shots it is merged into (0: over background 1, 1: over background 2), and where its content
+    can reach (an H×W map in the output frame, or None: everywhere)."""
+    role: str
+    weight: float
+    exposure: float
+    serves: tuple[int, ...] = (0, 1)
+    reach: np.ndarray | None = None
 
 
 def merge_highlight(base_linear: np.ndarray, highlight_linear: np.ndarray, *, weight: float, exposure: float,

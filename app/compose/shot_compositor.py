@@ -30,13 +30,13 @@ import numpy as np
 from app.compose import kernels
 from app.compose.blending import IncrementalCompositor
 from app.colour import srgb8_boundaries
-from app.compose.brackets import merge_highlight
+from app.compose.brackets import HighlightMerge, merge_highlight
 from app.compose.photometry import camera_from_display_value
 from app.compose.registration import scale_about, warp_to_output
 from app.compose.surface_join import SurfaceJoin
 from app.errors import CameraError, InvalidParameterError
 
-PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight", "highlight_1", "highlight_2")
+PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight", "highlight_1", "highlight_2", "highlight_rung2")
 MIN_SEPARATION = 1e-4      # squared linear distance of the backgrounds below which alpha is undetermined (matting)
 PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's scale, averages ~200 px of noise
 
@@ -106,14 +106,15 @@ class ShotCompositor:
                   support=None, layer_gain: float = 1.0, join=None):
         """Take one photo; when its layer is complete, matte and blend it.
 
-        ``highlight=(weight, exposure)`` on a layer's photos says it has highlight frames
-        (``highlight_1``, ``highlight_2``, taken at ``exposure`` times the shot's exposure), merged
-        into its shots before matting (:func:`app.compose.brackets.merge_highlight`);
-        ``(weight, exposure, True)``: one frame, ``highlight``, shared by both shots (the excess
-        split off the layer's own light, independent of the background); a fourth element, an
-        H×W map of where the highlight can reach (its content grown by the blur, output frame),
-        merges it only there: elsewhere the frame is black and its photo only camera noise,
-        which the weight ``E / T`` would amplify into the layer. ``layer_gain``: the
+        ``highlight``, a tuple of :class:`~app.compose.brackets.HighlightMerge` on a layer's photos,
+        says it has highlight photos (roles ``highlight_1``, ``highlight_2``: one per background;
+        ``highlight``, ``highlight_rung2``, …: shared by both shots, the excess split off the
+        layer's own light and cut into rungs), each merged with its weight into the shots it
+        serves before matting (:func:`app.compose.brackets.merge_highlight`; the last tuple given
+        counts: the session gives the exposures the camera used). A photo's ``reach``, an H×W
+        map of where its content can reach (grown by the blur, output frame), merges it only
+        there: elsewhere the frame is black and its photo only camera noise, which the weight
+        ``E / T`` would amplify into the layer. ``layer_gain``: the
         layer was shown that much dimmer than the scene (its own highlights under white); it is
         divided out with the scene gain. ``support``
         (H×W in the output frame, 0..1) is where the layer can have content: its matte is zeroed
@@ -128,7 +129,9 @@ class ShotCompositor:
             raise InvalidParameterError(f"photo role must be one of {PHOTO_ROLES}, got {role!r}")
         photos = self._pending.setdefault(layer_key, {})
         if highlight is not None:
-            photos["_highlight"] = highlight
+            if not all(isinstance(merge, HighlightMerge) and merge.role in PHOTO_ROLES for merge in highlight):
+                raise InvalidParameterError(f"highlight must be HighlightMerge entries with photo roles, got {highlight!r}")
+            photos["_highlight"] = tuple(highlight)
         if layer_gain != 1.0:
             if not layer_gain > 0:
                 raise InvalidParameterError(f"layer_gain must be positive, got {layer_gain!r}")
@@ -145,7 +148,7 @@ class ShotCompositor:
             registered = cv2.GaussianBlur(registered, (0, 0), PLATE_SMOOTHING_PX)
         photos[role] = registered
         needed = ["shot_1", "shot_2"] + (["plate_1", "plate_2"] if self.use_plates else []) \
-            + (_highlight_roles(photos["_highlight"]) if "_highlight" in photos else [])
+            + [merge.role for merge in photos.get("_highlight", ())]
         if not all(r in photos for r in needed):
             return None
         del self._pending[layer_key]
@@ -178,21 +181,21 @@ class ShotCompositor:
             else:
                 k1, k2 = (np.ascontiguousarray(np.broadcast_to(k, photos["shot_1"].shape)) for k in (k1, k2))
         shots = [photos["shot_1"], photos["shot_2"]]
-        if "_highlight" in photos:
-            # The highlight frames merged into the shots before matting (the fused pass mattes
+        if photos.get("_highlight"):
+            # The highlight photos merged into the shots before matting (the fused pass mattes
             # the merged shots).
-            weight, exposure = photos["_highlight"][:2]
             black_camera = camera_from_display_value(0.0, gain=gain, black_level=black)
-            frames = [photos[role] for role in _highlight_roles(photos["_highlight"])]
-            reach = photos["_highlight"][3] if len(photos["_highlight"]) > 3 else None
-            if reach is not None:
-                black_map = np.broadcast_to(np.asarray(black_camera, np.float32), frames[0].shape)
-                inside = np.asarray(reach, np.float32)[..., None] > 0
-                # Outside the reach the photo counts as exactly the black it shows (no excess there).
-                frames = [np.where(inside, frame, np.float32(exposure) * black_map) for frame in frames]
-            shots = [np.ascontiguousarray(merge_highlight(shot, frames[min(n, len(frames) - 1)], weight=weight,
-                                                          exposure=exposure, black_camera=black_camera), np.float32)
-                     for n, shot in enumerate(shots)]
+            for merge in photos["_highlight"]:
+                frame = photos[merge.role]
+                if merge.reach is not None:
+                    black_map = np.broadcast_to(np.asarray(black_camera, np.float32), frame.shape)
+                    inside = np.asarray(merge.reach, np.float32)[..., None] > 0
+                    # Outside the reach the photo counts as exactly the black it shows (no excess there).
+                    frame = np.where(inside, frame, np.float32(merge.exposure) * black_map)
+                for n in merge.serves:
+                    shots[n] = np.ascontiguousarray(merge_highlight(
+                        shots[n], frame, weight=merge.weight, exposure=merge.exposure, black_camera=black_camera),
+                        np.float32)
         # Eq 21, the scene's colour (scene_from_camera, the scene gain undone, the support mask
         # applied) and eq 22 in one pass: this is the work left after the last capture.
         k1, k2 = (np.ascontiguousarray(np.asarray(k, np.float32).reshape(-1, 1, 3) if np.ndim(k) == 1 else k)
@@ -250,8 +253,3 @@ class ShotCompositor:
     def srgb_image(self) -> np.ndarray:
         return self.picture()[1]
 
-
-def _highlight_roles(highlight) -> list[str]:
-    """The highlight photos a layer's ``highlight`` tuple asks for (see :meth:`ShotCompositor.add_photo`)."""
-    shared = len(highlight) > 2 and bool(highlight[2])
-    return ["highlight"] if shared else ["highlight_1", "highlight_2"]

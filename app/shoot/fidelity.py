@@ -58,6 +58,10 @@
   photo more (0: every such layer is bracketed). ``highlight_support``: a highlight photo is
   merged only where its frame's content can reach (grown by the layer's blur); elsewhere its
   photo is the display's black and camera noise, which the merge's weight ``E / T`` amplifies.
+  ``highlight_ladder_weight`` ``W``: a shared highlight frame that would be merged at a weight
+  over ``W`` is cut into rungs, the first carrying the excess up to ``W`` × white, the next ones
+  the rest (a layer with a few very bright lights and large, mildly bright areas: one photo more;
+  0: one frame).
 
 Defaults are what measured best (see the issue-12 note).
 """
@@ -88,6 +92,7 @@ class FidelityOptions:
     shared_highlight: bool = True
     highlight_support: bool = True
     highlight_gain_max_excess: float = 3.0
+    highlight_ladder_weight: float = 8.0
     hide_interiors: bool = True
     seam_fill: bool = True
     surface_join: bool = False
@@ -101,6 +106,9 @@ class FidelityOptions:
         if not 0.0 <= self.highlight_gain_max_excess <= 64.0:
             raise InvalidParameterError(
                 f"highlight_gain_max_excess must be 0..64 times the display's white, got {self.highlight_gain_max_excess!r}")
+        if not (self.highlight_ladder_weight == 0.0 or 1.0 <= self.highlight_ladder_weight <= 1024.0):
+            raise InvalidParameterError(
+                f"highlight_ladder_weight must be 0 (one frame) or 1..1024, got {self.highlight_ladder_weight!r}")
         if not 1.0 <= self.max_highlight_exposure <= 1024.0:
             raise InvalidParameterError(
                 f"max_highlight_exposure must be 1..1024 times the shot's exposure, got {self.max_highlight_exposure!r}")

@@ -27,6 +27,17 @@ background) instead of off ``c`` over each background, so one highlight frame se
 shown at its own gain (the compositor divides it out): measured in ``tests/bench/bench_fidelity.py``
 (the highlight policies), switchable in ``[fidelity]`` (``shared_highlight``,
 ``highlight_gain_max_excess``). The frames and their exposure are chosen here, numpy only.
+
+A ladder of highlight frames (``highlight_ladder_weight``, shared frames only): one frame's weight
+``E / T`` is set by the layer's brightest light and the exposure its largest bright area allows.
+Night-street's lamps (499 × white) and its lit windows (2-8 × white, blurred over large areas,
+``T`` ≈ 5) share a layer: its one frame was merged at weight 105, so the frame's one-code dither
+and 8-bit steps, at the windows' small excess, came out at ±0.2 of white per pixel (speckle and
+dark rims). With a ladder the excess is cut into bands: the first frame carries the excess up to
+``W`` × white (weight at most ``W``, since ``T`` ≥ 1), the next the excess above ``W`` (only the
+lamps: small, so a long ``T``), and so on. Each rung is merged with its own weight; their sum is
+the excess: ``h = Σ_r s_r clip((h − f_r) / s_r, 0, 1)`` with floors ``f_r`` and widths ``s_r``.
+Only layers whose one frame would be merged at more than ``W`` pay a photo more per rung.
 """
 
 from __future__ import annotations
@@ -51,6 +62,35 @@ EXCESS_THRESHOLD = 0.5 / 255.0
 CAMERA_HEADROOM = 0.7
 
 
+#: At most this many highlight frames (rungs of a ladder) for one layer: the light up to W and the rest.
+MAX_RUNGS = 2
+
+
+@dataclass(frozen=True)
+class Rung:
+    """A shared highlight frame above the first (a ladder, module docstring): display value ``v``
+    in it is ``floor + v × scale`` over white, where the excess exceeds ``floor``."""
+    frame: np.ndarray       # uint8, black around
+    floor: float            # excess (× white) at which this frame starts
+    scale: float            # its width: display value 1 = ``floor + scale`` over white
+    exposure: float         # its T, multiples of the shot's exposure
+
+    @property
+    def weight(self) -> float:
+        return self.scale / self.exposure
+
+
+@dataclass(frozen=True)
+class HighlightPhoto:
+    """One highlight photo to take for a layer: its compositor role, the frame to show, and how it
+    is merged (``weight`` = scale / exposure) into which of the layer's two shots."""
+    role: str
+    frame: np.ndarray
+    scale: float
+    exposure: float
+    serves: tuple[int, ...]     # the shots it is merged into: (0, 1) shared, (0,) or (1,) per background
+
+
 @dataclass(frozen=True)
 class Brackets:
     base: tuple[np.ndarray, np.ndarray]         # uint8 frames over background 1 and 2
@@ -59,6 +99,7 @@ class Brackets:
     excess_scale: float                         # E: display value 1 in a highlight frame = E over white
     exposure: float                             # T: the highlight frames' exposure, multiples of the shot's
     gain: float = 1.0                           # the layer shown this much dimmer (its own gain, no frames)
+    rungs: tuple[Rung, ...] = ()                # a ladder's shared frames above the first (its floor: E)
 
     @property
     def shared(self) -> bool:
@@ -67,8 +108,24 @@ class Brackets:
 
     @property
     def weight(self) -> float:
-        """The factor the highlight photo's linear light is scaled by: ``E / T``."""
+        """The factor the (first) highlight photo's linear light is scaled by: ``E / T``."""
         return self.excess_scale / self.exposure
+
+    @property
+    def peak_excess(self) -> float:
+        """The layer's largest excess over white that the frames carry (× white)."""
+        return self.rungs[-1].floor + self.rungs[-1].scale if self.rungs else self.excess_scale
+
+    def photos(self) -> tuple[HighlightPhoto, ...]:
+        """The highlight photos to take, in order (none without highlight frames)."""
+        if self.highlight is None:
+            return ()
+        if not self.shared:
+            return tuple(HighlightPhoto(f"highlight_{n + 1}", frame, self.excess_scale, self.exposure, (n,))
+                         for n, frame in enumerate(self.highlight))
+        first = HighlightPhoto("highlight", self.highlight[0], self.excess_scale, self.exposure, (0, 1))
+        return (first, *(HighlightPhoto(f"highlight_rung{n}", rung.frame, rung.scale, rung.exposure, (0, 1))
+                         for n, rung in enumerate(self.rungs, start=2)))
 
 
 @functools.lru_cache(maxsize=4)
@@ -167,7 +224,7 @@ def _least_room_ratio(premultiplied, alpha, backgrounds):
 
 def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: float, max_exposure: float,
                    dither: bool, backgrounds=None, shared: bool = False, gain_max_excess: float = 0.0,
-                   frames_at_gain=None) -> Brackets | None:
+                   frames_at_gain=None, ladder_weight: float = 0.0) -> Brackets | None:
     """The frames for a layer whose light over the two backgrounds is ``over_1``, ``over_2``
     (linear float, H×W×3, at the display's resolution); ``highlight`` is ``None`` where it fits
     under white (the base frames are then the layer as it is).
@@ -189,6 +246,10 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
     ``frames_at_gain(gain)``, where given, makes those frames (the renderer's
     :meth:`~app.render.layers.LayerRenderer.frames_again_at_gain`: the same formula encoded on the
     GPU from the layer's exact premultiplied light, within one code of the encoding here).
+
+    ``ladder_weight`` ``W`` (shared frames only; 0: one frame): where the one frame would be merged
+    at a weight ``E / T`` over ``W``, the excess is cut into rungs (module docstring): the first
+    frame carries it up to ``W`` × white, the next ones the rest, at most :data:`MAX_RUNGS` frames.
     """
     if over_1.shape != over_2.shape or over_1.ndim != 3:
         raise InvalidParameterError(f"the two renders differ in shape: {over_1.shape} vs {over_2.shape}")
@@ -217,18 +278,58 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
         if excess_scale <= EXCESS_THRESHOLD:     # over white only by the split's rounding
             return Brackets(base=tuple(encode8(np.minimum(over, 1.0), pattern) for over in (over_1, over_2)),
                             highlight=None, excess_scale=0.0, exposure=1.0)
-        highlights = [excess * np.float32(1.0 / excess_scale)]
         base_linear = [np.clip(over - excess, 0.0, 1.0) for over in (over_1, over_2)]
-    else:
-        excess_scale = peak - 1.0
-        highlights = [np.maximum(over - 1.0, 0.0) * np.float32(1.0 / excess_scale) for over in (over_1, over_2)]
-        base_linear = [np.minimum(over, 1.0) for over in (over_1, over_2)]
-    spread = max(blurred_peak(h, blur_radius_px) for h in highlights)
-    # The camera records about T × spread of what it records of the display's white: under the headroom.
-    exposure = float(np.clip(CAMERA_HEADROOM / max(spread, 1e-9), 1.0, max(1.0, min(excess_scale, max_exposure))))
+        base = tuple(encode8(b, pattern) for b in base_linear)
+        bands = _ladder(excess, excess_scale, blur_radius_px, max_exposure, ladder_weight)
+        (frame, _, scale, exposure), upper = bands[0], bands[1:]
+        return Brackets(base=base, highlight=(encode8(frame, pattern),), excess_scale=scale, exposure=exposure,
+                        rungs=tuple(Rung(encode8(f, pattern), floor, width, t) for f, floor, width, t in upper))
+    excess_scale = peak - 1.0
+    highlights = [np.maximum(over - 1.0, 0.0) * np.float32(1.0 / excess_scale) for over in (over_1, over_2)]
+    base_linear = [np.minimum(over, 1.0) for over in (over_1, over_2)]
+    exposure = _exposure_for(highlights, excess_scale, blur_radius_px, max_exposure)
     base = tuple(encode8(b, pattern) for b in base_linear)
     frames = tuple(encode8(h, pattern) for h in highlights)
     return Brackets(base=base, highlight=frames, excess_scale=excess_scale, exposure=exposure)
+
+
+def _exposure_for(highlights, scale: float, blur_radius_px: float, max_exposure: float) -> float:
+    """T for highlight frames (linear, display range) of width ``scale``: the camera records about
+    T × their blurred peak of what it records of the display's white, kept under the headroom, and
+    no longer than ``scale`` (the excess at its own size) or ``max_exposure``."""
+    spread = max(blurred_peak(h, blur_radius_px) for h in highlights)
+    return float(np.clip(CAMERA_HEADROOM / max(spread, 1e-9), 1.0, max(1.0, min(scale, max_exposure))))
+
+
+def _ladder(excess: np.ndarray, peak: float, blur_radius_px: float, max_exposure: float, ladder_weight: float,
+            floor: float = 0.0, rungs_left: int = MAX_RUNGS) -> list[tuple[np.ndarray, float, float, float]]:
+    """The rungs ``(frame linear, floor, width, T)`` that carry the part of ``excess`` above
+    ``floor`` (up to ``peak``): one frame while its weight ``width / T`` is at most
+    ``ladder_weight`` (or the ladder is off); else a rung of width ``ladder_weight`` and the rest
+    above it, where that at least halves the weight on the light below the cut (the one that the
+    weight's noise hurts: a window at 3 × white beside a lamp at 500; the lamp's rung may stay
+    heavy, its light is far above that noise, and its photo is merged only where the lamp can
+    reach), and where the light under the cut covers at least as many pixels as the light above
+    it. A small dense light keeps one frame (:func:`bracket_frames`)."""
+    def rung(width: float):
+        frame = np.clip((excess - np.float32(floor)) * np.float32(1.0 / width), 0.0, 1.0)
+        return frame, floor, width, _exposure_for([frame], width, blur_radius_px, max_exposure)
+
+    whole = rung(peak - floor)
+    weight = whole[2] / whole[3]
+    if ladder_weight <= 0.0 or weight <= ladder_weight or rungs_left <= 1 or peak - floor <= ladder_weight:
+        return [whole]
+    # The light the cut helps: pixels whose excess stays under it, at least as many as those above.
+    peak_map = excess.max(axis=2)
+    above = int(np.count_nonzero(peak_map > floor + ladder_weight))
+    below = int(np.count_nonzero((peak_map > floor + EXCESS_THRESHOLD) & (peak_map <= floor + ladder_weight)))
+    if below < above:
+        return [whole]
+    first = rung(float(ladder_weight))
+    if first[2] / first[3] > 0.5 * weight:
+        return [whole]
+    rest = _ladder(excess, peak, blur_radius_px, max_exposure, ladder_weight, floor + ladder_weight, rungs_left - 1)
+    return [first, *rest]
 
 
 def light_energies(shot_linear: np.ndarray, reference_linear: np.ndarray, pinhole_linear: np.ndarray,
@@ -316,4 +417,4 @@ def capture_with_exposure(camera, base_s: float, factor: float):
     return frame, taken / base_s
 
 
-__all__ = ["split_layer", "layer_gain_to_fit", "base_shutter_s", "layers_expected_to_bracket", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]
+__all__ = ["Rung", "HighlightPhoto", "MAX_RUNGS", "split_layer", "layer_gain_to_fit", "base_shutter_s", "layers_expected_to_bracket", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]

@@ -31,6 +31,7 @@ import app
 from app.colour import linear_to_srgb8
 from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAULT_BACKGROUNDS
 from app.compose import kernels
+from app.compose.brackets import HighlightMerge
 from app.compose.shot_compositor import ShotCompositor
 from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError, StationBusyError
 from app.optics.lens import OutputFormat, VirtualLens
@@ -147,8 +148,7 @@ class ShotSession:
         self.highlight_layers: list[dict] = []
         self._bracket_shutter_s = None
         # Layer numbers with highlight frames (1 or 2 photos more, sequential) and their exposure factor T.
-        self._bracketed_layers: dict[int, float] = {}
-        self._bracket_frames: dict[int, int] = {}
+        self._bracket_exposures: dict[int, tuple[float, ...]] = {}   # layer number: its highlight photos' T
         self.layer_gains: list[dict] = []
         # Stored plates: whether the first photographed layer takes a check photo (None: not yet known,
         # assumed not: its empty area serves, app.shoot.plates.empty_area_for_check).
@@ -372,24 +372,26 @@ class ShotSession:
                     worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
                 frames += [("shot_1", layout.canvas(images[0], backgrounds[0])),
                            ("shot_2", layout.canvas(images[1], backgrounds[1]))]
-                highlight = None
+                highlight, exposures = None, {}
                 gain = brackets.gain if brackets is not None else 1.0
                 if gain != 1.0:
                     self.layer_gains.append({"layer": layer.index, "gain": round(gain, 5)})
                 if brackets is not None and brackets.highlight is not None:
                     black = (0.0, 0.0, 0.0)    # no excess around the layer
-                    if brackets.shared:
-                        frames.append(("highlight", layout.canvas(brackets.highlight[0], black)))
-                    else:
-                        frames += [("highlight_1", layout.canvas(brackets.highlight[0], black)),
-                                   ("highlight_2", layout.canvas(brackets.highlight[1], black))]
-                    # Where the highlight photo can carry light (its merge elsewhere would only add noise).
-                    reach = self._support(brackets.highlight, layer, layout, [black] * len(brackets.highlight),
-                                          always=True) if request.fidelity.highlight_support else None
-                    highlight = (brackets.weight, brackets.exposure, brackets.shared, reach)
-                    # One or two photos more for this layer: the count and the time estimate follow.
-                    self._bracketed_layers[number] = float(brackets.exposure)
-                    self._bracket_frames[number] = len(brackets.highlight)
+                    wanted = brackets.photos()
+                    frames += [(photo.role, layout.canvas(photo.frame, black)) for photo in wanted]
+                    exposures = {photo.role: photo.exposure for photo in wanted}
+                    # Where each highlight photo can carry light (its merge elsewhere would only add
+                    # noise); per-background frames share one reach, as the layer's content does.
+                    reaches = ([self._support([p.frame for p in wanted], layer, layout, [black] * len(wanted),
+                                              always=True)] * len(wanted) if not brackets.shared else
+                               [self._support([p.frame], layer, layout, [black], always=True) for p in wanted]
+                               ) if request.fidelity.highlight_support else [None] * len(wanted)
+                    highlight = tuple(HighlightMerge(p.role, p.scale / p.exposure, p.exposure, p.serves, reach)
+                                      for p, reach in zip(wanted, reaches))
+                    # One photo more for this layer per highlight frame: the count and the time
+                    # estimate follow.
+                    self._bracket_exposures[number] = tuple(float(p.exposure) for p in wanted)
                     self._photo_count = sum(self._photos_per_layer(grid is not None))
                     self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
                 elif number in self._expected_brackets:
@@ -406,10 +408,13 @@ class ShotSession:
                     if index > 0:
                         settled_at = self._show(layer, (role, frame))
                     self._photo_number += 1
-                    if role.startswith("highlight") and brackets.exposure != 1.0:
+                    if role.startswith("highlight") and exposures[role] != 1.0:
                         photo, used = self._timed(layer.index, f"capture {role}", lambda: self._capture_bracket(
-                            settled_at, brackets.exposure), phase="capturing")
-                        highlight = (brackets.excess_scale / used, used, brackets.shared, reach)
+                            settled_at, exposures[role]), phase="capturing")
+                        # Merged at the exposure the camera used (a real one picks the nearest it offers).
+                        highlight = tuple(dataclasses.replace(merge, weight=merge.weight * merge.exposure / used,
+                                                              exposure=used) if merge.role == role else merge
+                                          for merge in highlight)
                     elif role.startswith("highlight"):
                         # At the shot's own exposure (a large bright area: T = 1): the camera's
                         # setting does not change, so it is an ordinary, overlapped photo.
@@ -514,7 +519,8 @@ class ShotSession:
         """Photos at each layer: none at a digital layer; two shots, and two plates where the shot
         photographs them (stored plates: one check photo at the first photographed layer, unless
         its own empty area checks them: assumed so until it is rendered); its highlight frames
-        (one or two) at a layer known to have them (known once it is rendered)."""
+        (one per background, or one shared per rung) at a layer known to have them (known once it
+        is rendered)."""
         first = self._first_photographed_layer()
         counts = []
         for number, layer in enumerate(self.plan.layers, start=1):
@@ -524,7 +530,7 @@ class ShotSession:
             check = number == first and (self._check_photo or (self._check_photo is None
                                                                and not self.request.check_plates_in_layer))
             plates = 0 if not self.request.clean_plates else (int(check) if stored_plates else 2)
-            counts.append(2 + plates + self._bracket_frames.get(number, 0))
+            counts.append(2 + plates + len(self._bracket_exposures.get(number, ())))
         return counts
 
     def _first_photographed_layer(self) -> int:
@@ -658,14 +664,18 @@ class ShotSession:
             brackets = bracket_frames(
                 *over, blur_radius_px=blur_display_px, max_exposure=fidelity.max_highlight_exposure,
                 dither=fidelity.dither, backgrounds=backgrounds, shared=fidelity.shared_highlight,
-                gain_max_excess=fidelity.highlight_gain_max_excess,
+                gain_max_excess=fidelity.highlight_gain_max_excess, ladder_weight=fidelity.highlight_ladder_weight,
                 # A layer shown at its own gain: its frames encoded again by the GPU from its light.
                 frames_at_gain=lambda gain: renderer.frames_again_at_gain(gain, dither=dither))
         finally:
             self._release_after(renderer, plan, layer)
         if brackets.highlight is not None:
-            self.highlight_layers.append({"layer": layer.index, "excess_scale": round(brackets.excess_scale, 4),
-                                          "exposure": round(brackets.exposure, 4), "frames": len(brackets.highlight)})
+            self.highlight_layers.append({
+                "layer": layer.index, "excess_scale": round(brackets.excess_scale, 4),
+                "exposure": round(brackets.exposure, 4), "frames": len(brackets.photos()),
+                "peak_excess": round(brackets.peak_excess, 4),
+                "rungs": [{"floor": round(r.floor, 4), "scale": round(r.scale, 4), "exposure": round(r.exposure, 4)}
+                          for r in brackets.rungs]})
         return brackets
 
     # -- bookkeeping --------------------------------------------------------------------
@@ -758,22 +768,23 @@ class ShotSession:
         for number, (target, count) in enumerate(zip(targets, photos_per_layer), start=1):
             if count == 0:
                 continue     # a digital layer: the motor does not stop there
-            # A bracketed layer's last one or two photos are its highlight frames: longer and sequential.
-            bracket = self._bracketed_layers.get(number)
-            frames = self._bracket_frames.get(number, 0)
+            # A bracketed layer's last photos are its highlight frames: longer and sequential.
+            exposures = self._bracket_exposures.get(number, ())
             # Beyond its two shots and its highlight frames, a layer's photos are plain (its plates
             # or the check photo), taken first.
-            plain = max(0, count - 2 - frames)
+            plain = max(0, count - 2 - len(exposures))
             # A frame at the shot's own exposure (T = 1) is an ordinary photo: no setting changes.
-            sequential = bracket is not None and bracket != 1.0
-            if bracket is None and number in self._expected_brackets and number not in self._rendered_layers:
+            sequential = [exposure != 1.0 for exposure in exposures]
+            if not exposures and number in self._expected_brackets and number not in self._rendered_layers:
                 # Expected, not yet rendered: its frames more, at the base exposure until T is known.
-                frames = 1 if self.request.fidelity.shared_highlight else 2
-                bracket, count, sequential = 1.0, count + frames, True
-            highlights = range(count - frames, count) if bracket is not None else range(0)
+                exposures = (1.0,) * (1 if self.request.fidelity.shared_highlight else 2)
+                sequential = [True] * len(exposures)
+                count += len(exposures)
+            first_highlight = count - len(exposures)
             steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0,
-                                exposure_factor=bracket if k in highlights else 1.0,
-                                overlapped=not (sequential and k in highlights), plain=k < plain)
+                                exposure_factor=exposures[k - first_highlight] if k >= first_highlight else 1.0,
+                                overlapped=not (k >= first_highlight and sequential[k - first_highlight]),
+                                plain=k < plain)
                       for k in range(count)]
             previous = target
         self._photo_steps = steps

@@ -138,6 +138,79 @@ def display_plate(background, shape):
     return encode8(np.broadcast_to(np.asarray(background, np.float32), shape).copy(), None)
 
 
+def window_and_lamp(size=64):
+    """A layer's light (opaque, the same over both backgrounds): a large window at 3× white, a 4 px
+    lamp at 300× white, a dim wall around them (night-street's layer 2 in small)."""
+    over = np.full((size, size, 3), 0.2, np.float32)
+    over[8:56, 8:40] = 3.0
+    over[30:34, 48:52] = 300.0
+    return [over, over.copy()]
+
+
+def merged_from_rungs(brackets, blur_px=0.0, gain=0.85):
+    """The shots after every highlight photo of ``brackets`` is merged (photographed by the model
+    here; weight scale / T, the compositor's merge function)."""
+    black = DisplayModel().black_level
+    shots = [photograph(base, blur_px=blur_px, gain=gain) for base in brackets.base]
+    for photo in brackets.photos():
+        high = photograph(photo.frame, exposure=photo.exposure, blur_px=blur_px, gain=gain)
+        shots = [merge_highlight(shot, high, weight=photo.scale / photo.exposure, exposure=photo.exposure,
+                                 black_camera=gain * black) if n in photo.serves else shot
+                 for n, shot in enumerate(shots)]
+    return shots
+
+
+def test_a_ladder_cuts_a_lamp_s_excess_off_a_window_s_and_restores_both():
+    over = window_and_lamp()
+    one = bracket_frames(*over, blur_radius_px=0.0, max_exposure=64.0, dither=True, backgrounds=BACKGROUNDS,
+                         shared=True)
+    ladder = bracket_frames(*over, blur_radius_px=0.0, max_exposure=64.0, dither=True, backgrounds=BACKGROUNDS,
+                            shared=True, ladder_weight=8.0)
+    # One frame: scale 299 (the lamp), T 1 (the lamp, sharp, fills the camera's range): weight 299.
+    assert len(one.photos()) == 1 and one.weight == pytest.approx(299.0, rel=1e-4)
+    # A ladder: the excess up to 8 × white at weight 8 or less, the rest (only the lamp) above it.
+    photos = ladder.photos()
+    assert [p.role for p in photos] == ["highlight", "highlight_rung2"]
+    assert ladder.excess_scale == 8.0 and ladder.weight <= 8.0
+    assert ladder.rungs[0].floor == 8.0 and ladder.rungs[0].scale == pytest.approx(291.0, rel=1e-4)
+    assert ladder.peak_excess == pytest.approx(299.0, rel=1e-4)
+    from app.shoot.highlights import encode8
+
+    assert not ladder.rungs[0].frame[8:56, 8:40].any()       # the window is not in the upper rung
+    np.testing.assert_array_equal(ladder.rungs[0].frame[30:34, 48:52], encode8(np.ones((4, 4, 3)), None))
+    gain, black = 0.85, DisplayModel().black_level
+    expected = gain * (black + (1 - black) * over[0])
+    window, lamp = (slice(8, 56), slice(8, 40)), (slice(30, 34), slice(48, 52))
+    errors = {}
+    for name, brackets in (("one", one), ("ladder", ladder)):
+        merged = merged_from_rungs(brackets, gain=gain)
+        for shot in merged:
+            # The lamp's light within 0.5 % either way; the wall exactly as shown.
+            assert shot[lamp].sum() == pytest.approx(expected[lamp].sum(), rel=0.005)
+        errors[name] = float(np.sqrt(np.mean((merged[0][window] - expected[window]) ** 2)))
+    # In the window the one frame's 8-bit steps and dither, at 1/100 of its range, are scaled by
+    # 299; the ladder's first rung holds the window at 1/4 of its range, scaled by 8.
+    assert errors["ladder"] < 0.1 * errors["one"], errors
+    assert errors["ladder"] < 0.01 * gain * 3.0, errors
+
+
+def test_a_ladder_is_not_built_where_it_would_not_lighten_the_weight():
+    # A small light alone: its first rung would be as heavy as the whole frame (T is set by the
+    # light itself), so one frame; and with the ladder off (weight 0) always one.
+    light = np.full((64, 64, 3), 0.1, np.float32)
+    light[30:34, 30:34] = 12.0
+    assert len(bracket_frames(light, light, blur_radius_px=0.0, max_exposure=64.0, dither=False,
+                              backgrounds=BACKGROUNDS, shared=True, ladder_weight=4.0).photos()) == 1
+    over = window_and_lamp()
+    assert len(bracket_frames(*over, blur_radius_px=0.0, max_exposure=64.0, dither=False, backgrounds=BACKGROUNDS,
+                              shared=True, ladder_weight=0.0).photos()) == 1
+    # Per-background frames (shared off) never make a ladder: two frames, one per background.
+    photos = bracket_frames(*over, blur_radius_px=0.0, max_exposure=64.0, dither=False, ladder_weight=8.0).photos()
+    assert [(p.role, p.serves) for p in photos] == [("highlight_1", (0,)), ("highlight_2", (1,))]
+    with pytest.raises(Exception, match="highlight_ladder_weight"):
+        FidelityOptions(highlight_ladder_weight=0.5)
+
+
 def test_a_small_excess_is_shown_at_the_layer_s_own_gain_and_restored_after_matting():
     premultiplied, alpha, over = layer_with_soft_edged_light()
     over = [np.where(np.asarray(o) > 1.0, 1.0 + (np.asarray(o) - 1.0) * 0.1, o) for o in over]   # peak 1.8
@@ -307,6 +380,53 @@ def test_the_highlight_photo_is_merged_only_where_its_light_can_reach(gl_context
     assert noise[1] > 1.3 * noise[0], noise
     # The panel's light is the same either way (the mask covers all of its reach).
     assert float(masked.linear.sum()) == pytest.approx(float(unmasked.linear.sum()), rel=0.01)
+
+
+def test_a_shot_of_a_window_and_a_lamp_takes_a_ladder_and_keeps_the_window_smooth(gl_context):
+    """A large window at 3× white and a small lamp at 300× white in one layer, out of focus, on
+    the realistic rig: with the ladder the layer takes two highlight photos (the window's light at
+    weight ≤ 8, the lamp's above it, merged only where the lamp reaches), the window comes out with
+    less noise than from one frame at the lamp's weight, and the light is the same. The schedule
+    costs both photos: the estimate matches the shot's duration."""
+    from app.shoot.timing import ShotTimer
+
+    window = Material(base_colour=(0, 0, 0, 1), emissive=(3.0,) * 3, unlit=True)
+    lamp = Material(base_colour=(0, 0, 0, 1), emissive=(300.0,) * 3, unlit=True)
+    wall = Material(base_colour=(0.2,) * 3 + (1,), unlit=True)
+    scene = Scene.from_meshes([quad_part((-0.12, 0.0, -2.2), 0.12, 0.1, material=window),
+                               quad_part((0.15, 0.05, -2.2), 0.006, 0.006, material=lamp),
+                               quad_part((0.0, 0.0, -2.21), 20.0, 20.0, material=wall)], name="window and lamp")
+
+    def shot(**options):
+        with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=(600, 400)) as station:
+            request = ShotRequest(scene=scene, lens=LENS, output=OUTPUT, fidelity=FidelityOptions(**options))
+            session = ShotSession(station, request, gl_context=gl_context)
+            start = station.clock.now()
+            result = session.run()
+            return result, session, station.clock.now() - start, station
+
+    ladder, session, duration, station = shot()
+    one, _, _, _ = shot(highlight_ladder_weight=0.0)
+    [layer] = ladder.record["highlight_layers"]
+    assert layer["frames"] == 2 and layer["excess_scale"] == 8.0 and layer["exposure"] <= 8.0
+    assert layer["rungs"][0]["floor"] == 8.0 and layer["peak_excess"] > 250
+    assert [h["frames"] for h in one.record["highlight_layers"]] == [1]
+    assert ladder.record["photos"] == one.record["photos"] + 1
+    captures = [t["step"] for t in ladder.record["timings"] if t["step"].startswith("capture highlight")]
+    assert captures == ["capture highlight", "capture highlight_rung2"]
+    # The window's inside, away from its blurred edges: the camera's noise there is the base
+    # photos' own and the first rung's at weight ≤ 8, not one frame's at the lamp's weight.
+    # (Measured: a noise of 0.0086 against 0.061.)
+    inside = (slice(65, 95), slice(75, 115))
+    assert float(ladder.linear[inside].mean()) == pytest.approx(float(one.linear[inside].mean()), rel=0.03)
+    noise = [float(np.std(r.linear[inside] - r.linear[inside].mean(axis=(0, 1)))) for r in (ladder, one)]
+    assert noise[0] < 0.5 * noise[1], noise
+    assert float(ladder.linear.sum()) == pytest.approx(float(one.linear.sum()), rel=0.01)
+    timer = ShotTimer(station, overlap=True)
+    timer.file_bytes = station.typical_file_bytes
+    homing_and_approach = sum(t["device_s"] for t in ladder.record["timings"] if t["step"] in ("homing", "approach"))
+    predicted = timer.remaining_s(list(session._photo_steps), download_pending=False)
+    assert predicted == pytest.approx(duration - homing_and_approach, rel=0.02)
 
 
 def test_a_large_frame_is_encoded_in_halves_to_the_same_codes():
