@@ -233,6 +233,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("dither", bool, True, "Dither each layer by one 8-bit code before the display (no contour rings)"),
         Setting("scene_seams", bool, True, "Layer boundaries moved into gaps of the scene's depth; dissolve only where a surface crosses"),
         Setting("seam_tolerance_layers", float, 0.25, "How far a boundary may move (layers): COC error at most (0.5 + this) sigma", 0.0, 0.5),
+        Setting("content_coc", bool, True, "Each layer photographed at the blur of what the scene shows in it (its median COC, "
+                "weighted by its light), not its centre's (with scene_seams)"),
         Setting("digital_in_focus", bool, True, "Layers under digital_coc_px of blur composited from the renderer, not photographed"),
         Setting("digital_coc_px", float, 1.0, "COC radius below which a layer is composited digitally (output px)", 0.0, 5.0),
         Setting("digital_pinhole_interior", bool, True, "Inside a digital layer's surfaces its colour is the pin-hole render's at the output's size where its COC is under a quarter pixel (the supersampled render's from half a pixel, and at edges)"),

@@ -65,7 +65,7 @@ class Layer:
     centre_mm: float
     back_mm: float
     transitive_end_mm: float
-    coc_px: float                 # signed virtual COC at the centre, output px
+    coc_px: float                 # signed virtual COC it is photographed at (its centre's or its content's), output px
     screen_blur_mm: float         # signed blur the rig must make, in the screen plane
     focus: FocusSolution
     # The boundary behind this layer and the dissolve behind it, in continuous layers (eq 4):
@@ -75,6 +75,12 @@ class Layer:
     dissolve_layers: float | None = None
     seam_reason: str = ""
     digital: bool = False         # composited from the renderer, not photographed (|COC| under a pixel)
+    centre_coc_px: float | None = None   # its centre's COC where coc_px is its content's (plan_layers' content_weights)
+
+    @property
+    def centre_coc(self) -> float:
+        """The signed COC at the layer's centre (output px), whichever COC it is photographed at."""
+        return self.coc_px if self.centre_coc_px is None else self.centre_coc_px
 
     @property
     def feasible(self) -> bool:
@@ -108,6 +114,7 @@ class Layer:
             "dissolve_layers": self.dissolve_layers,
             "seam": self.seam_reason or None,
             "digital": self.digital,
+            "centre_coc_px": self.centre_coc_px,
         }
 
 
@@ -151,7 +158,7 @@ class LayerPlan:
 
 def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: float, far_m: float = math.inf,
                 antimoire: bool = True, depth_mm: np.ndarray | None = None, seam_tolerance_layers: float = 0.25,
-                digital_coc_px: float = 0.0) -> LayerPlan:
+                digital_coc_px: float = 0.0, content_weights: np.ndarray | None = None) -> LayerPlan:
     """Plan the layers a scene spanning ``near_m`` to ``far_m`` (``inf`` for an open background) needs.
 
     A rig with ``screen_px_per_output_px == 0`` gets it fitted to this picture; the plan's ``rig``
@@ -164,6 +171,14 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
     (:func:`app.optics.seams.choose_seams`, within ``seam_tolerance_layers``); without it the
     seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
     ``digital`` (composited from the renderer instead of photographed).
+
+    ``content_weights`` (with ``depth_mm``, the same size: the pin-hole image's light per pixel,
+    :func:`content_weights`): each photographed layer is photographed at the weighted median COC
+    of the pixels the pin-hole view shows in its range, not at its centre's. A layer holding one
+    surface (a wall with lights on it) then gets that surface's own blur instead of one up to half
+    a layer off, which showed as rings on the bokeh discs of bright lights; the weights make the
+    median the blur of the light the picture's error is made of. The centre's COC is kept in
+    ``centre_coc_px``; the digital decision stays the centre's.
     """
     try:
         near_mm, far_mm = float(near_m) * 1000.0, float(far_m) * 1000.0
@@ -194,11 +209,7 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
     # The farthest layer's centre can lie beyond infinity (index > l_inf): its content then sits
     # between its front end and infinity, so its blur is that of infinity.
     cocs_px = {index: min(float(index), l_inf) * output.sigma_px for index in indices}
-    if rig.screen_px_per_output_px == 0:
-        k = fit_screen_px_per_output_px(rig, output, margin_output_px(max(abs(c) for c in cocs_px.values())))
-        rig = dataclasses.replace(rig, screen_px_per_output_px=k)
-    antimoire_mm = antimoire_screen_blur_mm(rig) if antimoire else 0.0
-    seams = {}
+    seams, layer_map = {}, None
     if depth_mm is not None:
         from app.optics.seams import choose_seams
 
@@ -207,11 +218,37 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
             layer_map = np.where(depth > 0, layer_of_distance(np.where(depth > 0, depth, 1.0), **optics), np.nan)
         seams = {s.index: s for s in choose_seams(layer_map, list(indices), ldot=output.ldot,
                                                   tolerance=seam_tolerance_layers)}
-    layers = []
+    if content_weights is not None and layer_map is not None:
+        weights = np.asarray(content_weights, np.float64)
+        if weights.shape != layer_map.shape:
+            raise InvalidParameterError(
+                f"content_weights {weights.shape} and the depth map {layer_map.shape} differ in size")
+    # Each layer's range in continuous layers: eq 4's boundaries, or the scene-aware seams.
+    ranges = {}
     for index in indices:
         before, seam = seams.get(index - 1), seams.get(index)
-        front_l = before.position if before else index - 0.5
-        back_l = seam.position if seam else index + 0.5
+        ranges[index] = (before.position if before else index - 0.5, seam.position if seam else index + 0.5)
+    photographed_cocs = dict(cocs_px)
+    if content_weights is not None and layer_map is not None:
+        for index in indices:
+            if abs(cocs_px[index]) < digital_coc_px:
+                continue
+            front_l, back_l = ranges[index]
+            inside = (layer_map >= front_l) & ((layer_map < back_l) | (index == last))
+            median = _weighted_median(layer_map[inside], weights[inside])
+            if median is not None:
+                photographed_cocs[index] = min(median, l_inf) * output.sigma_px
+    if rig.screen_px_per_output_px == 0:
+        # The margin by the centres' COCs (a content's is at most half a layer more, within the
+        # margin's two spare pixels at the paper's σ): the display's layout, and with it the
+        # sharpness of the in-focus layer, does not move with a scene's content.
+        k = fit_screen_px_per_output_px(rig, output, margin_output_px(max(abs(c) for c in cocs_px.values())))
+        rig = dataclasses.replace(rig, screen_px_per_output_px=k)
+    antimoire_mm = antimoire_screen_blur_mm(rig) if antimoire else 0.0
+    layers = []
+    for index in indices:
+        seam = seams.get(index)
+        front_l, back_l = ranges[index]
         dissolve = seam.dissolve if seam else output.ldot
         front, centre, back, transitive_end = (
             float(distance_of_layer_mm(value, **optics)) for value in (front_l, index, back_l, back_l + dissolve))
@@ -219,7 +256,7 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
             # The farthest layer takes everything behind it, the background at infinity included
             # (the scene's clear colour is a surface at infinity, drawn in this layer only).
             back = transitive_end = math.inf
-        coc_px = cocs_px[index]
+        coc_px = photographed_cocs[index]
         blur_mm = float(units.screen_mm_from_output_px(coc_px, rig))
         if abs(blur_mm) < antimoire_mm:
             blur_mm = antimoire_mm if blur_mm >= 0 else -antimoire_mm
@@ -229,6 +266,30 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
                             back_layer=None if index == last else back_l,
                             dissolve_layers=None if index == last else dissolve,
                             seam_reason="" if index == last else (seam.reason if seam else "eq 6 (l + 0.5, dissolve l̇)"),
-                            digital=abs(coc_px) < digital_coc_px))
+                            digital=abs(cocs_px[index]) < digital_coc_px,
+                            centre_coc_px=cocs_px[index] if coc_px != cocs_px[index] else None))
     return LayerPlan(lens=lens, output=output, rig=rig, near_mm=near_mm, far_mm=far_mm, layer_of_infinity=l_inf,
                      sigma_mm=sigma_mm, layers=tuple(layers))
+
+
+def content_weights(pinhole_linear: np.ndarray) -> np.ndarray:
+    """:func:`plan_layers`' ``content_weights`` from the pin-hole image (linear, H×W×3): each
+    pixel's light (the mean of its channels). A blur that is off puts an error into the picture in
+    proportion to the content's light: bright lights and lit walls decide the median, not the dark
+    street around them (night-street's far layer: the plain median sat on its dark near end, and
+    its bright far windows were blurred too little). Light squared and cubed measured a little
+    worse (issue-12 note)."""
+    return np.asarray(pinhole_linear, np.float64).mean(axis=2)
+
+
+def _weighted_median(values: np.ndarray, weights: np.ndarray) -> float | None:
+    """The weighted median of ``values`` (the plain one where the weights sum to 0; None where
+    there are no values)."""
+    if values.size == 0:
+        return None
+    order = np.argsort(values, kind="stable")
+    cumulative = np.cumsum(weights[order])
+    if not cumulative[-1] > 0:
+        return float(np.median(values))
+    return float(values[order][np.searchsorted(cumulative, 0.5 * cumulative[-1])])
+

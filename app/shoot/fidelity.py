@@ -62,6 +62,11 @@
   over ``W`` is cut into rungs, the first carrying the excess up to ``W`` × white, the next ones
   the rest (a layer with a few very bright lights and large, mildly bright areas: one photo more;
   0: one frame).
+- ``content_coc`` (with ``scene_seams``): each photographed layer is photographed at the median
+  COC of what the pin-hole view shows in its range, each pixel weighted by its light,
+  not at its centre's (:func:`app.optics.plan.plan_layers`' ``content_weights``): a layer that
+  holds one lit wall gets that wall's blur, not one up to half a layer off (rings on its light
+  discs).
 
 Defaults are what measured best (see the issue-12 note).
 """
@@ -85,6 +90,7 @@ class FidelityOptions:
     digital_coc_px: float = 1.0
     digital_texture_filter: bool = True
     digital_pinhole_interior: bool = True
+    content_coc: bool = True
     highlight_brackets: bool = True
     max_highlight_exposure: float = 64.0
     layer_support: bool = True
@@ -117,7 +123,7 @@ class FidelityOptions:
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, digital_texture_filter=False,
-                   digital_pinhole_interior=False, highlight_brackets=False, layer_support=False,
+                   digital_pinhole_interior=False, content_coc=False, highlight_brackets=False, layer_support=False,
                    seamless_preview=False, hide_interiors=False, seam_fill=False, surface_join=False)
 
     @classmethod
@@ -157,19 +163,23 @@ __all__ = ["FidelityOptions", "layer_support_mask", "seam_fill_mask", "SeamFill"
 
 # --------------------------------------------------------------------------- the shot's use of them
 
-def plan_for_shot(ctx, scene, lens, request, rig, options: FidelityOptions, *, depth_mm=None):
+def plan_for_shot(ctx, scene, lens, request, rig, options: FidelityOptions, *, depth_mm=None, pinhole=None):
     """The layer plan of a shot (:func:`plan_for_scene` with the request's settings)."""
     return plan_for_scene(scene, lens, request.output, rig, options, near_m=request.near_m, far_m=request.far_m,
-                          antimoire=request.antimoire, ctx=ctx, depth_mm=depth_mm)
+                          antimoire=request.antimoire, ctx=ctx, depth_mm=depth_mm, pinhole=pinhole)
 
 
 def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m=None, far_m=None,
-                   antimoire: bool = True, ctx=None, depth_mm=None):
+                   antimoire: bool = True, ctx=None, depth_mm=None, pinhole=None):
     """The layer plan for a scene: the depth range from its pin-hole depth map (unless given),
-    scene-aware seams from the same map, layers under ``digital_coc_px`` marked digital.
+    scene-aware seams from the same map, layers under ``digital_coc_px`` marked digital, each
+    photographed layer at its content's blur (``content_coc``, from the pin-hole image's light).
     ``depth_mm``: that map (:func:`app.render.layers.scene_depth_map_mm` at ``output``'s size),
-    where it is already rendered."""
-    from app.optics.plan import plan_layers
+    where it is already rendered; ``pinhole``: the pin-hole image rendered with it (the shot's
+    :meth:`~app.render.layers.LayerRenderer.render_pinhole`). Without them, and with
+    ``content_coc``, both are rendered here the way the shot renders them, so the plan the CLI
+    shows is the plan a shot photographs."""
+    from app.optics.plan import content_weights, plan_layers
     from app.render.layers import depth_range_m_of, scene_depth_map_mm
 
     if options.surface_join:
@@ -177,6 +187,19 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
         # surface crosses is a clean cut (eq 6's dissolve would put its range in both layers).
         output = dataclasses.replace(output, ldot=0.0)
     depth = depth_mm
+    content = options.content_coc and options.scene_seams
+    if content and (pinhole is None or depth is None):
+        from app.render.gl import create_headless_context
+        from app.render.layers import LayerRenderer
+
+        own = ctx is None
+        context = ctx or create_headless_context()
+        try:
+            with LayerRenderer(context, scene, output, lens) as renderer:
+                pinhole, depth = renderer.render_pinhole(depth=True)
+        finally:
+            if own:
+                context.release()
     if depth is None and (near_m is None or far_m is None or options.scene_seams):
         depth = scene_depth_map_mm(scene, lens, output, ctx=ctx)
     if near_m is None or far_m is None:
@@ -186,7 +209,8 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
     return plan_layers(lens, output, rig, near_m=near_m, far_m=far_m, antimoire=antimoire,
                        depth_mm=depth if options.scene_seams else None,
                        seam_tolerance_layers=options.seam_tolerance_layers,
-                       digital_coc_px=options.digital_coc_px if options.digital_in_focus else 0.0)
+                       digital_coc_px=options.digital_coc_px if options.digital_in_focus else 0.0,
+                       content_weights=content_weights(pinhole) if content else None)
 
 
 def disc_kernel(radius_px: float) -> np.ndarray:

@@ -233,7 +233,8 @@ class ShotSession:
 
             with LayerRenderer(ctx, scene, request.output, lens) as renderer:
                 pinhole, depth = renderer.render_pinhole(depth=True)
-        plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity, depth_mm=depth)
+        plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity, depth_mm=depth,
+                             pinhole=pinhole)
         if not plan.feasible:
             raise InfeasibleError("this look cannot be made on this rig: " + "; ".join(plan.infeasible_reasons()))
         self.plan = plan
@@ -284,7 +285,7 @@ class ShotSession:
         request, station = self.request, self.station
         backgrounds = request.background_colours()
         layout = DisplayLayout(request.output, plan.rig, station.display.size,
-                               margin_output_px(max(abs(layer.coc_px) for layer in plan.layers)))
+                               margin_output_px(max(abs(layer.centre_coc) for layer in plan.layers)))
         focus_map = station.calibration.focus_map
         targets = [focus_map.steps_for_focus_mm(layer.focus.focus_mm) for layer in plan.layers]
         if targets != sorted(targets):

@@ -103,3 +103,67 @@ def test_bad_descriptions_name_the_value(make, words):
 def test_too_many_layers_refused():
     with pytest.raises(InvalidParameterError, match="layers"):
         plan_layers(VirtualLens(50, 1.0, 1.45, 23.7), OutputFormat(sigma_px=0.01), Rig(), near_m=0.2)
+
+
+def _coc_px(depth_mm, lens, output):
+    """Eq 3 by the peers' own function (signed COC radius, output px): the independent truth."""
+    import numpy as np
+
+    from app.render.peers import coc_px_from_depth
+
+    return float(coc_px_from_depth(np.array([[depth_mm]], np.float32), lens, output)[0, 0])
+
+
+def test_a_layer_is_photographed_at_its_content_s_blur_weighted_by_its_light():
+    """content_weights: a layer holding one plane is photographed at that plane's COC (eq 3), not at
+    its centre's; of two planes in one layer the brighter decides, even on fewer pixels; the
+    centre's COC stays in centre_coc_px, a digital layer and a layer with nothing in it keep it."""
+    import numpy as np
+
+    lens = VirtualLens(50, 1.8, 1.45, 23.7)
+    rig = Rig()
+    plain = plan_layers(lens, PAPER_OUTPUT, rig, near_m=1.2)
+    layer = next(item for item in plain.layers if item.index == 2)
+    # A bright plane a quarter of a layer behind layer 2's centre, a dimmer one a fifth in front.
+    from app.optics.thin_lens import distance_of_layer_mm
+
+    optics = dict(focal_mm=lens.focal_mm, aperture_mm=lens.aperture_mm, focus_mm=lens.focus_mm,
+                  sigma_mm=plain.sigma_mm)
+    behind, in_front = (float(distance_of_layer_mm(value, **optics)) for value in (2.25, 1.8))
+    depth = np.full((40, 60), 1250.0)                  # the near end (layer 0's range) everywhere else
+    depth[:, 40:] = np.inf                              # the background, in the last layer
+    depth[0:10, 0:40] = behind                          # 400 px, bright
+    depth[10:40, 0:40] = in_front                       # 1200 px, dim
+    light = np.full((40, 60, 3), 0.05)
+    light[0:10, 0:40] = 2.0
+    weights = plan_layers(lens, PAPER_OUTPUT, rig, near_m=1.2, depth_mm=depth, content_weights=light.mean(axis=2))
+    unweighted = plan_layers(lens, PAPER_OUTPUT, rig, near_m=1.2, depth_mm=depth,
+                             content_weights=np.ones((40, 60)))
+    by_index = {item.index: item for item in weights.layers}
+    assert by_index[2].coc_px == pytest.approx(_coc_px(behind, lens, PAPER_OUTPUT), rel=1e-4)
+    assert by_index[2].centre_coc_px == pytest.approx(layer.coc_px)
+    # Unweighted, the larger, dimmer plane is the median.
+    assert {item.index: item for item in unweighted.layers}[2].coc_px == pytest.approx(
+        _coc_px(in_front, lens, PAPER_OUTPUT), rel=1e-4)
+    # The screen blur and the focus follow the content's COC.
+    assert abs(by_index[2].screen_blur_mm) > abs(layer.screen_blur_mm)
+    # A layer with nothing in the pin-hole view keeps its centre's COC (layer 1 here).
+    assert by_index[1].coc_px == pytest.approx(1 * 5.0) and by_index[1].centre_coc_px is None
+    # The last layer holds the background at infinity: infinity's COC.
+    assert weights.layers[-1].coc_px == pytest.approx(_coc_px(math.inf, lens, PAPER_OUTPUT), rel=1e-4)
+    # Layer 0 (near end, 1.25 m) is digital under 6 px here and keeps its centre's COC.
+    digital = plan_layers(lens, PAPER_OUTPUT, rig, near_m=1.2, depth_mm=depth, content_weights=light.mean(axis=2),
+                          digital_coc_px=1.0)
+    zero = next(item for item in digital.layers if item.index == 0)
+    assert zero.digital and zero.coc_px == 0.0 and zero.centre_coc_px is None
+    assert json_roundtrip_has_centre(weights)
+    with pytest.raises(InvalidParameterError, match="content_weights"):
+        plan_layers(lens, PAPER_OUTPUT, rig, near_m=1.2, depth_mm=depth, content_weights=np.ones((4, 4)))
+
+
+def json_roundtrip_has_centre(plan) -> bool:
+    """The plan's JSON (what ``python -m app plan --json`` prints) names both COCs where they differ."""
+    import json
+
+    layers = json.loads(json.dumps(plan.to_json()))["layers"]
+    return any(item["centre_coc_px"] is not None and item["coc_px"] != item["centre_coc_px"] for item in layers)

@@ -221,3 +221,26 @@ def test_a_whole_shot_with_surface_join_joins_its_crossed_seams(gl_context):
     assert any(layer.dissolve_layers not in (None, 0.0) for layer in plans[0].layers)     # eq 6's dissolve kept there
     assert not np.array_equal(pictures[0], pictures[1])      # the join took part
     assert cv2.PSNR(pictures[0], pictures[1]) > 30.0
+
+
+def test_the_plan_a_shot_photographs_is_the_plan_the_cli_shows(gl_context):
+    """content_coc weighs each layer's content by the pin-hole image's light: the plan made
+    without a shot (``python -m app plan --scene``'s path, which renders that image itself) is the
+    one the shot records, content COCs and all, with brackets on (the shot's own pin-hole render)
+    and off (the plan renders it)."""
+    from app.render.scene import load_scene, resolve_scene
+    from app.shoot.session import ShotRequest, ShotSession
+    from app.shoot.station import open_virtual_station
+
+    scene = load_scene(resolve_scene("still-life"))
+    lens = VirtualLens(50.0, 1.8, scene.focus_m, 23.7)
+    output = OutputFormat(180, 120, sigma_px=1.5)
+    rig = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+    for options in (FidelityOptions(), FidelityOptions(highlight_brackets=False, digital_pinhole_interior=False)):
+        with open_virtual_station("ideal", rig=rig, sensor_px=(480, 320)) as station:
+            shown = plan_for_scene(scene, lens, output, station.rig, options, ctx=gl_context)
+            assert any(layer.centre_coc_px is not None for layer in shown.layers)   # content COCs in use
+            request = ShotRequest(scene=scene, lens=lens, output=output, fidelity=options)
+            session = ShotSession(station, request, gl_context=gl_context)
+            session.run()
+        assert session.plan.to_json() == shown.to_json()
