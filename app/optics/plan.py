@@ -217,7 +217,7 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
         with np.errstate(divide="ignore", invalid="ignore"):
             layer_map = np.where(depth > 0, layer_of_distance(np.where(depth > 0, depth, 1.0), **optics), np.nan)
         seams = {s.index: s for s in choose_seams(layer_map, list(indices), ldot=output.ldot,
-                                                  tolerance=seam_tolerance_layers)}
+                                                  tolerance=seam_tolerance_layers, layer_of_infinity=l_inf)}
     if content_weights is not None and layer_map is not None:
         weights = np.asarray(content_weights, np.float64)
         if weights.shape != layer_map.shape:

@@ -38,6 +38,16 @@ from app.errors import InvalidParameterError
 STEP_LAYERS = 0.01
 GUARD_LAYERS = 0.02
 CONTINUOUS_JUMP_LAYERS = 0.5
+#: ... and, with the plan's layer of infinity known, by less than this share of the nearer pixel's
+#: distance, unless the step continues a neighbouring pair's (a plane's inverse depth, and so its
+#: layer, is affine in the image: a floor seen at a grazing angle steps by more than this a pixel
+#: far away, but by the same amount pixel after pixel). Far from the lens half a layer is metres:
+#: holiday's bulbs at 7.7 m before its backdrop at 12 m differ by 0.3 layers only; counted as one
+#: surface with it they were "crossing" its seam, and the seam fill drew them again in the layer
+#: behind (+27 % light).
+CONTINUOUS_DEPTH_RATIO = 0.1
+#: A step continues its neighbour's when they differ by at most this share of it.
+CONTINUED_STEP_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -58,15 +68,40 @@ class Seam:
                 "reason": self.reason}
 
 
-def surface_continuity(layer_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def surface_continuity(layer_map: np.ndarray, layer_of_infinity: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which 4-neighbour pairs of a layer map lie on one continuous surface (layers differing by
     less than :data:`CONTINUOUS_JUMP_LAYERS`; never where either is inf or NaN): ``(down, right)``,
     bool maps of the vertical and horizontal pairs. Independent of any boundary: made once per
-    map, tested against each seam."""
+    map, tested against each seam.
+
+    With ``layer_of_infinity`` ``L`` (eq 4: the layer is linear in ``1/u``, so ``1/u ∝ L − l``),
+    the pair's distances must also differ by less than :data:`CONTINUOUS_DEPTH_RATIO` of the
+    nearer one (``u_far / u_near − 1 = |l₁ − l₂| / (L − max(l₁, l₂))``), or its step continue the
+    step of the pair before or after it on the same line (:data:`CONTINUED_STEP_SHARE`)."""
     layer_map = np.asarray(layer_map)
+
+    def continuous(steps: np.ndarray, far: np.ndarray, axis: int) -> np.ndarray:
+        jump = np.abs(steps)
+        ok = jump < CONTINUOUS_JUMP_LAYERS
+        if layer_of_infinity is None:
+            return ok
+        relative = jump < CONTINUOUS_DEPTH_RATIO * (float(layer_of_infinity) - far)
+        # The same step as the pair before or after it along the same line: one plane.
+        before, after = np.full(steps.shape, np.inf), np.full(steps.shape, np.inf)
+        lead = [slice(None)] * 2
+        lead[axis] = slice(1, None)
+        trail = [slice(None)] * 2
+        trail[axis] = slice(None, -1)
+        before[tuple(lead)] = np.abs(np.diff(steps, axis=axis))
+        after[tuple(trail)] = np.abs(np.diff(steps, axis=axis))
+        continued = np.fmin(before, after) <= CONTINUED_STEP_SHARE * jump     # fmin: a NaN neighbour is none
+        return ok & (relative | continued)
+
     with np.errstate(invalid="ignore"):
-        return (np.abs(layer_map[1:, :] - layer_map[:-1, :]) < CONTINUOUS_JUMP_LAYERS,
-                np.abs(layer_map[:, 1:] - layer_map[:, :-1]) < CONTINUOUS_JUMP_LAYERS)
+        down = layer_map[1:, :] - layer_map[:-1, :]
+        right = layer_map[:, 1:] - layer_map[:, :-1]
+        return (continuous(down, np.maximum(layer_map[1:, :], layer_map[:-1, :]), 0),
+                continuous(right, np.maximum(layer_map[:, 1:], layer_map[:, :-1]), 1))
 
 
 def _pair_ends(layer_map: np.ndarray, continuity) -> tuple[np.ndarray, np.ndarray]:
@@ -95,11 +130,13 @@ def _counts_below(data: np.ndarray, thresholds: np.ndarray, *, inclusive: bool =
     return out
 
 
-def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: float) -> list[Seam]:
+def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: float,
+                 layer_of_infinity: float | None = None) -> list[Seam]:
     """Seams behind each of ``indices`` but the last (the farthest layer has none).
 
     ``layer_map``: the continuous layer (eq 4) of every pin-hole pixel, H×W (``inf``/NaN where
     no geometry: the background at infinity, which belongs to the farthest layer anyway).
+    ``layer_of_infinity``: what one surface is (:func:`surface_continuity`).
     """
     layer_map = np.asarray(layer_map, np.float64)
     if layer_map.ndim != 2 or layer_map.size == 0:
@@ -108,7 +145,7 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
         raise InvalidParameterError(f"seam tolerance must be 0..0.5 layers, got {tolerance!r}")
     indices = list(indices)
     values = layer_map[np.isfinite(layer_map)]
-    low, high = _pair_ends(layer_map, surface_continuity(layer_map))
+    low, high = _pair_ends(layer_map, surface_continuity(layer_map, layer_of_infinity))
     steps = int(round(tolerance / STEP_LAYERS))
     offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
     every = np.concatenate([index + 0.5 + offsets for index in indices[:-1]]) if len(indices) > 1 else np.empty(0)

@@ -455,7 +455,7 @@ def seam_maps(plan, depth_mm: np.ndarray):
     finite = np.isfinite(depth_mm)
     with np.errstate(invalid="ignore", divide="ignore"):
         layer_map = np.where(finite, plan.layer_of(np.where(finite, depth_mm, plan.lens.focus_mm)), np.nan)
-    continuity = surface_continuity(layer_map)
+    continuity = surface_continuity(layer_map, plan.layer_of_infinity)
     return layer_map, continuity, silhouette_distance(layer_map, continuity)
 
 

@@ -40,6 +40,40 @@ def test_a_floor_crossing_the_seam_keeps_the_dissolve():
         assert seam.position == pytest.approx(seam.nominal, abs=0.011)
 
 
+def test_a_bulb_before_a_far_wall_is_not_one_surface_with_it():
+    """Far from the lens half a layer is metres: a bulb at 7.7 m before a wall at 12 m (holiday's
+    lights) differ by 0.34 layers only. In layer units alone they are one surface "crossing" the
+    seam between them; with the layer of infinity the pair's depths differ by 56 % (eq 4: 1/u is
+    linear in the layer), and the bulb is a silhouette: the seam is a clean cut, and the seam fill
+    has nothing to repeat there. A floor receding to the same depths stays one surface."""
+    from app.optics.seams import crossing_pixels, surface_continuity
+
+    infinity = 3.28                                     # holiday's layer of infinity (50 mm f/1.8)
+
+    def layer_at(u_m):                                  # eq 4 with 1/u ∝ L − l: l = L − c / u
+        return infinity - (infinity - 2.34) * 7.7 / u_m
+
+    wall = np.full((40, 60), layer_at(12.0))
+    wall[18:21, 28:31] = layer_at(7.7)                  # a 3 px bulb
+    assert layer_at(12.0) - layer_at(7.7) == pytest.approx(0.34, abs=0.01)
+    by_layers = choose_seams(wall, [2, 3], ldot=LDOT, tolerance=0.0)[0]
+    by_depth = choose_seams(wall, [2, 3], ldot=LDOT, tolerance=0.0, layer_of_infinity=infinity)[0]
+    assert by_layers.crossing_pairs == 12 and by_layers.dissolve == LDOT
+    assert by_depth.crossing_pairs == 0 and by_depth.dissolve == 0.0
+    assert not crossing_pixels(wall, 2.5, continuity=surface_continuity(wall, infinity)).any()
+    # A floor from 7 m to 12 m over 40 rows (at most 1.5 % a row): continuous, crossing at 2.5.
+    floor = np.repeat(layer_at(np.linspace(7.0, 12.0, 40))[:, None], 20, axis=1)
+    down, right = surface_continuity(floor, infinity)
+    assert down.all() and right.all()
+    assert choose_seams(floor, [2, 3], ldot=LDOT, tolerance=0.0, layer_of_infinity=infinity)[0].crossing_pairs > 0
+    # A floor seen at a grazing angle up to its horizon: near it a row's step is most of the
+    # distance (100 % to 10 % here), but the layer is affine in the image (a plane), step after
+    # step the same: one surface still.
+    grazing = np.repeat((infinity - 0.02 * np.arange(20, 0, -1))[:, None], 10, axis=1)
+    down, right = surface_continuity(grazing, infinity)
+    assert down.all() and right.all()
+
+
 def test_the_seam_moves_into_a_depth_gap_within_the_tolerance():
     # A continuous surface from layer 0.0 to 0.62, then a depth jump to one from 1.2 to 1.4: at
     # 0.5 the first surface crosses; in the gap (0.62, 1.2) nothing does (the jump is an edge).

@@ -244,3 +244,43 @@ def test_the_plan_a_shot_photographs_is_the_plan_the_cli_shows(gl_context):
             session = ShotSession(station, request, gl_context=gl_context)
             session.run()
         assert session.plan.to_json() == shown.to_json()
+
+
+def test_a_bulb_before_a_far_wall_keeps_its_light_with_the_seam_fill(gl_context):
+    """Holiday's lights in small: an emissive bulb before a far wall across a seam (layers 4.35
+    and 4.8 of 5.02 to infinity), a floor crossing that seam. The bulb and the wall are not one
+    surface (their depths differ threefold, though by 0.45 layers only), so the seam fill does not
+    repeat the bulb in the layer behind: its light in the layered picture is the same with the
+    fill as without, and as the pin-hole image shows it (the blur only spreads it). Counted as one
+    surface, the fill drew the bulb again behind itself: measured 2637 against 1496 (+76 %)."""
+    from app.render.layers import pixel_focal_length_px
+
+    output = OutputFormat(240, 160, sigma_px=1.0, ldot=0.25)
+    sigma_mm = plan_layers(LENS, output, Rig(), near_m=1.0).sigma_mm
+    optics = dict(focal_mm=LENS.focal_mm, aperture_mm=LENS.aperture_mm, focus_mm=LENS.focus_mm, sigma_mm=sigma_mm)
+    bulb_m, wall_m, floor_near_m, floor_far_m = (float(distance_of_layer_mm(value, **optics)) / 1000.0
+                                                 for value in (4.35, 4.8, 3.9, 4.79))
+    radiance, wall_light, half = 20.0, 0.05, 0.05
+    bulb = Material(base_colour=(0, 0, 0, 1), emissive=(radiance,) * 3, unlit=True)
+    wall = Material(base_colour=(wall_light,) * 3 + (1,), unlit=True)
+    # A floor receding through the seam (a surface that crosses it everywhere: the seam keeps its
+    # place and the seam fill works along the floor's crossing), as holiday's ground does.
+    floor = quad_part((0.0, -0.1 * bulb_m, -(floor_near_m + floor_far_m) / 2), 50.0, (floor_far_m - floor_near_m) / 2,
+                      material=wall, axes=((1.0, 0.0, 0.0), (0.0, 0.0, -1.0)))
+    scene = Scene.from_meshes([quad_part((0.0, 0.0, -bulb_m), half, half, material=bulb), floor,
+                               quad_part((0.0, 0.0, -wall_m), 50.0, 50.0, material=wall)], name="bulb")
+    plan = plan_for_scene(scene, LENS, output, Rig(), FidelityOptions(), near_m=1.0, far_m=math.inf, ctx=gl_context)
+    side_px = 2 * half * pixel_focal_length_px(LENS, output) / bulb_m
+    known = 3 * (radiance - wall_light) * side_px ** 2
+    from app.render.layers import LayerRenderer
+
+    with LayerRenderer(gl_context, scene, output, LENS) as renderer:
+        pinhole, _ = renderer.render_pinhole()
+    seen = float((pinhole - wall_light).sum())           # the same light as the layers render it
+    assert seen == pytest.approx(known, rel=0.1)
+    energies = []
+    for fill in (True, False):
+        picture = ideal_layered(gl_context, scene, plan, LENS, fill=fill)
+        energies.append(float((picture - wall_light).sum()))
+    assert energies[0] == pytest.approx(energies[1], rel=0.01)
+    assert energies[0] == pytest.approx(seen, rel=0.02)

@@ -64,11 +64,11 @@ def test_a_fresh_station_photographs_its_own_plates_then_builds_the_grid_when_id
         assert grid.positions_steps[0] == 0 and grid.positions_steps[-1] == station.calibration.focus_map.max_steps
         assert np.diff(grid.positions_steps).max() <= station.plates.spacing_steps
 
-        session, second, _ = shoot(station, scene, gl_context)
+        # The plates checked by a check photo before the shots (as where the first photographed
+        # layer fills the frame and leaves no empty area to check them on).
+        session, second, _ = shoot(station, scene, gl_context, check_plates_in_layer=False)
         assert second.record["plates"]["source"] == "stored"
         layers, bracketed = photographed_layers(second.record)
-        # At f/2.8 the first photographed layer (the room behind focus) fills the frame: no empty
-        # area to check the plates on, so one check photo before the shots.
         assert second.record["photos"] == 2 * layers + 1 + bracketed
         assert second.record["plates"]["checked_on"] == "check photo"
         assert second.record["plates"]["check_deviation"] < 0.01

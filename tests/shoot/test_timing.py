@@ -122,9 +122,10 @@ def test_the_remaining_time_ends_within_ten_percent_of_the_duration(scene, gl_co
         run_and_check_estimate(station, scene, gl_context)                              # photographs its plates
         run_and_check_estimate(station, scene, gl_context, overlap_devices=False)      # devices one after another
         refresh_plates_when_idle(station, BACKGROUNDS)
-        result, _ = run_and_check_estimate(station, scene, gl_context)                # stored plates
+        # Stored plates, checked by a check photo (as where the first layer fills the frame).
+        result, _ = run_and_check_estimate(station, scene, gl_context, check_plates_in_layer=False)
         assert result.record["plates"]["source"] == "stored"
-        assert result.record["plates"]["checked_on"] == "check photo"                # a full first layer
+        assert result.record["plates"]["checked_on"] == "check photo"
         # Stored plates checked on the first layer's own photo, a shared highlight frame and a
         # layer at its own gain (f/1.8: the estimate assumes no check photo until that layer is seen).
         result, _ = run_and_check_estimate(station, scene, gl_context, f_number=1.8)
