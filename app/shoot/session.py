@@ -147,7 +147,7 @@ class ShotSession:
         self.scene_gain = 1.0
         self.highlight_layers: list[dict] = []
         self._bracket_shutter_s = None
-        # Layer numbers with highlight frames (1 or 2 photos more, sequential) and their exposure factor T.
+        # Layers with highlight frames: a photo more per frame (sequential where T is not 1), each at its T.
         self._bracket_exposures: dict[int, tuple[float, ...]] = {}   # layer number: its highlight photos' T
         self.layer_gains: list[dict] = []
         # Stored plates: whether the first photographed layer takes a check photo (None: not yet known,
