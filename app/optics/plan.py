@@ -209,6 +209,13 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
     # The farthest layer's centre can lie beyond infinity (index > l_inf): its content then sits
     # between its front end and infinity, so its blur is that of infinity.
     cocs_px = {index: min(float(index), l_inf) * output.sigma_px for index in indices}
+    if rig.screen_px_per_output_px == 0:
+        # The margin by the centres' COCs (a content's is at most half a layer more, within the
+        # margin's two spare pixels at the paper's σ): the display's layout, and with it the
+        # sharpness of the in-focus layer, does not move with a scene's content.
+        k = fit_screen_px_per_output_px(rig, output, margin_output_px(max(abs(c) for c in cocs_px.values())))
+        rig = dataclasses.replace(rig, screen_px_per_output_px=k)
+    antimoire_mm = antimoire_screen_blur_mm(rig) if antimoire else 0.0
     seams, layer_map = {}, None
     if depth_mm is not None:
         from app.optics.seams import choose_seams
@@ -218,11 +225,6 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
             layer_map = np.where(depth > 0, layer_of_distance(np.where(depth > 0, depth, 1.0), **optics), np.nan)
         seams = {s.index: s for s in choose_seams(layer_map, list(indices), ldot=output.ldot,
                                                   tolerance=seam_tolerance_layers, layer_of_infinity=l_inf)}
-    if content_weights is not None and layer_map is not None:
-        weights = np.asarray(content_weights, np.float64)
-        if weights.shape != layer_map.shape:
-            raise InvalidParameterError(
-                f"content_weights {weights.shape} and the depth map {layer_map.shape} differ in size")
     # Each layer's range in continuous layers: eq 4's boundaries, or the scene-aware seams.
     ranges = {}
     for index in indices:
@@ -230,6 +232,10 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
         ranges[index] = (before.position if before else index - 0.5, seam.position if seam else index + 0.5)
     photographed_cocs = dict(cocs_px)
     if content_weights is not None and layer_map is not None:
+        weights = np.asarray(content_weights, np.float64)
+        if weights.shape != layer_map.shape:
+            raise InvalidParameterError(
+                f"content_weights {weights.shape} and the depth map {layer_map.shape} differ in size")
         for index in indices:
             if abs(cocs_px[index]) < digital_coc_px:
                 continue
@@ -238,13 +244,6 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
             median = _weighted_median(layer_map[inside], weights[inside])
             if median is not None:
                 photographed_cocs[index] = min(median, l_inf) * output.sigma_px
-    if rig.screen_px_per_output_px == 0:
-        # The margin by the centres' COCs (a content's is at most half a layer more, within the
-        # margin's two spare pixels at the paper's σ): the display's layout, and with it the
-        # sharpness of the in-focus layer, does not move with a scene's content.
-        k = fit_screen_px_per_output_px(rig, output, margin_output_px(max(abs(c) for c in cocs_px.values())))
-        rig = dataclasses.replace(rig, screen_px_per_output_px=k)
-    antimoire_mm = antimoire_screen_blur_mm(rig) if antimoire else 0.0
     layers = []
     for index in indices:
         seam = seams.get(index)

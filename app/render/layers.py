@@ -45,6 +45,7 @@ is that of its centre, never an average across an edge).
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import moderngl
@@ -1015,18 +1016,32 @@ def scene_depth_range_m(scene: Scene, lens: VirtualLens, output: OutputFormat, *
     return depth_range_m_of(scene_depth_map_mm(scene, lens, output, ctx=ctx), scene.name)
 
 
-def scene_depth_map_mm(scene: Scene, lens: VirtualLens, output: OutputFormat, *, ctx=None) -> np.ndarray:
-    """The pin-hole axial depth map (mm, ``inf`` where no geometry) at ``output``'s size."""
+@contextlib.contextmanager
+def _context_or_own(ctx):
+    """``ctx``, or a fresh headless context released afterwards."""
+    if ctx is not None:
+        yield ctx
+        return
     from app.render.gl import create_headless_context
 
-    own = ctx is None
-    ctx = ctx or create_headless_context()
+    own = create_headless_context()
     try:
-        with LayerRenderer(ctx, scene, output, lens, msaa=0) as renderer:
-            return renderer.render_depth()
+        yield own
     finally:
-        if own:
-            ctx.release()
+        own.release()
+
+
+def scene_depth_map_mm(scene: Scene, lens: VirtualLens, output: OutputFormat, *, ctx=None) -> np.ndarray:
+    """The pin-hole axial depth map (mm, ``inf`` where no geometry) at ``output``'s size."""
+    with _context_or_own(ctx) as context, LayerRenderer(context, scene, output, lens, msaa=0) as renderer:
+        return renderer.render_depth()
+
+
+def scene_pinhole(scene: Scene, lens: VirtualLens, output: OutputFormat, *, ctx=None) -> tuple[np.ndarray, np.ndarray]:
+    """The pin-hole image (linear) and its depth map (mm) at ``output``'s size, as a shot renders
+    them for its plan, its brackets and its digital layers (:meth:`LayerRenderer.render_pinhole`)."""
+    with _context_or_own(ctx) as context, LayerRenderer(context, scene, output, lens) as renderer:
+        return renderer.render_pinhole(depth=True)
 
 
 def depth_range_m_of(depth: np.ndarray, scene_name: str = "scene") -> tuple[float, float]:

@@ -180,7 +180,7 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
     ``content_coc``, both are rendered here the way the shot renders them, so the plan the CLI
     shows is the plan a shot photographs."""
     from app.optics.plan import content_weights, plan_layers
-    from app.render.layers import depth_range_m_of, scene_depth_map_mm
+    from app.render.layers import depth_range_m_of, scene_depth_map_mm, scene_pinhole
 
     if options.surface_join:
         # The slices of a surface are added (app.compose.surface_join), not cross-faded: a seam a
@@ -189,17 +189,7 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
     depth = depth_mm
     content = options.content_coc and options.scene_seams
     if content and (pinhole is None or depth is None):
-        from app.render.gl import create_headless_context
-        from app.render.layers import LayerRenderer
-
-        own = ctx is None
-        context = ctx or create_headless_context()
-        try:
-            with LayerRenderer(context, scene, output, lens) as renderer:
-                pinhole, depth = renderer.render_pinhole(depth=True)
-        finally:
-            if own:
-                context.release()
+        pinhole, depth = scene_pinhole(scene, lens, output, ctx=ctx)
     if depth is None and (near_m is None or far_m is None or options.scene_seams):
         depth = scene_depth_map_mm(scene, lens, output, ctx=ctx)
     if near_m is None or far_m is None:

@@ -34,10 +34,10 @@ Night-street's lamps (499 × white) and its lit windows (2-8 × white, blurred o
 ``T`` ≈ 5) share a layer: its one frame was merged at weight 105, so the frame's one-code dither
 and 8-bit steps, at the windows' small excess, came out at ±0.2 of white per pixel (speckle and
 dark rims). With a ladder the excess is cut into bands: the first frame carries the excess up to
-``W`` × white (weight at most ``W``, since ``T`` ≥ 1), the next the excess above ``W`` (only the
-lamps: small, so a long ``T``), and so on. Each rung is merged with its own weight; their sum is
-the excess: ``h = Σ_r s_r clip((h − f_r) / s_r, 0, 1)`` with floors ``f_r`` and widths ``s_r``.
-Only layers whose one frame would be merged at more than ``W`` pay a photo more per rung.
+``W`` × white (weight at most ``W``, since ``T`` ≥ 1), the second the excess above ``W`` (only the
+lamps: small, so a long ``T``). Each rung is merged with its own weight; their sum is the excess:
+``h = Σ_r s_r clip((h − f_r) / s_r, 0, 1)`` with floors ``f_r`` and widths ``s_r``. Only layers
+whose one frame would be merged at more than ``W`` pay the photo more.
 """
 
 from __future__ import annotations
@@ -62,10 +62,6 @@ EXCESS_THRESHOLD = 0.5 / 255.0
 CAMERA_HEADROOM = 0.7
 
 
-#: At most this many highlight frames (rungs of a ladder) for one layer: the light up to W and the rest.
-MAX_RUNGS = 2
-
-
 @dataclass(frozen=True)
 class Rung:
     """A shared highlight frame above the first (a ladder, module docstring): display value ``v``
@@ -74,10 +70,6 @@ class Rung:
     floor: float            # excess (× white) at which this frame starts
     scale: float            # its width: display value 1 = ``floor + scale`` over white
     exposure: float         # its T, multiples of the shot's exposure
-
-    @property
-    def weight(self) -> float:
-        return self.scale / self.exposure
 
 
 @dataclass(frozen=True)
@@ -89,6 +81,10 @@ class HighlightPhoto:
     scale: float
     exposure: float
     serves: tuple[int, ...]     # the shots it is merged into: (0, 1) shared, (0,) or (1,) per background
+
+    @property
+    def weight(self) -> float:
+        return self.scale / self.exposure
 
 
 @dataclass(frozen=True)
@@ -249,7 +245,7 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
 
     ``ladder_weight`` ``W`` (shared frames only; 0: one frame): where the one frame would be merged
     at a weight ``E / T`` over ``W``, the excess is cut into rungs (module docstring): the first
-    frame carries it up to ``W`` × white, the next ones the rest, at most :data:`MAX_RUNGS` frames.
+    frame carries it up to ``W`` × white, a second the rest.
     """
     if over_1.shape != over_2.shape or over_1.ndim != 3:
         raise InvalidParameterError(f"the two renders differ in shape: {over_1.shape} vs {over_2.shape}")
@@ -301,35 +297,34 @@ def _exposure_for(highlights, scale: float, blur_radius_px: float, max_exposure:
     return float(np.clip(CAMERA_HEADROOM / max(spread, 1e-9), 1.0, max(1.0, min(scale, max_exposure))))
 
 
-def _ladder(excess: np.ndarray, peak: float, blur_radius_px: float, max_exposure: float, ladder_weight: float,
-            floor: float = 0.0, rungs_left: int = MAX_RUNGS) -> list[tuple[np.ndarray, float, float, float]]:
-    """The rungs ``(frame linear, floor, width, T)`` that carry the part of ``excess`` above
-    ``floor`` (up to ``peak``): one frame while its weight ``width / T`` is at most
-    ``ladder_weight`` (or the ladder is off); else a rung of width ``ladder_weight`` and the rest
-    above it, where that at least halves the weight on the light below the cut (the one that the
-    weight's noise hurts: a window at 3 × white beside a lamp at 500; the lamp's rung may stay
-    heavy, its light is far above that noise, and its photo is merged only where the lamp can
-    reach), and where the light under the cut covers at least as many pixels as the light above
-    it. A small dense light keeps one frame (:func:`bracket_frames`)."""
-    def rung(width: float):
+def _ladder(excess: np.ndarray, peak: float, blur_radius_px: float, max_exposure: float,
+            ladder_weight: float) -> list[tuple[np.ndarray, float, float, float]]:
+    """The rungs ``(frame linear, floor, width, T)`` that carry ``excess`` (up to ``peak``): one
+    frame while its weight ``width / T`` is at most ``ladder_weight`` (or the ladder is off); else
+    a rung of width ``ladder_weight`` and one for the rest above it, where that at least halves
+    the weight on the light below the cut (the one that the weight's noise hurts: a window at 3 ×
+    white beside a lamp at 500; the lamp's rung may stay heavy, its light is far above that noise,
+    and its photo is merged only where the lamp can reach), and where the light under the cut
+    covers at least as many pixels as the light above it. A small dense light keeps one frame
+    (:func:`bracket_frames`)."""
+    def rung(floor: float, width: float):
         frame = np.clip((excess - np.float32(floor)) * np.float32(1.0 / width), 0.0, 1.0)
         return frame, floor, width, _exposure_for([frame], width, blur_radius_px, max_exposure)
 
-    whole = rung(peak - floor)
+    whole = rung(0.0, peak)
     weight = whole[2] / whole[3]
-    if ladder_weight <= 0.0 or weight <= ladder_weight or rungs_left <= 1 or peak - floor <= ladder_weight:
+    if ladder_weight <= 0.0 or weight <= ladder_weight or peak <= ladder_weight:
         return [whole]
     # The light the cut helps: pixels whose excess stays under it, at least as many as those above.
     peak_map = excess.max(axis=2)
-    above = int(np.count_nonzero(peak_map > floor + ladder_weight))
-    below = int(np.count_nonzero((peak_map > floor + EXCESS_THRESHOLD) & (peak_map <= floor + ladder_weight)))
+    above = int(np.count_nonzero(peak_map > ladder_weight))
+    below = int(np.count_nonzero((peak_map > EXCESS_THRESHOLD) & (peak_map <= ladder_weight)))
     if below < above:
         return [whole]
-    first = rung(float(ladder_weight))
+    first = rung(0.0, float(ladder_weight))
     if first[2] / first[3] > 0.5 * weight:
         return [whole]
-    rest = _ladder(excess, peak, blur_radius_px, max_exposure, ladder_weight, floor + ladder_weight, rungs_left - 1)
-    return [first, *rest]
+    return [first, rung(float(ladder_weight), peak - ladder_weight)]
 
 
 def light_energies(shot_linear: np.ndarray, reference_linear: np.ndarray, pinhole_linear: np.ndarray,
@@ -417,4 +412,4 @@ def capture_with_exposure(camera, base_s: float, factor: float):
     return frame, taken / base_s
 
 
-__all__ = ["Rung", "HighlightPhoto", "MAX_RUNGS", "split_layer", "layer_gain_to_fit", "base_shutter_s", "layers_expected_to_bracket", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]
+__all__ = ["Rung", "HighlightPhoto", "split_layer", "layer_gain_to_fit", "base_shutter_s", "layers_expected_to_bracket", "capture_with_exposure", "Brackets", "bracket_frames", "merge_highlight", "light_energies", "dither_pattern", "encode8"]

@@ -226,13 +226,14 @@ class ShotSession:
             raise InvalidParameterError("the shot request needs a lens (a look at a focus)")
         pinhole = depth = None
         fidelity = request.fidelity
-        if fidelity.highlight_brackets or (fidelity.digital_in_focus and fidelity.digital_pinhole_interior):
-            # One pin-hole render at the output's size for the plan (its depth map), for the
-            # brackets the time estimate expects (its light) and for the digital layers' interiors.
-            from app.render.layers import LayerRenderer
+        if (fidelity.highlight_brackets or (fidelity.digital_in_focus and fidelity.digital_pinhole_interior)
+                or (fidelity.content_coc and fidelity.scene_seams)):
+            # One pin-hole render at the output's size for the plan (its depth map, its light for
+            # content COCs), for the brackets the time estimate expects and the scene gain (its
+            # light), and for the digital layers' interiors.
+            from app.render.layers import scene_pinhole
 
-            with LayerRenderer(ctx, scene, request.output, lens) as renderer:
-                pinhole, depth = renderer.render_pinhole(depth=True)
+            pinhole, depth = scene_pinhole(scene, lens, request.output, ctx=ctx)
         plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity, depth_mm=depth,
                              pinhole=pinhole)
         if not plan.feasible:
@@ -382,14 +383,8 @@ class ShotSession:
                     wanted = brackets.photos()
                     frames += [(photo.role, layout.canvas(photo.frame, black)) for photo in wanted]
                     exposures = {photo.role: photo.exposure for photo in wanted}
-                    # Where each highlight photo can carry light (its merge elsewhere would only add
-                    # noise); per-background frames share one reach, as the layer's content does.
-                    reaches = ([self._support([p.frame for p in wanted], layer, layout, [black] * len(wanted),
-                                              always=True)] * len(wanted) if not brackets.shared else
-                               [self._support([p.frame], layer, layout, [black], always=True) for p in wanted]
-                               ) if request.fidelity.highlight_support else [None] * len(wanted)
-                    highlight = tuple(HighlightMerge(p.role, p.scale / p.exposure, p.exposure, p.serves, reach)
-                                      for p, reach in zip(wanted, reaches))
+                    highlight = tuple(HighlightMerge(p.role, p.weight, p.exposure, p.serves, reach) for p, reach
+                                      in zip(wanted, self._highlight_reaches(brackets, wanted, layer, layout)))
                     # One photo more for this layer per highlight frame: the count and the time
                     # estimate follow.
                     self._bracket_exposures[number] = tuple(float(p.exposure) for p in wanted)
@@ -595,6 +590,18 @@ class ShotSession:
         output_from_camera = compositor.output_from_camera(layer.focus.scale)
         output_px_per_camera_px = math.sqrt(abs(np.linalg.det(output_from_camera[:2, :2] / output_from_camera[2, 2])))
         return empty_area_for_check(support, camera_px_per_output_px=1.0 / max(output_px_per_camera_px, 1e-6))
+
+    def _highlight_reaches(self, brackets, photos, layer, layout) -> list:
+        """Where each highlight photo can carry light (its merge elsewhere would only add noise;
+        None everywhere with ``highlight_support`` off): a shared rung its own frame's reach,
+        per-background frames one reach, as the layer's content is one."""
+        if not self.request.fidelity.highlight_support:
+            return [None] * len(photos)
+        black = [(0.0, 0.0, 0.0)]
+        if brackets.shared:
+            return [self._support([photo.frame], layer, layout, black, always=True) for photo in photos]
+        return [self._support([photo.frame for photo in photos], layer, layout, black * len(photos), always=True)] \
+            * len(photos)
 
     def _support(self, images, layer, layout, backgrounds, *, always: bool = False):
         """Where the layer can have content in the output frame (None where that is off)."""
