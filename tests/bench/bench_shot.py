@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -106,9 +107,18 @@ def _shoot(ctx, station, scene, lens, output, **request):
     from app.shoot.session import ShotRequest, ShotSession
 
     session = ShotSession(station, ShotRequest(scene=scene, lens=lens, output=output, **request), gl_context=ctx)
-    started = time.perf_counter()
+    cpu, started = _cpu_s(), time.perf_counter()
     result = session.run()
-    return result, session, time.perf_counter() - started
+    wall = time.perf_counter() - started
+    # The process's CPU seconds (every thread, llvmpipe's too): the work, apart from how much of
+    # the shared machine's two cores the shot got meanwhile.
+    session.bench_cpu_s = _cpu_s() - cpu
+    return result, session, wall
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _build_plates(station) -> tuple[float, float, int]:
@@ -199,10 +209,14 @@ def run(bench) -> None:
     excess = sorted(wall - result.record["device_time_s"] for result, _, wall in shots)
     median = excess[len(excess) // 2]
     listing = ", ".join(f"{wall:.2f} vs {result.record['device_time_s']:.2f}" for result, _, wall in shots)
+    cpu = sorted(session.bench_cpu_s for _, session, _ in shots)
     bench.text(f"Virtual shot wall time vs its modelled station time, stored plates, {len(shots)} shots in a row: "
                f"{listing} s; median wall − modelled {median:+.2f} s (target: wall ≤ modelled: "
                f"{_verdict(median, 0.0, fmt='.2f')}) at load {loads[-1]:.1f}. The kernel-recording shot (its "
                f"arrays copied at every kernel call, for the ratios below; not a product figure): {recorded_wall:.2f} s.")
+    bench.text(f"The same shots' CPU time (all threads): {', '.join(f'{c:.2f}' for c in cpu)} s; half the median "
+               f"({cpu[len(cpu) // 2] / 2:.2f} s) is the least wall time two cores allow for that work, so a wall "
+               f"time well above it is the shared machine's load, not the shot's work.")
 
     _report_policies(bench, policies, layers)
     _report_kernels(bench, kernel_calls)
