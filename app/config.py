@@ -231,8 +231,10 @@ SCHEMA: dict[str, dict[str, Setting]] = {
     # Issue 12's measures beyond the paper (app.shoot.fidelity), each off-able for comparison.
     "fidelity": _section(
         Setting("dither", bool, True, "Dither each layer by one 8-bit code before the display (no contour rings)"),
-        Setting("scene_seams", bool, True, "Layer boundaries moved into gaps of the scene's depth; dissolve only where a surface crosses"),
+        Setting("scene_seams", bool, True, "Layer boundaries moved into gaps of the scene's depth"),
         Setting("seam_tolerance_layers", float, 0.25, "How far a boundary may move (layers): COC error at most (0.5 + this) sigma", 0.0, 0.5),
+        Setting("seam_dissolve", bool, True, "Where a surface crosses a boundary, the paper's cross-fade into both layers "
+                "(off: a clean cut, which the seam fill closes; with scene_seams)"),
         Setting("content_coc", bool, True, "Each layer photographed at the blur of what the scene shows in it (its median COC, "
                 "weighted by its light), not its centre's (with scene_seams)"),
         Setting("digital_in_focus", bool, True, "Layers under digital_coc_px of blur composited from the renderer, not photographed"),

@@ -158,7 +158,8 @@ class LayerPlan:
 
 def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: float, far_m: float = math.inf,
                 antimoire: bool = True, depth_mm: np.ndarray | None = None, seam_tolerance_layers: float = 0.25,
-                digital_coc_px: float = 0.0, content_weights: np.ndarray | None = None) -> LayerPlan:
+                seam_dissolve: bool = True, digital_coc_px: float = 0.0,
+                content_weights: np.ndarray | None = None) -> LayerPlan:
     """Plan the layers a scene spanning ``near_m`` to ``far_m`` (``inf`` for an open background) needs.
 
     A rig with ``screen_px_per_output_px == 0`` gets it fitted to this picture; the plan's ``rig``
@@ -168,8 +169,9 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
     :func:`antimoire_screen_blur_mm` that blur instead (the in-focus layer, usually).
 
     ``depth_mm``, the scene's pin-hole axial depth map, makes the seams scene-aware
-    (:func:`app.optics.seams.choose_seams`, within ``seam_tolerance_layers``); without it the
-    seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
+    (:func:`app.optics.seams.choose_seams`, within ``seam_tolerance_layers``; ``seam_dissolve``:
+    eq 6's dissolve where a surface crosses a seam everywhere, else a clean cut there too); without
+    it the seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
     ``digital`` (composited from the renderer instead of photographed).
 
     ``content_weights`` (with ``depth_mm``, the same size: the pin-hole image's light per pixel,
@@ -224,7 +226,8 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
         with np.errstate(divide="ignore", invalid="ignore"):
             layer_map = np.where(depth > 0, layer_of_distance(np.where(depth > 0, depth, 1.0), **optics), np.nan)
         seams = {s.index: s for s in choose_seams(layer_map, list(indices), ldot=output.ldot,
-                                                  tolerance=seam_tolerance_layers, layer_of_infinity=l_inf)}
+                                                  tolerance=seam_tolerance_layers, layer_of_infinity=l_inf,
+                                                  dissolve=seam_dissolve)}
     # Each layer's range in continuous layers: eq 4's boundaries, or the scene-aware seams.
     ranges = {}
     for index in indices:

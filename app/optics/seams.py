@@ -22,7 +22,13 @@ Here each seam is chosen from the pin-hole view of the scene, given as the conti
    histogram), then nearest to ``b``; it is a clean cut there (no dissolve: nothing is drawn
    twice, and no surface needs a cross-fade);
 4. where a surface crosses every candidate (a floor or wall spanning the whole tolerance), the
-   seam stays at ``b`` with eq 6's dissolve ``[b, b + l̇)``, the cross-fade made for that case.
+   seam stays at ``b``: with ``dissolve`` (the default) with eq 6's dissolve ``[b, b + l̇)``,
+   the cross-fade made for that case; without it a clean cut there too, whose crack the shot's
+   seam fill closes (:func:`app.shoot.fidelity.seam_fill_mask`: the front slice's surface drawn
+   again in the back layer behind the front slice's blurred edge). The dissolve's two copies add
+   up at the crossing surface's silhouettes (too opaque a rim: bust's slanted background leaves);
+   the seam fill alone leaves a wide surface's seam worse (room-spheres' walls and spheres). The
+   issue-12 note has the figures.
 
 Pure numpy; units are continuous layers (eq 4) throughout.
 """
@@ -131,8 +137,9 @@ def _counts_below(data: np.ndarray, thresholds: np.ndarray, *, inclusive: bool =
 
 
 def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: float,
-                 layer_of_infinity: float | None = None) -> list[Seam]:
+                 layer_of_infinity: float | None = None, dissolve: bool = True) -> list[Seam]:
     """Seams behind each of ``indices`` but the last (the farthest layer has none).
+    ``dissolve``: eq 6's dissolve at seams that a surface crosses everywhere (step 4).
 
     ``layer_map``: the continuous layer (eq 4) of every pin-hole pixel, H×W (``inf``/NaN where
     no geometry: the background at infinity, which belongs to the farthest layer anyway).
@@ -170,14 +177,18 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
         if abs(position - nominal) < 1e-9:
             position = nominal
         if cross == 0:
-            dissolve = 0.0
+            width = 0.0
             reason = ("no surface crosses it" if position == nominal else
                       f"moved {position - nominal:+.2f} layer into a depth gap; no surface crosses it") + ": clean cut"
-        else:
-            dissolve = float(ldot)
+        elif dissolve:
+            width = float(ldot)
             reason = (f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
                       "eq 6's boundary and dissolve kept")
-        seams.append(Seam(index=index, nominal=nominal, position=position, dissolve=dissolve, crossing_pairs=cross,
+        else:
+            width = 0.0
+            reason = (f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
+                      "eq 6's boundary, a clean cut (the seam fill closes its crack)")
+        seams.append(Seam(index=index, nominal=nominal, position=position, dissolve=width, crossing_pairs=cross,
                           pixels_near=pixels, reason=reason))
     return seams
 

@@ -4,8 +4,9 @@
   same pattern over both backgrounds, so matting cancels it), instead of plain rounding, which
   leaves contour rings in smooth shading.
 - ``scene_seams``: layer boundaries moved into gaps of the scene's pin-hole depth histogram
-  (within ``seam_tolerance_layers`` of eq 4's ``l + 0.5``), and the eq 6 dissolve kept only at
-  seams that a surface actually crosses (:mod:`app.optics.seams`).
+  (within ``seam_tolerance_layers`` of eq 4's ``l + 0.5``); where a surface crosses a seam
+  everywhere in that range, eq 6's dissolve there (``seam_dissolve``), or without it a clean cut
+  whose crack the seam fill closes (:mod:`app.optics.seams`).
 - ``digital_in_focus``: layers whose COC radius is under ``digital_coc_px`` output pixels are not
   photographed; their colour and coverage come straight from the renderer at output resolution
   (what an ideal lens would make of them: no blur), so in-focus edges are as sharp as the
@@ -86,6 +87,7 @@ class FidelityOptions:
     dither: bool = True
     scene_seams: bool = True
     seam_tolerance_layers: float = 0.25
+    seam_dissolve: bool = True
     digital_in_focus: bool = True
     digital_coc_px: float = 1.0
     digital_texture_filter: bool = True
@@ -198,7 +200,7 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
         far_m = scene_far if far_m is None else far_m
     return plan_layers(lens, output, rig, near_m=near_m, far_m=far_m, antimoire=antimoire,
                        depth_mm=depth if options.scene_seams else None,
-                       seam_tolerance_layers=options.seam_tolerance_layers,
+                       seam_tolerance_layers=options.seam_tolerance_layers, seam_dissolve=options.seam_dissolve,
                        digital_coc_px=options.digital_coc_px if options.digital_in_focus else 0.0,
                        content_weights=content_weights(pinhole) if content else None)
 

@@ -31,13 +31,18 @@ def test_a_thin_object_behind_the_seam_gets_a_clean_cut_off_it():
     assert "clean cut" in first.reason
 
 
-def test_a_floor_crossing_the_seam_keeps_the_dissolve():
+def test_a_floor_crossing_the_seam_keeps_the_dissolve_or_is_cut_cleanly_when_asked():
     rows = np.linspace(-1.0, 2.0, 90)[:, None] * np.ones((1, 40))   # continuous in depth
-    seams = choose_seams(rows, [-1, 0, 1, 2], ldot=LDOT, tolerance=0.25)
-    for seam in seams:
+    cut = choose_seams(rows, [-1, 0, 1, 2], ldot=LDOT, tolerance=0.25, dissolve=False)
+    dissolved = choose_seams(rows, [-1, 0, 1, 2], ldot=LDOT, tolerance=0.25)
+    for clean, seam in zip(cut, dissolved):
         assert seam.dissolve == LDOT and seam.crossing_pairs > 0
+        assert "dissolve kept" in seam.reason
         # Uniform density: no candidate is better than eq 6's own boundary.
         assert seam.position == pytest.approx(seam.nominal, abs=0.011)
+        # Without the dissolve the same boundary, cut cleanly: the shot's seam fill closes the crack.
+        assert clean.position == seam.position and clean.crossing_pairs == seam.crossing_pairs
+        assert clean.dissolve == 0.0 and "clean cut (the seam fill closes its crack)" in clean.reason
 
 
 def test_a_bulb_before_a_far_wall_is_not_one_surface_with_it():
