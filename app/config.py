@@ -235,6 +235,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("seam_tolerance_layers", float, 0.25, "How far a boundary may move (layers): COC error at most (0.5 + this) sigma", 0.0, 0.5),
         Setting("seam_dissolve", bool, True, "Where a surface crosses a boundary, the paper's cross-fade into both layers "
                 "(off: a clean cut, which the seam fill closes; with scene_seams)"),
+        Setting("seam_dissolve_wide_only", bool, True, "The cross-fade only where the surface crossing the boundary "
+                "is mostly wide (walls, floors, spheres), a clean cut where it is mostly near silhouettes (leaves)"),
         Setting("content_coc", bool, True, "Each layer photographed at the blur of what the scene shows in it (its median COC, "
                 "weighted by its light), not its centre's (with scene_seams)"),
         Setting("digital_in_focus", bool, True, "Layers under digital_coc_px of blur composited from the renderer, not photographed"),

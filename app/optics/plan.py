@@ -158,7 +158,7 @@ class LayerPlan:
 
 def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: float, far_m: float = math.inf,
                 antimoire: bool = True, depth_mm: np.ndarray | None = None, seam_tolerance_layers: float = 0.25,
-                seam_dissolve: bool = True, digital_coc_px: float = 0.0,
+                seam_dissolve: bool = True, seam_dissolve_wide_only: bool = False, digital_coc_px: float = 0.0,
                 content_weights: np.ndarray | None = None) -> LayerPlan:
     """Plan the layers a scene spanning ``near_m`` to ``far_m`` (``inf`` for an open background) needs.
 
@@ -227,7 +227,8 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
             layer_map = np.where(depth > 0, layer_of_distance(np.where(depth > 0, depth, 1.0), **optics), np.nan)
         seams = {s.index: s for s in choose_seams(layer_map, list(indices), ldot=output.ldot,
                                                   tolerance=seam_tolerance_layers, layer_of_infinity=l_inf,
-                                                  dissolve=seam_dissolve)}
+                                                  dissolve=seam_dissolve,
+                                                  wide_only_sigma_px=output.sigma_px if seam_dissolve_wide_only else None)}
     # Each layer's range in continuous layers: eq 4's boundaries, or the scene-aware seams.
     ranges = {}
     for index in indices:

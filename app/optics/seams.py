@@ -27,10 +27,12 @@ Here each seam is chosen from the pin-hole view of the scene, given as the conti
    seam fill closes (:func:`app.shoot.fidelity.seam_fill_mask`: the front slice's surface drawn
    again in the back layer behind the front slice's blurred edge). The dissolve's two copies add
    up at the crossing surface's silhouettes (too opaque a rim: bust's slanted background leaves);
-   the seam fill alone leaves a wide surface's seam worse (room-spheres' walls and spheres). The
-   issue-12 note has the figures.
+   the seam fill alone leaves a wide surface's seam worse (room-spheres' walls and spheres). So
+   with ``wide_only_sigma_px`` the dissolve is kept only where most of the crossing lies on wide
+   surfaces (farther from a silhouette than half the blurs' reach, :func:`wide_crossing_share`),
+   and a seam crossed mostly near silhouettes is cut cleanly. The issue-12 note has the figures.
 
-Pure numpy; units are continuous layers (eq 4) throughout.
+numpy and OpenCV's distance transform; units are continuous layers (eq 4) throughout.
 """
 
 from __future__ import annotations
@@ -137,9 +139,12 @@ def _counts_below(data: np.ndarray, thresholds: np.ndarray, *, inclusive: bool =
 
 
 def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: float,
-                 layer_of_infinity: float | None = None, dissolve: bool = True) -> list[Seam]:
+                 layer_of_infinity: float | None = None, dissolve: bool = True,
+                 wide_only_sigma_px: float | None = None) -> list[Seam]:
     """Seams behind each of ``indices`` but the last (the farthest layer has none).
-    ``dissolve``: eq 6's dissolve at seams that a surface crosses everywhere (step 4).
+    ``dissolve``: eq 6's dissolve at seams that a surface crosses everywhere (step 4);
+    ``wide_only_sigma_px`` (the plan's σ, output px = the layer map's pixels): only where the
+    crossing is mostly on wide surfaces (:func:`wide_crossing_share`), a clean cut elsewhere.
 
     ``layer_map``: the continuous layer (eq 4) of every pin-hole pixel, H×W (``inf``/NaN where
     no geometry: the background at infinity, which belongs to the farthest layer anyway).
@@ -152,7 +157,14 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
         raise InvalidParameterError(f"seam tolerance must be 0..0.5 layers, got {tolerance!r}")
     indices = list(indices)
     values = layer_map[np.isfinite(layer_map)]
-    low, high = _pair_ends(layer_map, surface_continuity(layer_map, layer_of_infinity))
+    continuity = surface_continuity(layer_map, layer_of_infinity)
+    low, high = _pair_ends(layer_map, continuity)
+    kept = []
+
+    def to_silhouette():
+        if not kept:
+            kept.append(silhouette_distance(layer_map, continuity))
+        return kept[0]
     steps = int(round(tolerance / STEP_LAYERS))
     offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
     every = np.concatenate([index + 0.5 + offsets for index in indices[:-1]]) if len(indices) > 1 else np.empty(0)
@@ -180,17 +192,65 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
             width = 0.0
             reason = ("no surface crosses it" if position == nominal else
                       f"moved {position - nominal:+.2f} layer into a depth gap; no surface crosses it") + ": clean cut"
-        elif dissolve:
-            width = float(ldot)
-            reason = (f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
-                      "eq 6's boundary and dissolve kept")
         else:
-            width = 0.0
-            reason = (f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
-                      "eq 6's boundary, a clean cut (the seam fill closes its crack)")
+            crossed = f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
+            wide = None if not dissolve or wide_only_sigma_px is None else wide_crossing_share(
+                layer_map, position, _seam_reach_px(index, wide_only_sigma_px, layer_of_infinity),
+                continuity=continuity, to_silhouette=to_silhouette())
+            if dissolve and (wide is None or wide >= WIDE_CROSSING_SHARE):
+                width = float(ldot)
+                reason = crossed + "eq 6's boundary and dissolve kept" + (
+                    "" if wide is None else f" ({100 * wide:.0f} % of the crossing on wide surfaces)")
+            else:
+                width = 0.0
+                reason = crossed + "eq 6's boundary, a clean cut (the seam fill closes its crack)" + (
+                    "" if wide is None else f"; {100 * (1 - wide):.0f} % of the crossing near silhouettes")
         seams.append(Seam(index=index, nominal=nominal, position=position, dissolve=width, crossing_pairs=cross,
                           pixels_near=pixels, reason=reason))
     return seams
+
+
+#: A seam that a surface crosses everywhere keeps eq 6's dissolve (with ``wide_only_sigma_px``)
+#: where at least this share of its crossing pixels lie farther than
+#: :data:`SOLID_SHARE_OF_REACH` × the blur's reach from a silhouette: a wall, a floor, a sphere,
+#: whose two slices the cross-fade joins. Where most of it lies nearer (slanted leaves, small
+#: objects), the dissolve's two copies add up at the silhouettes, and a clean cut is better.
+WIDE_CROSSING_SHARE = 0.5
+SOLID_SHARE_OF_REACH = 0.5
+
+
+def _seam_reach_px(index: int, sigma_px: float, layer_of_infinity: float | None) -> float:
+    """How far the two layers' blurs reach across the seam behind ``index`` (output px)."""
+    far = index + 1 if layer_of_infinity is None else min(index + 1, layer_of_infinity)
+    return (abs(index) + abs(far)) * float(sigma_px) + 1.0
+
+
+def wide_crossing_share(layer_map: np.ndarray, boundary: float, reach_px: float, *, continuity=None,
+                        to_silhouette: np.ndarray | None = None) -> float:
+    """The share of the pixels where a surface crosses ``boundary`` that lie farther than
+    :data:`SOLID_SHARE_OF_REACH` × ``reach_px`` from a silhouette (1 where nothing crosses)."""
+    crossing = crossing_pixels(layer_map, boundary, continuity=continuity)
+    if not crossing.any():
+        return 1.0
+    if to_silhouette is None:
+        to_silhouette = silhouette_distance(layer_map, continuity)
+    return float(np.mean(to_silhouette[crossing] > SOLID_SHARE_OF_REACH * float(reach_px)))
+
+
+def silhouette_distance(layer_map: np.ndarray, continuity=None) -> np.ndarray:
+    """Each pixel's distance (px, float32) to the nearest silhouette of a layer map: a jump in
+    depth of :data:`CONTINUOUS_JUMP_LAYERS` or more between 4-neighbours, or the background at
+    infinity (``continuity``: the map's :func:`surface_continuity`, where it is already made)."""
+    import cv2
+
+    layer_map = np.asarray(layer_map)
+    continuous_down, continuous_right = surface_continuity(layer_map) if continuity is None else continuity
+    silhouette = ~np.isfinite(layer_map)
+    silhouette[1:, :] |= ~continuous_down
+    silhouette[:-1, :] |= ~continuous_down
+    silhouette[:, 1:] |= ~continuous_right
+    silhouette[:, :-1] |= ~continuous_right
+    return cv2.distanceTransform(np.where(silhouette, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
 
 
 def crossing_pixels(layer_map: np.ndarray, boundary: float, *, continuity=None) -> np.ndarray:

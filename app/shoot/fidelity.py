@@ -80,6 +80,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.errors import InvalidParameterError
+from app.optics.seams import silhouette_distance
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,7 @@ class FidelityOptions:
     scene_seams: bool = True
     seam_tolerance_layers: float = 0.25
     seam_dissolve: bool = True
+    seam_dissolve_wide_only: bool = True
     digital_in_focus: bool = True
     digital_coc_px: float = 1.0
     digital_texture_filter: bool = True
@@ -201,6 +203,7 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
     return plan_layers(lens, output, rig, near_m=near_m, far_m=far_m, antimoire=antimoire,
                        depth_mm=depth if options.scene_seams else None,
                        seam_tolerance_layers=options.seam_tolerance_layers, seam_dissolve=options.seam_dissolve,
+                       seam_dissolve_wide_only=options.seam_dissolve_wide_only,
                        digital_coc_px=options.digital_coc_px if options.digital_in_focus else 0.0,
                        content_weights=content_weights(pinhole) if content else None)
 
@@ -417,25 +420,6 @@ def seam_fill_mask(layer_map: np.ndarray, boundary: float, reach_px: float, *, c
         to_silhouette = silhouette_distance(layer_map, continuity)
     mask &= to_silhouette > SEAM_FILL_SOLID * float(reach_px)
     return mask
-
-
-def silhouette_distance(layer_map: np.ndarray, continuity=None) -> np.ndarray:
-    """Each pixel's distance (px, float32) to the nearest silhouette of a layer map: a jump in
-    depth of :data:`app.optics.seams.CONTINUOUS_JUMP_LAYERS` or more between 4-neighbours, or the
-    background at infinity (``continuity``: the map's
-    :func:`app.optics.seams.surface_continuity`, where it is already made)."""
-    import cv2
-
-    from app.optics.seams import surface_continuity
-
-    layer_map = np.asarray(layer_map)
-    continuous_down, continuous_right = surface_continuity(layer_map) if continuity is None else continuity
-    silhouette = ~np.isfinite(layer_map)
-    silhouette[1:, :] |= ~continuous_down
-    silhouette[:-1, :] |= ~continuous_down
-    silhouette[:, 1:] |= ~continuous_right
-    silhouette[:, :-1] |= ~continuous_right
-    return cv2.distanceTransform(np.where(silhouette, 0, 255).astype(np.uint8), cv2.DIST_L2, 5)
 
 
 def seam_maps(plan, depth_mm: np.ndarray):

@@ -129,3 +129,28 @@ def test_the_plan_takes_its_boundaries_from_the_depth_map():
     # Without a depth map: eq 6 exactly.
     plain = {layer.index: layer for layer in eq6.layers}[0]
     assert plain.back_layer == 0.5 and plain.dissolve_layers == LDOT
+
+
+def test_only_a_seam_crossed_on_wide_surfaces_keeps_the_dissolve():
+    """With the plan's σ, a crossed seam keeps eq 6's dissolve where most of the crossing lies far
+    from silhouettes (a floor: its crossing row is far from its edges), and is cut where most of it
+    lies near one (small slanted patches before a far wall, each crossing the seam)."""
+    from app.optics.seams import silhouette_distance, wide_crossing_share
+
+    floor = np.linspace(-1.0, 2.0, 90)[:, None] * np.ones((1, 120))
+    patches = np.full((90, 120), 4.0)                    # a far wall
+    for x0 in range(5, 115, 14):                         # 6 px wide patches from layer 0.2 to 0.8
+        patches[30:60, x0:x0 + 6] = np.linspace(0.2, 0.8, 30)[:, None]
+    sigma = 2.0                                          # output px a layer: reach (0 + 1) σ + 1 = 3 px
+    assert wide_crossing_share(floor, 0.5, 3.0) > 0.9
+    assert wide_crossing_share(patches, 0.5, 3.0) < 0.5
+    assert wide_crossing_share(np.full((10, 10), 4.0), 0.5, 3.0) == 1.0          # nothing crosses
+    wide = choose_seams(floor, [0, 1], ldot=LDOT, tolerance=0.25, wide_only_sigma_px=sigma)[0]
+    narrow = choose_seams(patches, [0, 1], ldot=LDOT, tolerance=0.25, wide_only_sigma_px=sigma)[0]
+    assert wide.dissolve == LDOT and "on wide surfaces" in wide.reason
+    assert narrow.crossing_pairs > 0 and narrow.dissolve == 0.0 and "near silhouettes" in narrow.reason
+    # Without σ (or with the dissolve off) the rule does not apply.
+    assert choose_seams(patches, [0, 1], ldot=LDOT, tolerance=0.25)[0].dissolve == LDOT
+    # The silhouettes: the patches' edges (a jump to the wall), not their slope.
+    distance = silhouette_distance(patches)
+    assert distance[45, 7] <= 3.0 and distance[10, 60] > 10.0

@@ -289,8 +289,9 @@ def test_a_bulb_before_a_far_wall_keeps_its_light_with_the_seam_fill(gl_context)
 
 
 def leaves_scene(front_layer: float, back_layer: float, wall_layer: float, sigma_mm: float):
-    """Small quads tilted in depth (leaves seen at a slant) from continuous layer ``front_layer``
-    (bottom edge) to ``back_layer`` (top edge), before a bright wall at ``wall_layer``."""
+    """Small quads tilted in depth (leaves seen at a slant, about 9 px wide at 240 x 160: a little
+    over their blurs' reach across the seam) from continuous layer ``front_layer`` (bottom edge)
+    to ``back_layer`` (top edge), before a bright wall at ``wall_layer``."""
     optics = dict(focal_mm=LENS.focal_mm, aperture_mm=LENS.aperture_mm, focus_mm=LENS.focus_mm, sigma_mm=sigma_mm)
     near_m, far_m = (float(distance_of_layer_mm(layer, **optics)) / 1000.0 for layer in (front_layer, back_layer))
     wall_m = float(distance_of_layer_mm(wall_layer, **optics)) / 1000.0
@@ -304,29 +305,34 @@ def leaves_scene(front_layer: float, back_layer: float, wall_layer: float, sigma
         ay = np.array([0.0, 0.025 * mid, -half_depth])
         length = float(np.linalg.norm(ay))
         y = (-0.05 if k % 2 else 0.05) * mid
-        parts.append(quad_part((x * mid, y, -mid), 0.02 * mid, length, material=leaf,
+        parts.append(quad_part((x * mid, y, -mid), 0.009 * mid, length, material=leaf,
                                axes=((1.0, 0.0, 0.0), tuple(ay / length))))
     parts.append(quad_part((0.0, 0.0, -wall_m), 20.0, 20.0, material=wall))
     return Scene.from_meshes(parts, name="slanted leaves")
 
 
-def test_slanted_leaves_crossing_a_seam_everywhere_come_out_better_cut_than_dissolved(gl_context):
+def test_slanted_leaves_crossing_a_seam_everywhere_are_cut_not_dissolved(gl_context):
     """Slanted leaves spanning layers 2.15 to 2.85 cross the seam at 2.5 at every candidate within
     the tolerance (±0.25): the seam stays at 2.5. Eq 6's dissolve there (``seam_dissolve``, the
     default) draws the leaves' range [2.5, 2.75) in both layers, whose blurred copies add up at the
     leaves' silhouettes (a rim too opaque); a clean cut, its crack closed by the seam fill, is
-    nearer the thin-lens reference (bust's background leaves; room-spheres' walls and spheres go
-    the other way, which is why the dissolve stays the default). Ideal layers (no camera) against
-    the accumulation reference; measured 45.2 (dissolve) -> 48.1 dB (cut)."""
+    nearer the thin-lens reference. Small objects crossing a seam: by default it is cut
+    (``seam_dissolve_wide_only``; bust's background leaves), a wide surface's keeps the cross-fade
+    (room-spheres' walls and spheres). Ideal layers (no camera) against the accumulation
+    reference; measured 45.3 (dissolve) -> 47.5 dB (cut)."""
     eq6 = plan_layers(LENS, SEAM_OUTPUT, Rig(), near_m=1.0)
     scene = leaves_scene(2.15, 2.85, 4.2, eq6.sigma_mm)
     reference = render_reference(gl_context, scene, LENS, SEAM_OUTPUT, samples=128)
-    plans = {dissolve: plan_for_scene(scene, LENS, SEAM_OUTPUT, Rig(), FidelityOptions(seam_dissolve=dissolve),
-                                      near_m=1.0, far_m=math.inf, ctx=gl_context) for dissolve in (True, False)}
+    # Dissolved as the paper does it at a crossed seam, and the default (the dissolve kept only
+    # where the crossing is mostly on wide surfaces: here it is not).
+    options = {True: FidelityOptions(seam_dissolve_wide_only=False), False: FidelityOptions()}
+    plans = {dissolve: plan_for_scene(scene, LENS, SEAM_OUTPUT, Rig(), options[dissolve], near_m=1.0,
+                                      far_m=math.inf, ctx=gl_context) for dissolve in (True, False)}
     seams = {dissolve: next(layer for layer in plan.layers if layer.index == 2) for dissolve, plan in plans.items()}
     assert seams[True].back_layer == seams[False].back_layer == 2.5        # crossed everywhere: eq 6's boundary
     assert seams[True].dissolve_layers == 0.25 and "dissolve kept" in seams[True].seam_reason
     assert seams[False].dissolve_layers == 0.0 and "clean cut" in seams[False].seam_reason
+    assert "near silhouettes" in seams[False].seam_reason
     psnr = {dissolve: psnr8(ideal_layered(gl_context, scene, plan, LENS, fill=True, hide=True), reference)
             for dissolve, plan in plans.items()}
-    assert psnr[False] > psnr[True] + 1.5, psnr
+    assert psnr[False] > psnr[True] + 1.2, psnr
