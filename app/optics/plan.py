@@ -158,7 +158,7 @@ class LayerPlan:
 
 def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: float, far_m: float = math.inf,
                 antimoire: bool = True, depth_mm: np.ndarray | None = None, seam_tolerance_layers: float = 0.25,
-                seam_dissolve: bool = True, seam_dissolve_wide_only: bool = False, digital_coc_px: float = 0.0,
+                seam_dissolve: bool = True, seam_dissolve_wide_only: bool = True, digital_coc_px: float = 0.0,
                 content_weights: np.ndarray | None = None) -> LayerPlan:
     """Plan the layers a scene spanning ``near_m`` to ``far_m`` (``inf`` for an open background) needs.
 
@@ -170,8 +170,9 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
 
     ``depth_mm``, the scene's pin-hole axial depth map, makes the seams scene-aware
     (:func:`app.optics.seams.choose_seams`, within ``seam_tolerance_layers``; ``seam_dissolve``:
-    eq 6's dissolve where a surface crosses a seam everywhere, else a clean cut there too); without
-    it the seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
+    eq 6's dissolve where a surface crosses a seam everywhere, else a clean cut there too;
+    ``seam_dissolve_wide_only``: that dissolve only where the crossing surface is mostly wide);
+    without it the seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
     ``digital`` (composited from the renderer instead of photographed).
 
     ``content_weights`` (with ``depth_mm``, the same size: the pin-hole image's light per pixel,

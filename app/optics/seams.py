@@ -159,12 +159,8 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
     values = layer_map[np.isfinite(layer_map)]
     continuity = surface_continuity(layer_map, layer_of_infinity)
     low, high = _pair_ends(layer_map, continuity)
-    kept = []
-
-    def to_silhouette():
-        if not kept:
-            kept.append(silhouette_distance(layer_map, continuity))
-        return kept[0]
+    wide_only = dissolve and wide_only_sigma_px is not None
+    to_silhouette = silhouette_distance(layer_map, continuity) if wide_only else None
     steps = int(round(tolerance / STEP_LAYERS))
     offsets = np.arange(-steps, steps + 1) * STEP_LAYERS
     every = np.concatenate([index + 0.5 + offsets for index in indices[:-1]]) if len(indices) > 1 else np.empty(0)
@@ -194,9 +190,9 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
                       f"moved {position - nominal:+.2f} layer into a depth gap; no surface crosses it") + ": clean cut"
         else:
             crossed = f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
-            wide = None if not dissolve or wide_only_sigma_px is None else wide_crossing_share(
+            wide = None if not wide_only else wide_crossing_share(
                 layer_map, position, _seam_reach_px(index, wide_only_sigma_px, layer_of_infinity),
-                continuity=continuity, to_silhouette=to_silhouette())
+                continuity=continuity, to_silhouette=to_silhouette)
             if dissolve and (wide is None or wide >= WIDE_CROSSING_SHARE):
                 width = float(ldot)
                 reason = crossed + "eq 6's boundary and dissolve kept" + (
