@@ -32,13 +32,14 @@ Here each seam is chosen from the pin-hole view of the scene, given as the conti
    surfaces (farther from a silhouette than half the blurs' reach, :func:`wide_crossing_share`),
    and a seam crossed mostly near silhouettes is cut cleanly. The issue-12 note has the figures.
 
-numpy and OpenCV's distance transform; units are continuous layers (eq 4) throughout.
+numpy, numba and OpenCV's distance transform; units are continuous layers (eq 4) throughout.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from app.errors import InvalidParameterError
@@ -85,31 +86,68 @@ def surface_continuity(layer_map: np.ndarray, layer_of_infinity: float | None = 
     With ``layer_of_infinity`` ``L`` (eq 4: the layer is linear in ``1/u``, so ``1/u ∝ L − l``),
     the pair's distances must also differ by less than :data:`CONTINUOUS_DEPTH_RATIO` of the
     nearer one (``u_far / u_near − 1 = |l₁ − l₂| / (L − max(l₁, l₂))``), or its step continue the
-    step of the pair before or after it on the same line (:data:`CONTINUED_STEP_SHARE`)."""
+    step of the pair before or after it on the same line (:data:`CONTINUED_STEP_SHARE`).
+
+    One pass over the map in compiled code (:func:`_continuity_kernel`), in the map's own float
+    type: the same answer as the array expressions it replaced (kept in the tests as the
+    reference), which made a dozen full-size temporaries (0.25 s a call at the display's size, three
+    calls a shot)."""
     layer_map = np.asarray(layer_map)
+    if layer_map.ndim != 2:
+        raise InvalidParameterError(f"the layer map must be H×W, got shape {layer_map.shape}")
+    if layer_map.dtype not in (np.float32, np.float64):
+        layer_map = layer_map.astype(np.float64)
+    kind = layer_map.dtype.type
+    h, w = layer_map.shape
+    down = np.empty((max(h - 1, 0), w), bool)
+    right = np.empty((h, max(w - 1, 0)), bool)
+    use_depth = layer_of_infinity is not None
+    # Constants in the map's type, as NumPy takes a Python float beside a float32 array (NEP 50).
+    infinity = kind(layer_of_infinity if use_depth else 0.0)
+    _continuity_kernel(np.ascontiguousarray(layer_map), down, right, use_depth, infinity,
+                       kind(CONTINUOUS_JUMP_LAYERS), kind(CONTINUOUS_DEPTH_RATIO), kind(CONTINUED_STEP_SHARE))
+    return down, right
 
-    def continuous(steps: np.ndarray, far: np.ndarray, axis: int) -> np.ndarray:
-        jump = np.abs(steps)
-        ok = jump < CONTINUOUS_JUMP_LAYERS
-        if layer_of_infinity is None:
-            return ok
-        relative = jump < CONTINUOUS_DEPTH_RATIO * (float(layer_of_infinity) - far)
-        # The same step as the pair before or after it along the same line: one plane.
-        before, after = np.full(steps.shape, np.inf), np.full(steps.shape, np.inf)
-        lead = [slice(None)] * 2
-        lead[axis] = slice(1, None)
-        trail = [slice(None)] * 2
-        trail[axis] = slice(None, -1)
-        before[tuple(lead)] = np.abs(np.diff(steps, axis=axis))
-        after[tuple(trail)] = np.abs(np.diff(steps, axis=axis))
-        continued = np.fmin(before, after) <= CONTINUED_STEP_SHARE * jump     # fmin: a NaN neighbour is none
-        return ok & (relative | continued)
 
-    with np.errstate(invalid="ignore"):
-        down = layer_map[1:, :] - layer_map[:-1, :]
-        right = layer_map[:, 1:] - layer_map[:, :-1]
-        return (continuous(down, np.maximum(layer_map[1:, :], layer_map[:-1, :]), 0),
-                continuous(right, np.maximum(layer_map[:, 1:], layer_map[:, :-1]), 1))
+@numba.njit(inline="always", nogil=True, cache=True)
+def _pair_continuous(step, far, before, after, use_depth, infinity, jump_limit, ratio, share):
+    """One pair: ``step`` its layer difference, ``far`` the larger layer (NaN if either is),
+    ``before``/``after`` the steps of the pairs on either side along the line (NaN where none)."""
+    jump = abs(step)
+    if not jump < jump_limit:           # NaN and inf fail too
+        return False
+    if not use_depth:
+        return True
+    if jump < ratio * (infinity - far):
+        return True
+    # The nearer of the neighbours' steps (one missing or NaN: the other; both: none, as fmin).
+    a = abs(step - before)
+    b = abs(after - step)
+    nearest = a if b != b else (b if a != a else min(a, b))
+    return nearest <= share * jump
+
+
+@numba.njit(parallel=True, nogil=True, cache=True)
+def _continuity_kernel(layer_map, down, right, use_depth, infinity, jump_limit, ratio, share):
+    h, w = layer_map.shape
+    nan = layer_map.dtype.type(np.nan)
+    for i in numba.prange(h):
+        for j in range(w):
+            here = layer_map[i, j]
+            if i < h - 1:
+                below = layer_map[i + 1, j]
+                step = below - here
+                before = layer_map[i, j] - layer_map[i - 1, j] if i > 0 else nan
+                after = layer_map[i + 2, j] - below if i < h - 2 else nan
+                far = max(here, below) if here == here and below == below else nan
+                down[i, j] = _pair_continuous(step, far, before, after, use_depth, infinity, jump_limit, ratio, share)
+            if j < w - 1:
+                nxt = layer_map[i, j + 1]
+                step = nxt - here
+                before = here - layer_map[i, j - 1] if j > 0 else nan
+                after = layer_map[i, j + 2] - nxt if j < w - 2 else nan
+                far = max(here, nxt) if here == here and nxt == nxt else nan
+                right[i, j] = _pair_continuous(step, far, before, after, use_depth, infinity, jump_limit, ratio, share)
 
 
 def _pair_ends(layer_map: np.ndarray, continuity) -> tuple[np.ndarray, np.ndarray]:

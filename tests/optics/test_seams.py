@@ -79,6 +79,52 @@ def test_a_bulb_before_a_far_wall_is_not_one_surface_with_it():
     assert down.all() and right.all()
 
 
+def _continuity_by_arrays(layer_map, layer_of_infinity=None):
+    """The array-expression form of :func:`app.optics.seams.surface_continuity` (what the compiled
+    kernel replaced), as the independent reference."""
+    from app.optics.seams import CONTINUED_STEP_SHARE, CONTINUOUS_DEPTH_RATIO, CONTINUOUS_JUMP_LAYERS
+
+    def continuous(steps, far, axis):
+        jump = np.abs(steps)
+        ok = jump < CONTINUOUS_JUMP_LAYERS
+        if layer_of_infinity is None:
+            return ok
+        relative = jump < CONTINUOUS_DEPTH_RATIO * (float(layer_of_infinity) - far)
+        before, after = np.full(steps.shape, np.inf), np.full(steps.shape, np.inf)
+        lead, trail = [slice(None)] * 2, [slice(None)] * 2
+        lead[axis], trail[axis] = slice(1, None), slice(None, -1)
+        before[tuple(lead)] = np.abs(np.diff(steps, axis=axis))
+        after[tuple(trail)] = np.abs(np.diff(steps, axis=axis))
+        return ok & (relative | (np.fmin(before, after) <= CONTINUED_STEP_SHARE * jump))
+
+    with np.errstate(invalid="ignore"):
+        return (continuous(layer_map[1:, :] - layer_map[:-1, :], np.maximum(layer_map[1:, :], layer_map[:-1, :]), 0),
+                continuous(layer_map[:, 1:] - layer_map[:, :-1], np.maximum(layer_map[:, 1:], layer_map[:, :-1]), 1))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+@pytest.mark.parametrize("infinity", [None, 3.28])
+def test_surface_continuity_is_the_array_expressions_answer(dtype, infinity):
+    """On maps with planes (steps repeated along a line), jumps, NaN and inf, in both float types
+    and down to 1- and 2-pixel lines, the compiled kernel says what the array expressions say."""
+    from app.optics.seams import surface_continuity
+
+    rng = np.random.default_rng(11)
+    planes = np.add.outer(np.linspace(-1.0, 3.2, 70), np.linspace(0.0, 0.3, 90))
+    noisy = planes + rng.normal(0.0, 0.05, planes.shape) * (rng.uniform(size=planes.shape) < 0.3)
+    noisy[rng.uniform(size=planes.shape) < 0.05] += rng.uniform(-1.0, 1.0)
+    noisy[rng.uniform(size=planes.shape) < 0.03] = np.nan
+    noisy[rng.uniform(size=planes.shape) < 0.03] = np.inf
+    for layer_map in (noisy, planes, noisy[:1], noisy[:, :1], noisy[:2, :2], noisy[:3]):
+        layer_map = np.ascontiguousarray(layer_map, dtype)
+        got = surface_continuity(layer_map, infinity)
+        want = _continuity_by_arrays(layer_map, infinity)
+        for g, e in zip(got, want):
+            assert g.shape == e.shape and g.dtype == bool
+            assert np.array_equal(g, e)
+    assert want[0].any() and not want[0].all()          # the test map has both kinds of pair
+
+
 def test_the_seam_moves_into_a_depth_gap_within_the_tolerance():
     # A continuous surface from layer 0.0 to 0.62, then a depth jump to one from 1.2 to 1.4: at
     # 0.5 the first surface crosses; in the gap (0.62, 1.2) nothing does (the jump is an edge).
