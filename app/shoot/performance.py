@@ -21,6 +21,8 @@ changes the picture beyond float rounding.
   numba's threads instead of in the compositor's own thread (measured slower here: see there).
 - ``threaded_after_last_capture``: the work left after the last photo (its layer's matte and
   blend, the picture) runs with numba's threads: then nothing else of the shot needs the cores.
+- ``keep_look``: the station keeps the last look's scene-only work (the plan, the digital layers,
+  the seam-fill masks: :mod:`app.shoot.looks`) and the next shot of the same look reuses it.
 
 Defaults are what measured best (see the issue-13 note in the shot benchmark).
 """
@@ -47,6 +49,7 @@ class PerformanceOptions:
     allocator_mmap_threshold_mb: float = 4.0
     parallel_kernels: bool = False
     threaded_after_last_capture: bool = True
+    keep_look: bool = True
 
     def __post_init__(self):
         bands = self.digital_render_bands
@@ -60,7 +63,7 @@ class PerformanceOptions:
     def off(cls) -> "PerformanceOptions":
         """As before issue 13's memory work (for comparison)."""
         return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0,
-                   parallel_kernels=True, threaded_after_last_capture=False)
+                   parallel_kernels=True, threaded_after_last_capture=False, keep_look=False)
 
     @classmethod
     def from_config(cls, config) -> "PerformanceOptions":

@@ -159,6 +159,10 @@ class ShotSession:
         # The pin-hole colour and depth at the output's size (planning), kept for the digital layers'
         # interiors (FidelityOptions.digital_pinhole_interior) until the last of them is made.
         self._picture: tuple[np.ndarray, np.ndarray] | None = None
+        # The scene-only work of this look (app.shoot.looks): the station's from a shot before
+        # (``look_reused``), or this shot's, handed to the station once whole.
+        self._look = None
+        self.look_reused = False
         # Virtual rig in real time: host time, modelled time, photos and steps at the first photo.
         self._host_anchor: tuple[float, float, int, int] | None = None
         self.plates_info: dict = {}
@@ -220,22 +224,27 @@ class ShotSession:
 
             raise CalibrationError("this station is not calibrated", remedy="run `python -m app calibrate`")
         request = self.request
-        scene = request.scene if isinstance(request.scene, Scene) else load_scene(request.scene)
         lens = request.lens
         if lens is None:
             raise InvalidParameterError("the shot request needs a lens (a look at a focus)")
-        pinhole = depth = None
         fidelity = request.fidelity
-        if (fidelity.highlight_brackets or (fidelity.digital_in_focus and fidelity.digital_pinhole_interior)
-                or (fidelity.content_coc and fidelity.scene_seams)):
-            # One pin-hole render at the output's size for the plan (its depth map, its light for
-            # content COCs), for the brackets the time estimate expects and the scene gain (its
-            # light), and for the digital layers' interiors.
-            from app.render.layers import scene_pinhole
+        look, key = self._kept_look()
+        pinhole = depth = None
+        if look is not None:
+            # The same scene and look as a shot before: its plan and what the pin-hole image said.
+            scene, plan = look.scene, look.plan
+        else:
+            scene = request.scene if isinstance(request.scene, Scene) else load_scene(request.scene)
+            if (fidelity.highlight_brackets or (fidelity.digital_in_focus and fidelity.digital_pinhole_interior)
+                    or (fidelity.content_coc and fidelity.scene_seams)):
+                # One pin-hole render at the output's size for the plan (its depth map, its light for
+                # content COCs), for the brackets the time estimate expects and the scene gain (its
+                # light), and for the digital layers' interiors.
+                from app.render.layers import scene_pinhole
 
-            pinhole, depth = scene_pinhole(scene, lens, request.output, ctx=ctx)
-        plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity, depth_mm=depth,
-                             pinhole=pinhole)
+                pinhole, depth = scene_pinhole(scene, lens, request.output, ctx=ctx)
+            plan = plan_for_shot(ctx, scene, lens, request, self.station.rig, request.fidelity, depth_mm=depth,
+                                 pinhole=pinhole)
         if not plan.feasible:
             raise InfeasibleError("this look cannot be made on this rig: " + "; ".join(plan.infeasible_reasons()))
         self.plan = plan
@@ -247,13 +256,44 @@ class ShotSession:
         self._bracket_shutter_s = base_shutter_s(self.station.camera) if request.fidelity.highlight_brackets else None
         if request.fidelity.highlight_brackets and self._bracket_shutter_s is None:
             log.warning("highlight brackets off: the camera's exposure time is not known; the scene is dimmed instead")
-        self.scene_gain = 1.0 if self._bracket_shutter_s is not None else self._scene_gain(ctx, scene, lens, request,
-                                                                                             pinhole=pinhole)
-        if self._bracket_shutter_s is not None and pinhole is not None and depth is not None:
-            self._expected_brackets = self._expect_brackets(pinhole, depth, plan)
-        if fidelity.digital_pinhole_interior and pinhole is not None and any(layer.digital for layer in plan.layers):
-            self._picture = (pinhole, depth)
+        if look is None:
+            from app.shoot.looks import PreparedLook
+
+            expected = (self._expect_brackets(pinhole, depth, plan)
+                        if fidelity.highlight_brackets and pinhole is not None and depth is not None else None)
+            look = PreparedLook(key, scene, plan, expected_brackets=None if expected is None else frozenset(expected))
+            if fidelity.digital_pinhole_interior and pinhole is not None and any(layer.digital for layer in plan.layers):
+                self._picture = (pinhole, depth)
+        if self._bracket_shutter_s is not None:
+            self.scene_gain = 1.0
+        else:
+            if look.brightest is None:
+                look.brightest = self._scene_brightest(ctx, scene, request, pinhole=pinhole)
+            self.scene_gain = float(np.clip(1.0 / max(look.brightest, 1e-6), 1.0 / request.max_headroom, 1.0))
+        if self._bracket_shutter_s is not None and look.expected_brackets is not None:
+            self._expected_brackets = set(look.expected_brackets)
+        self._look = look if key is not None else None
+        self._keep_look_if_whole()
         return scene, plan
+
+    def _kept_look(self):
+        """The station's kept work for this shot's scene and look (:mod:`app.shoot.looks`), or None,
+        and the look's key (None where looks are not kept)."""
+        looks = getattr(self.station, "looks", None)
+        if looks is None or not self.request.performance.keep_look:
+            return None, None
+        from app.shoot.looks import look_key
+
+        key = look_key(self.request, self.station)
+        look = looks.get(key)
+        self.look_reused = look is not None
+        return look, key
+
+    def _keep_look_if_whole(self) -> None:
+        """Hand the look to the station once every digital layer is made (a failed shot keeps none)."""
+        look = self._look
+        if look is not None and look.complete():
+            self.station.looks.put(look)
 
     def _expect_brackets(self, pinhole: np.ndarray, depth: np.ndarray, plan: LayerPlan) -> set[int]:
         """The layer numbers (from 1) that will likely take highlight frames, for the time estimate
@@ -268,17 +308,17 @@ class ShotSession:
                 if bright and not layer.digital}
 
     @staticmethod
-    def _scene_gain(ctx, scene, lens, request, *, pinhole: np.ndarray | None = None) -> float:
-        """How much dimmer than the scene the layers are shown so its highlights fit under the
-        display's white (the display clips at 1, and a clipped highlight loses its bokeh's energy),
-        from the pin-hole image at the output's size (``pinhole``, where planning rendered it)."""
+    def _scene_brightest(ctx, scene, request, *, pinhole: np.ndarray | None = None) -> float:
+        """The scene's brightest light (the 99.99th percentile of the pin-hole image's peak channel,
+        at the output's size; ``pinhole``, where planning rendered it): the layers are shown that
+        much dimmer, up to the request's ``max_headroom``, so its highlights fit under the
+        display's white (the display clips at 1, and a clipped highlight loses its bokeh's energy)."""
         if pinhole is None:
             from app.render.layers import LayerRenderer
 
-            with LayerRenderer(ctx, scene, request.output, lens) as renderer:
+            with LayerRenderer(ctx, scene, request.output, request.lens) as renderer:
                 pinhole, _ = renderer.render_pinhole(depth=False)
-        brightest = float(np.percentile(pinhole.max(axis=2), 99.99))
-        return float(np.clip(1.0 / max(brightest, 1e-6), 1.0 / request.max_headroom, 1.0))
+        return float(np.percentile(pinhole.max(axis=2), 99.99))
 
     def _shoot(self, ctx, scene, plan: LayerPlan, worker: "_CompositorWorker") -> ShotFinished:
         from app.render.layers import LayerRenderer
@@ -306,10 +346,11 @@ class ShotSession:
         from app.shoot.fidelity import digital_renderer as make_digital_renderer
 
         lean = request.performance
+        kept_digital = self._look.digital if self._look is not None else {}
         digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens,
                                                  bands=lean.digital_render_bands,
                                                  output_texture_filter=request.fidelity.digital_texture_filter) \
-            if any(layer.digital for layer in plan.layers) else None
+            if any(layer.digital and layer.index not in kept_digital for layer in plan.layers) else None
         last_digital = max((n for n, layer in enumerate(plan.layers, start=1) if layer.digital), default=0)
         dither = 1.0 if request.fidelity.dither else 0.0
         from app.shoot.fidelity import SeamFill
@@ -319,7 +360,7 @@ class ShotSession:
         fill = SeamFill(renderer, plan, layout.margin) if request.fidelity.seam_fill or join else None
         digital_fill = SeamFill(digital_renderer, plan) if (request.fidelity.seam_fill or join) and digital_renderer \
             else None
-        self._layer_extras = lambda layer: dict(fill_mask=None if fill is None else fill.mask_for(layer),
+        self._layer_extras = lambda layer: dict(fill_mask=self._fill_mask(fill, layer, layout),
                                                 hide_interiors=request.fidelity.hide_interiors, fill_punch=join)
         if join:
             worker.joins = self._surface_join_masks(ctx, scene, plan, layout)
@@ -330,16 +371,24 @@ class ShotSession:
                     # Under a pixel of blur: the renderer's own layer is what the lens would make.
                     from app.shoot.fidelity import digital_layer
 
-                    colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
-                        digital_renderer, plan, layer, fill=digital_fill,
-                        hide_interiors=request.fidelity.hide_interiors, fill_punch=join, picture=self._picture),
-                        phase="rendering")
-                    self._timer_for().saw_digital_render(self.timings[-1].wall_s)
+                    if layer.index in kept_digital:
+                        # Made by a shot of the same look before (app.shoot.looks).
+                        colour, alpha = self._timed(layer.index, "digital layer kept", lambda: kept_digital[layer.index],
+                                                    phase="rendering")
+                    else:
+                        colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
+                            digital_renderer, plan, layer, fill=digital_fill,
+                            hide_interiors=request.fidelity.hide_interiors, fill_punch=join, picture=self._picture),
+                            phase="rendering")
+                        self._timer_for().saw_digital_render(self.timings[-1].wall_s)
+                        if self._look is not None:
+                            colour, alpha = self._look.keep_digital(layer, colour, alpha)
+                            self._keep_look_if_whole()
                     self._rendered_layers.add(number)
                     final = number == len(plan.layers)
                     if number == last_digital:
                         self._picture = None
-                        if lean.free_render_targets:
+                        if lean.free_render_targets and digital_renderer is not None:
                             digital_renderer.release()
                             digital_renderer = None
                             if digital_fill is not None:
@@ -466,6 +515,18 @@ class ShotSession:
         linear, image = worker.compositor.picture()      # already made for the last partial result
         record = self._record(plan, layout)
         return ShotFinished(image=image, linear=linear, record=record)
+
+    def _fill_mask(self, fill, layer, layout: DisplayLayout):
+        """A photographed layer's seam-fill mask at the display's resolution (None: no fill): the
+        look's kept one, or made (:class:`app.shoot.fidelity.SeamFill`) and kept with the look."""
+        if fill is None:
+            return None
+        look = self._look
+        key = (layer.index, layout.render_size, layout.margin)
+        if look is not None and key in look.fill_masks:
+            return look.fill_masks[key]
+        mask = fill.mask_for(layer)
+        return look.keep_fill_mask(key, mask) if look is not None else mask
 
     # -- devices, overlapped where they allow it ------------------------------------------
     def _show(self, layer, role_frame) -> float | None:
@@ -742,8 +803,9 @@ class ShotSession:
         from app.shoot.timing import PhotoStep
 
         timer = self._timer_for()
+        kept = self._look.digital if self._look is not None else {}
         digital_left = sum(1 for number, layer in enumerate(plan.layers, start=1)
-                           if layer.digital and number not in self._rendered_layers)
+                           if layer.digital and number not in self._rendered_layers and layer.index not in kept)
         if self._photo_steps is None:
             per_layer = 4 if self.request.clean_plates else 2
             return timer.remaining_s(
@@ -811,6 +873,7 @@ class ShotSession:
             "scene_gain": self.scene_gain,
             "fidelity": dataclasses.asdict(self.request.fidelity),
             "performance": dataclasses.asdict(self.request.performance),
+            "look_reused": self.look_reused,
             "highlight_layers": self.highlight_layers, "layer_gains": self.layer_gains,
             "digital_layers": [layer.index for layer in plan.layers if layer.digital],
             "station": station.describe(),

@@ -22,6 +22,7 @@ from app.hardware.display.base import Display
 from app.hardware.focus.base import FocusDrive
 from app.optics.lens import Rig
 from app.shoot.calibration import RigCalibration
+from app.shoot.looks import LookCache
 
 if TYPE_CHECKING:
     from app.hardware.virtual.rig import VirtualStation
@@ -46,6 +47,7 @@ class Station:
     host_excess_per_photo: float | None = None  # virtual rig in real time: the last shot's host lag per photo
     host_plain_share: float = 1.0               # a plain photo's host lag (a clean plate's) against one with content
     digital_render_s: float | None = None       # the last digital in-focus layer's render (host s)
+    looks: LookCache = field(default_factory=LookCache)   # the last look's scene-only work (app.shoot.looks)
     lock: threading.Lock = field(default_factory=threading.Lock)
     _homed: bool = False
 

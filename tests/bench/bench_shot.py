@@ -9,8 +9,10 @@ this benchmark alone (``--quick`` for the small rig).
    little such area; motor and display work while the last photo downloads), with the first shot
    of a fresh station between them (its own plates, overlapped devices). Per step group: count,
    wall time, modelled device time; photos per picture, modelled station time, wall time,
-   compositing after the last capture. The *after* shot is taken three times in a row and each
-   compared with its own modelled time (the verdict: the median). Then the highlight and
+   compositing after the last capture. The *after* shot is a look's first (it makes the look's
+   scene-only work, :mod:`app.shoot.looks`); the same look is then shot three times more, reusing
+   that work, and once more with nothing kept (``keep_look`` off); each shot is compared with its
+   own modelled time (the verdicts: the medians of the kept and of the first shots). Then the highlight and
    plate-check policies (issue 12 item 4 with issue 13 item 1) on the same station: photos and
    modelled time of each.
 2. The compositor's kernels as a further *after* shot called them (its last call of each, same
@@ -53,8 +55,10 @@ TARGET_PLATE_DB = 0.2
 TARGET_BLEND_RATIO = 2.0
 TARGET_MATTE_RATIO = 3.0
 TARGET_PEAK_BYTES = 1 << 30
-#: Stored-plates shots timed after the first (the wall-time verdict is their median).
-AFTER_REPEATS = 2
+#: Stored-plates shots of a look kept from the shot before (the wall-time verdict is their median),
+#: and further first shots of a look (nothing kept: ``keep_look`` off) beside the first.
+AFTER_REPEATS = 3
+FIRST_OF_LOOK_REPEATS = 1
 REPO_ROOT = Path(__file__).resolve().parents[2]
 
 # Runs the command given after it and prints the peak RSS (KiB) of that child alone.
@@ -144,18 +148,28 @@ def run(bench) -> None:
     camera = f"{sensor_px[0]} × {sensor_px[1]}" if sensor_px else "3008 × 2000"
     loads = []
     runs = {}
+    from app.shoot.performance import PerformanceOptions
+
+    # The shots before the plate grid, as a fresh station takes them: nothing kept of the look either.
+    nothing_kept = PerformanceOptions(keep_look=False)
     with open_virtual_station("ideal", rig=rig, sensor_px=sensor_px) as station:
         loads.append(os.getloadavg()[0])
-        runs["before"] = _shoot(ctx, station, scene, lens, output, reuse_plates=False, overlap_devices=False)
+        runs["before"] = _shoot(ctx, station, scene, lens, output, reuse_plates=False, overlap_devices=False,
+                                performance=nothing_kept)
         loads.append(os.getloadavg()[0])
-        runs["fresh"] = _shoot(ctx, station, scene, lens, output)
+        runs["fresh"] = _shoot(ctx, station, scene, lens, output, performance=nothing_kept)
         grid_device, grid_wall, grid_photos = _build_plates(station)
         loads.append(os.getloadavg()[0])
+        # A look's first shot with stored plates (it makes the look's scene-only work and keeps it,
+        # app.shoot.looks), then the same look again: what the next visitors of that look wait.
+        # One shot's wall time varies by a second on this shared machine: several of each. The
+        # timed shots run as the product does; the kernels' arguments are recorded (copied at every
+        # call, which slows a shot) in a further shot of their own.
         runs["after"] = _shoot(ctx, station, scene, lens, output)
-        # The same shot twice more: one shot's wall time varies by a second on this shared
-        # machine. The timed shots run as the product does; the kernels' arguments are recorded
-        # (copied at every call, which slows a shot) in a further shot of their own.
         repeats = [_shoot(ctx, station, scene, lens, output) for _ in range(AFTER_REPEATS)]
+        first_of_look = [runs["after"], *[_shoot(ctx, station, scene, lens, output, performance=nothing_kept)
+                                          for _ in range(FIRST_OF_LOOK_REPEATS)]]
+        runs["kept"] = repeats[0]
         from tests.bench.kernel_ratios import recording
 
         with recording() as kernel_calls:
@@ -163,7 +177,8 @@ def run(bench) -> None:
         policies = _run_policies(ctx, station, scene, lens, output, runs["after"])
     labels = {"before": "before: plates in every shot, devices one after another",
               "fresh": "after, a fresh station's first shot: its own plates, devices overlapped",
-              "after": "after: stored plates (checked on the first layer's photo), devices overlapped"}
+              "after": "after: stored plates (checked on the first layer's photo), devices overlapped; a look's first shot",
+              "kept": "after, the same look again: its plan, digital layer and seam-fill masks kept"}
     layers = len(runs["after"][1].plan.layers)
     bench.section(f"A whole virtual shot, before and after: room-spheres, {LOOKS[0][0]}, {output.width_px} × "
                   f"{output.height_px}, {layers} layers, camera {camera}, ideal rig")
@@ -179,7 +194,7 @@ def run(bench) -> None:
     bench.table(["sequence", "photos", "station s (modelled)", "wall s", "after last capture s", "plates"], rows)
     bench.text(f"Building the plate grid when idle: {grid_photos} photos, {grid_device:.1f} s modelled, {grid_wall:.1f} s "
                f"wall (the kiosk's attract state; interrupted by a visitor).")
-    for key in ("before", "after"):
+    for key in ("before", "after", "kept"):
         result, session, wall = runs[key]
         groups: dict[str, list[float]] = {}
         for timing in result.record["timings"]:
@@ -204,19 +219,22 @@ def run(bench) -> None:
                f"{_verdict(station_s, TARGET_STATION_S)}); before {runs['before'][0].record['device_time_s']:.2f} s.")
     bench.text(f"Compositing after the last capture: {composite:.3f} s (target ≤ {TARGET_COMPOSITE_S} s: "
                f"{_verdict(composite, TARGET_COMPOSITE_S, fmt='.3f')}) at load {loads[-1]:.1f}.")
-    shots = [runs["after"], *repeats]
     # Each shot against its own modelled time: a repeat starts where the last one left the motor.
-    excess = sorted(wall - result.record["device_time_s"] for result, _, wall in shots)
-    median = excess[len(excess) // 2]
-    listing = ", ".join(f"{wall:.2f} vs {result.record['device_time_s']:.2f}" for result, _, wall in shots)
-    cpu = sorted(session.bench_cpu_s for _, session, _ in shots)
-    bench.text(f"Virtual shot wall time vs its modelled station time, stored plates, {len(shots)} shots in a row: "
-               f"{listing} s; median wall − modelled {median:+.2f} s (target: wall ≤ modelled: "
-               f"{_verdict(median, 0.0, fmt='.2f')}) at load {loads[-1]:.1f}. The kernel-recording shot (its "
-               f"arrays copied at every kernel call, for the ratios below; not a product figure): {recorded_wall:.2f} s.")
-    bench.text(f"The same shots' CPU time (all threads): {', '.join(f'{c:.2f}' for c in cpu)} s; half the median "
-               f"({cpu[len(cpu) // 2] / 2:.2f} s) is the least wall time two cores allow for that work, so a wall "
-               f"time well above it is the shared machine's load, not the shot's work.")
+    for shots, what in ((repeats, "the same look again (its scene-only work kept)"),
+                        (first_of_look, "a look's first shot (nothing of it kept)")):
+        excess = sorted(wall - result.record["device_time_s"] for result, _, wall in shots)
+        median = excess[len(excess) // 2]
+        listing = ", ".join(f"{wall:.2f} vs {result.record['device_time_s']:.2f}" for result, _, wall in shots)
+        cpu = sorted(session.bench_cpu_s for _, session, _ in shots)
+        reused = sum(bool(result.record.get("look_reused")) for result, _, _ in shots)
+        bench.text(f"Virtual shot wall time vs its modelled station time, stored plates, {what}, {len(shots)} shots "
+                   f"({reused} reusing a kept look): {listing} s; median wall − modelled {median:+.2f} s (target: wall "
+                   f"≤ modelled: {_verdict(median, 0.0, fmt='.2f')}) at load {os.getloadavg()[0]:.1f}. CPU time (all "
+                   f"threads): {', '.join(f'{c:.2f}' for c in cpu)} s; half the median ({cpu[len(cpu) // 2] / 2:.2f} s) "
+                   f"is the least wall time two cores allow for that work, so a wall time well above it is the shared "
+                   f"machine's load, not the shot's work.")
+    bench.text(f"The kernel-recording shot (its arrays copied at every kernel call, for the ratios below; not a "
+               f"product figure): {recorded_wall:.2f} s.")
 
     _report_policies(bench, policies, layers)
     _report_kernels(bench, kernel_calls)

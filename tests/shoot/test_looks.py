@@ -1,0 +1,134 @@
+"""The look's scene-only work kept between shots (app.shoot.looks, issue 13): the next shot of the
+same scene and look reuses it and makes the same picture, bit for bit, on the ideal rig (no noise);
+another look, an edited scene file or a failed shot do not reuse what does not belong to them."""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from app.optics import OutputFormat, Rig, VirtualLens
+from app.render.scene import load_scene, resolve_scene
+from app.shoot.looks import LookCache, PreparedLook, look_key
+from app.shoot.performance import PerformanceOptions
+from app.shoot.session import ShotRequest, ShotSession
+from app.shoot.station import open_virtual_station
+
+OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
+SENSOR = (600, 400)
+SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("room-spheres")
+
+
+@pytest.fixture
+def station():
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as s:
+        yield s
+
+
+def lens_for(scene, focus_m=None):
+    return VirtualLens(50.0, 1.8, scene.focus_m if focus_m is None else focus_m, 23.7)
+
+
+def shoot(station, gl_context, scene, *, keep_look=True, **request):
+    request.setdefault("lens", lens_for(load_scene(scene) if isinstance(scene, str) else scene))
+    # Plates photographed every shot: two shots then do the same things, photo for photo.
+    request.setdefault("reuse_plates", False)
+    session = ShotSession(station, ShotRequest(scene=scene, output=OUTPUT,
+                                               performance=PerformanceOptions(keep_look=keep_look), **request),
+                          gl_context=gl_context)
+    return session, session.run()
+
+
+def test_the_next_shot_of_a_look_reuses_its_work_and_makes_the_same_picture(station, scene, gl_context):
+    first_session, first = shoot(station, gl_context, scene)
+    assert not first.record["look_reused"]
+    assert any(layer.digital for layer in first_session.plan.layers)     # the look has a digital layer to keep
+    second_session, second = shoot(station, gl_context, scene)
+    assert second.record["look_reused"] and station.looks.hits == 1
+    steps = [t.step for t in second_session.timings]
+    assert "digital layer kept" in steps and "render digital" not in steps
+    assert second_session.plan is first_session.plan
+    # Bit for bit: the kept work is exactly what the shot would have made.
+    assert np.array_equal(second.image, first.image)
+    assert np.array_equal(second.linear, first.linear)
+    # Switched off, a shot makes its own, the same again.
+    third_session, third = shoot(station, gl_context, scene, keep_look=False)
+    assert not third.record["look_reused"] and "render digital" in [t.step for t in third_session.timings]
+    assert np.array_equal(third.linear, first.linear)
+
+
+def test_kept_arrays_are_read_only(station, scene, gl_context):
+    shoot(station, gl_context, scene)
+    look = station.looks.get(look_key(ShotRequest(scene=scene, lens=lens_for(scene), output=OUTPUT), station))
+    assert look is not None and look.digital and look.fill_masks
+    for colour, alpha in look.digital.values():
+        with pytest.raises(ValueError):
+            colour[0, 0, 0] = 1.0
+        with pytest.raises(ValueError):
+            alpha[0, 0] = 0.0
+    for mask in look.fill_masks.values():
+        if mask is not None:
+            with pytest.raises(ValueError):
+                mask[0, 0] = True
+
+
+def test_another_look_is_made_anew_and_replaces_the_kept_one(station, scene, gl_context):
+    shoot(station, gl_context, scene)
+    other = lens_for(scene, focus_m=scene.focus_m * 1.5)
+    session, result = shoot(station, gl_context, scene, lens=other)
+    assert not result.record["look_reused"]
+    # The kept look is now the other one's; the first look's key no longer finds it.
+    assert station.looks.get(look_key(ShotRequest(scene=scene, lens=other, output=OUTPUT), station)) is not None
+    assert station.looks.get(look_key(ShotRequest(scene=scene, lens=lens_for(scene), output=OUTPUT), station)) is None
+
+
+def test_an_edited_scene_file_is_loaded_again(station, gl_context, tmp_path):
+    path = tmp_path / "room.glb"
+    shutil.copyfile(resolve_scene("room-spheres"), path)
+    _, first = shoot(station, gl_context, str(path))
+    _, again = shoot(station, gl_context, str(path))
+    assert not first.record["look_reused"] and again.record["look_reused"]
+    # The curator saves the file again (a new modification time): the kept look is not its.
+    stat = path.stat()
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000_000))
+    _, edited = shoot(station, gl_context, str(path))
+    assert not edited.record["look_reused"]
+
+
+def test_a_shot_failing_before_its_digital_layer_keeps_nothing(station, scene, gl_context):
+    from app.errors import CameraError
+
+    station.virtual.camera.fail_at_capture = 0        # the first photo, before the in-focus layer
+    with pytest.raises(CameraError):
+        shoot(station, gl_context, scene)
+    station.virtual.camera.fail_at_capture = None
+    assert station.looks.get(look_key(ShotRequest(scene=scene, lens=lens_for(scene), output=OUTPUT), station)) is None
+    session, result = shoot(station, gl_context, scene)
+    assert not result.record["look_reused"]
+    assert not session.plan.layers[0].digital           # so the failed shot had not made it yet
+
+
+def test_the_cache_keeps_only_whole_looks():
+    class Layer:
+        def __init__(self, index, digital):
+            self.index, self.digital = index, digital
+
+    class Plan:
+        layers = [Layer(0, False), Layer(1, True)]
+
+    look = PreparedLook(("k",), scene=None, plan=Plan())
+    cache = LookCache()
+    with pytest.raises(ValueError):
+        cache.put(look)
+    look.keep_digital(Plan.layers[1], np.zeros((2, 2, 3), np.float32), np.zeros((2, 2), np.float32))
+    cache.put(look)
+    assert cache.get(("k",)) is look and cache.get(("other",)) is None
+    assert (cache.hits, cache.misses) == (1, 1)
