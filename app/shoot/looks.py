@@ -16,7 +16,8 @@ On the shot benchmark (room-spheres, 50 mm f/1.8, 1203 × 800, this 2-core machi
 4 s of a shot's 10 s of host time, none of it behind the camera. The station keeps the last look's
 (:class:`LookCache`, about 35 MB: the plan, one output-sized digital layer, five display-sized bool
 masks) and a shot of the same look takes them instead of making them again; a shot of another look
-makes its own and replaces them. The layers' frames for the display are not kept (75 MB a look,
+lets them go as it starts (so the two are never held at once: its peak memory is what it is with
+nothing kept) and makes its own. The layers' frames for the display are not kept (75 MB a look,
 and they are rendered while the motor turns anyway).
 
 The key (:func:`look_key`) is everything those depend on: the scene (a file by its resolved path,
@@ -26,6 +27,12 @@ anti-moiré switch, the fidelity options, the digital layers' render bands, the 
 display's size. The camera, the calibration, the plates, the backgrounds and the focus positions
 are not among them: they are used after these, every shot. Kept arrays are made read-only, so a
 consumer that wrote into one would fail loudly rather than change the next shot's picture.
+
+A visitor's own focus is a look of its own (the lens's focus distance is in the key), so the kiosk
+prepares it while the visitor looks at the focus preview (:meth:`ShotSession.prepare_look`, run by
+:class:`app.ui.workers.LookWorker`: no device is used; a new tap stops it between layers and
+prepares the new focus); the shot waits for a preparation of its own look, in its own thread, and
+reuses it.
 
 A look's entry is stored only once it is whole (every digital layer made): a shot that fails before
 leaves nothing half-made behind. ``[performance] keep_look`` off makes every shot compute its own

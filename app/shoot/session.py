@@ -276,6 +276,66 @@ class ShotSession:
         self._keep_look_if_whole()
         return scene, plan
 
+    def _layout(self, plan: LayerPlan) -> DisplayLayout:
+        return DisplayLayout(self.request.output, plan.rig, self.station.display.size,
+                             margin_output_px(max(abs(layer.centre_coc) for layer in plan.layers)))
+
+    def prepare_look(self) -> bool:
+        """Make this request's look's scene-only work now (:mod:`app.shoot.looks`: the plan, the
+        seam-fill masks, the digital layers), using no device, and hand it to the station: the
+        shot of the same request that follows reuses it. The kiosk calls this while the visitor
+        looks at the focus preview, so a look of their own (their focus) costs its shot nothing
+        of it. False where looks are not kept or the station holds this one already. Not while a
+        shot runs on the station: the two would make the same work twice (the kiosk waits for
+        it before a shot starts); ``cancel`` stops it between layers."""
+        if not self.request.performance.keep_look or getattr(self.station, "looks", None) is None:
+            return False
+        ctx, owns_ctx = self._context()
+        try:
+            scene, plan = self._plan(ctx)
+            look = self._look
+            layout = self._layout(plan)
+            fidelity = self.request.fidelity
+            join = fidelity.surface_join
+            masks_wanted = fidelity.seam_fill or join
+            missing_masks = masks_wanted and any(
+                not layer.digital and (layer.index, layout.render_size, layout.margin) not in look.fill_masks
+                for layer in plan.layers)
+            if self.look_reused and not missing_masks:
+                return False
+            from app.render.layers import LayerRenderer
+            from app.shoot.fidelity import SeamFill, digital_layer, digital_renderer as make_digital_renderer
+
+            if missing_masks:
+                with LayerRenderer(ctx, scene, layout.render_output, plan.lens) as renderer:
+                    fill = SeamFill(renderer, plan, layout.margin)
+                    for layer in plan.layers:
+                        self._check_cancel()
+                        if not layer.digital:
+                            self._fill_mask(fill, layer, layout)
+                    fill.release()
+            to_make = [layer for layer in plan.layers if layer.digital and layer.index not in look.digital]
+            if to_make:
+                lean = self.request.performance
+                renderer = make_digital_renderer(ctx, scene, self.request.output, plan.lens,
+                                                 bands=lean.digital_render_bands,
+                                                 output_texture_filter=fidelity.digital_texture_filter)
+                try:
+                    fill = SeamFill(renderer, plan) if masks_wanted else None
+                    for layer in to_make:
+                        self._check_cancel()
+                        look.keep_digital(layer, *digital_layer(renderer, plan, layer, fill=fill,
+                                                                hide_interiors=fidelity.hide_interiors,
+                                                                fill_punch=join, picture=self._picture))
+                finally:
+                    renderer.release()
+            self._picture = None
+            self._keep_look_if_whole()
+            return True
+        finally:
+            if owns_ctx:
+                ctx.release()
+
     def _kept_look(self):
         """The station's kept work for this shot's scene and look (:mod:`app.shoot.looks`), or None,
         and the look's key (None where looks are not kept)."""
@@ -287,6 +347,10 @@ class ShotSession:
         key = look_key(self.request, self.station)
         look = looks.get(key)
         self.look_reused = look is not None
+        if look is None:
+            # Another look's work is let go now, not when this one's is whole: the two are never
+            # held at once, so a shot's peak memory is what it is with nothing kept.
+            looks.clear()
         return look, key
 
     def _keep_look_if_whole(self) -> None:
@@ -325,8 +389,7 @@ class ShotSession:
 
         request, station = self.request, self.station
         backgrounds = request.background_colours()
-        layout = DisplayLayout(request.output, plan.rig, station.display.size,
-                               margin_output_px(max(abs(layer.centre_coc) for layer in plan.layers)))
+        layout = self._layout(plan)
         focus_map = station.calibration.focus_map
         targets = [focus_map.steps_for_focus_mm(layer.focus.focus_mm) for layer in plan.layers]
         if targets != sorted(targets):

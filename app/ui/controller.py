@@ -46,7 +46,7 @@ from app.ui import focus_preview
 from app.ui.flow import ALWAYS, BACK, TRANSITIONS, Failure, KioskFlow, State  # noqa: F401 (re-exported)
 from app.ui.scene_admin import SceneAdmin, SceneInfo, scene_infos
 from app.ui.pin import PinGate, PinOutcome, PinResult, hash_pin, store_pin_hash
-from app.ui.workers import ExportWorker, PlateWorker, PreviewWorker, ShotWorker, StickWatcher
+from app.ui.workers import ExportWorker, LookWorker, PlateWorker, PreviewWorker, ShotWorker, StickWatcher
 
 log = logging.getLogger(__name__)
 
@@ -187,6 +187,10 @@ class KioskController(QObject):
         self._failsafe_timer.timeout.connect(self._leave_failsafe)
         self._plates: PlateWorker | None = None
         self.last_plates_outcome = ""
+        # The look the visitor is choosing, prepared while they look at the focus preview
+        # (LookWorker); ``_look_again``: the focus changed while one ran, prepare the new one next.
+        self._look_prep: LookWorker | None = None
+        self._look_again = False
         self._plate_timer = QTimer(self)
         self._plate_timer.setSingleShot(True)
         self._plate_timer.timeout.connect(self._refresh_plates)
@@ -263,8 +267,8 @@ class KioskController(QObject):
         self._failsafe_timer.stop()
         self.scene_admin.stop()
         self._plate_timer.stop()
-        workers = [w for w in (self._shot, self._export, self._calibration, self._plates, self._preview_worker,
-                               self._stick_watcher) if w is not None]
+        workers = [w for w in (self._shot, self._export, self._calibration, self._plates, self._look_prep,
+                               self._preview_worker, self._stick_watcher) if w is not None]
         for worker in workers + self._old_workers:
             worker.stop()
         for worker in workers + self._old_workers:
@@ -412,6 +416,37 @@ class KioskController(QObject):
             return
         self.blur = blur
         self.blur_changed.emit()
+        # The preview is on the screen: while the visitor looks at it, the station prepares the
+        # shot's scene-only work for this focus (its plan, digital layers, seam-fill masks).
+        self._prepare_look()
+
+    def _prepare_look(self) -> None:
+        if self.state is not State.FOCUS or self.shot_running or not self.can_take_picture:
+            return
+        request = assembly.shot_request(self.config, scene=self.scene.scene, lens=self.current_lens())
+        if not request.performance.keep_look:
+            return
+        running = self._look_prep
+        if running is not None:
+            if running.request.lens != request.lens:
+                running.stop()              # another focus: that one stops between layers, this one follows
+                self._look_again = True
+            return
+        self._look_again = False
+        worker = LookWorker(self.station, request, parent=self)
+        worker.ended.connect(self._on_look_ended)
+        self._look_prep = worker
+        worker.start()
+
+    @Slot()
+    @routed("look_ended")
+    def _on_look_ended(self) -> None:
+        worker, self._look_prep = self._look_prep, None
+        if worker is not None:
+            worker.join(5.0)
+            worker.deleteLater()
+        if self._look_again:
+            self._prepare_look()
 
     @routed("focus_at")
     def focus_at(self, x_fraction: float, y_fraction: float) -> FocusChoice | None:
@@ -472,7 +507,12 @@ class KioskController(QObject):
         extra = {"look": {"id": self.look.id, "name": self.look.name}, "scene_name": self.scene.name,
                  "kiosk": {"focus_m": lens.focus_m}}
         self._wait_for_plates()
-        worker = ShotWorker(self.station, request, self.store, extra_record=extra, parent=self)
+        # A look being prepared: the shot waits for it in its own thread if it is this look (and
+        # reuses it), or stops it first if it was for another focus.
+        preparing, self._look_again = self._look_prep, False
+        if preparing is not None and preparing.request.lens != lens:
+            preparing.stop()
+        worker = ShotWorker(self.station, request, self.store, extra_record=extra, after=preparing, parent=self)
         worker.progress.connect(self._on_shot_progress)
         worker.partial.connect(self._on_shot_partial)
         worker.saved.connect(self._on_shot_saved)

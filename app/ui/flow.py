@@ -81,6 +81,7 @@ CALLBACKS = frozenset({
     "export_progress", "export_done", "export_failed", "export_ended",
     "calibration_progress", "calibration_done", "calibration_failed", "calibration_ended",
     "plates_done", "plates_ended",
+    "look_ended",
     "scenes_progress", "scenes_inspected", "scenes_imported", "scenes_failed", "scenes_ended",
 })
 EVENTS = ACTIONS | CALLBACKS

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -85,7 +86,8 @@ class ShotWorker(_Threaded):
     saved = Signal(object)
     failed = Signal(object)
 
-    def __init__(self, station, request, store, *, extra_record: dict | None = None, parent: QObject | None = None):
+    def __init__(self, station, request, store, *, extra_record: dict | None = None, after=None,
+                 parent: QObject | None = None):
         super().__init__("shot", parent)
         self.station = station
         self.request = request
@@ -93,6 +95,9 @@ class ShotWorker(_Threaded):
         self.extra_record = dict(extra_record or {})
         self.cancel_event = threading.Event()
         self._failure_reported = False
+        # A look preparation (LookWorker) the shot waits for, in its own thread, before it starts:
+        # the visitor already sees the shooting screen; the shot then reuses what it made.
+        self.after = after
 
     def stop(self) -> None:
         super().stop()
@@ -118,6 +123,8 @@ class ShotWorker(_Threaded):
     def _run(self) -> None:
         from app.shoot.kiosk_job import shoot_and_save
 
+        if self.after is not None and not self.after.join(LOOK_WAIT_S):
+            log.warning("the look preparation did not end within %g s: the shot goes on beside it", LOOK_WAIT_S)
         try:
             entry = shoot_and_save(self.station, self.request, self.store, on_event=self._on_event,
                                    cancel=self.cancel_event, extra_record=self.extra_record)
@@ -133,6 +140,39 @@ class ShotWorker(_Threaded):
         except Exception as e:  # the thread's top: an unexpected error must reach the screen, not vanish
             log.exception("unexpected error in the shot worker")
             self._report(e, BokehBoothError.visitor_message, f"unexpected {type(e).__name__}: {e}")
+
+
+#: The longest a shot waits for the look preparation before it (a digital layer's render is a few
+#: seconds on a 2-core station; the preparation stops between layers when cancelled).
+LOOK_WAIT_S = 30.0
+
+
+class LookWorker(_Threaded):
+    """Makes the scene-only work of the look the visitor is choosing
+    (:meth:`app.shoot.session.ShotSession.prepare_look`: the plan, the seam-fill masks, the
+    digital layers) while they look at the focus preview, so their shot reuses it; no device is
+    used. ``stop()`` ends it between layers. A failure is only logged: the shot then makes the work
+    itself, and says what is wrong if it is the shot's problem too."""
+
+    def __init__(self, station, request, parent: QObject | None = None):
+        super().__init__("look preparation", parent)
+        self.station = station
+        self.request = request
+
+    def _run(self) -> None:
+        from app.shoot.session import ShotSession
+
+        try:
+            started = time.perf_counter()
+            made = ShotSession(self.station, self.request, cancel=self._stop).prepare_look()
+            log.info("look prepared for the next shot in %.1f s" if made else "look already prepared",
+                     *([time.perf_counter() - started] if made else []))
+        except CancelledError:
+            log.info("look preparation stopped (another focus, or the visit ended)")
+        except BokehBoothError as e:
+            log.warning("preparing the look failed (the shot will make it): %s", e)
+        except Exception as e:  # the thread's top (see ShotWorker)
+            log.exception("unexpected error while preparing the look: %s", e)
 
 
 # --------------------------------------------------------------------------------- preview

@@ -173,7 +173,7 @@ def test_the_events_are_the_actions_and_the_callbacks():
     assert {"pinhole_ready", "blur_ready", "shot_progress", "shot_partial", "shot_saved", "shot_failed",
             "shot_ended", "sticks_changed", "export_progress", "export_done", "export_failed", "export_ended",
             "calibration_progress", "calibration_done", "calibration_failed", "calibration_ended",
-            "plates_done", "plates_ended",
+            "plates_done", "plates_ended", "look_ended",
             "scenes_progress", "scenes_inspected", "scenes_imported", "scenes_failed", "scenes_ended"} == CALLBACKS
     with pytest.raises(InvalidParameterError, match="not a kiosk event"):
         KioskFlow().handle("no_such_event", lambda: None)

@@ -132,3 +132,33 @@ def test_the_cache_keeps_only_whole_looks():
     cache.put(look)
     assert cache.get(("k",)) is look and cache.get(("other",)) is None
     assert (cache.hits, cache.misses) == (1, 1)
+
+
+def test_a_look_prepared_ahead_costs_its_shot_nothing_of_it_and_makes_the_same_picture(station, scene, gl_context):
+    """The kiosk prepares the visitor's look while they look at the focus preview
+    (ShotSession.prepare_look: no device is used); the shot then reuses all of it."""
+    lens = lens_for(scene, focus_m=scene.focus_m * 1.2)
+    _, cold = shoot(station, gl_context, scene, lens=lens, keep_look=False)
+    captures = station.virtual.camera.captures
+    request = ShotRequest(scene=scene, lens=lens, output=OUTPUT, reuse_plates=False)
+    assert ShotSession(station, request, gl_context=gl_context).prepare_look()
+    assert station.virtual.camera.captures == captures           # no photo taken
+    assert not ShotSession(station, request, gl_context=gl_context).prepare_look()   # held already
+    session, prepared = shoot(station, gl_context, scene, lens=lens)
+    assert prepared.record["look_reused"]
+    steps = [t.step for t in session.timings]
+    assert "digital layer kept" in steps and "render digital" not in steps
+    assert np.array_equal(prepared.linear, cold.linear)
+
+
+def test_preparing_a_look_can_be_cancelled_and_keeps_nothing(station, scene, gl_context):
+    import threading
+
+    from app.errors import CancelledError
+
+    cancel = threading.Event()
+    cancel.set()
+    request = ShotRequest(scene=scene, lens=lens_for(scene), output=OUTPUT)
+    with pytest.raises(CancelledError):
+        ShotSession(station, request, gl_context=gl_context, cancel=cancel).prepare_look()
+    assert station.looks.get(look_key(request, station)) is None

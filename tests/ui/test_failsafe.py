@@ -111,7 +111,7 @@ def test_every_event_of_the_flow_has_a_handler_in_the_kiosk(kiosk):
 def test_every_worker_callback_and_visitor_action_is_routed_through_the_flow():
     cls = controller_module.KioskController
     callbacks = [name for name in dir(cls) if name.startswith("_on_")]
-    assert len(callbacks) == 24     # with the clean-plate worker's two (issue 13) and the Scenes tab's job's five
+    assert len(callbacks) == 25     # with the clean-plate worker's two (issue 13), the look preparation's one and the Scenes tab's job's five
     actions = ["go_home", "start_visit", "back", "choose_scene", "choose_look", "focus_at", "take_picture",
                "cancel_shot", "new_picture", "open_gallery", "export_pictures", "refresh_sticks", "run_calibration",
                "request_operator", "submit_pin", "operator_logout", "change_pin", "save_settings", "request_quit",

@@ -223,3 +223,22 @@ def test_a_visitor_cannot_close_the_kiosk(qtbot, kiosk):
     assert kiosk._guard.eventFilter(kiosk, quit_keys) is True
     QApplication.processEvents()
     assert kiosk.isVisible()
+
+
+def test_the_look_is_prepared_while_the_visitor_looks_at_the_preview(qtbot, kiosk, store, station):
+    """The focus preview on the screen, the station makes the shot's scene-only work for that
+    focus (app.shoot.looks) with no device; a new tap stops it and prepares the new focus; the
+    shot then reuses the look of the focus it takes, and photographs nothing more for it."""
+    controller = kiosk.controller
+    focus_screen = walk_to_focus(qtbot, kiosk)
+    qtbot.waitUntil(lambda: controller._look_prep is None and station.looks.misses >= 1, timeout=20_000)
+    captures = station.virtual.camera.captures
+    assert captures == 0                          # preparing used no device
+    tap_image(qtbot, focus_screen.view, 0.55, 0.52)
+    qtbot.waitUntil(lambda: controller.blur.focus_m == pytest.approx(controller.focus.focus_m), timeout=20_000)
+    qtbot.waitUntil(lambda: controller._look_prep is None and station.looks.misses >= 2, timeout=20_000)
+    press(qtbot, kiosk, "take")
+    wait_for_state(qtbot, controller, State.RESULT)
+    record = store.entries()[0].record
+    assert record["look_reused"] is True
+    assert record["lens"]["focus_m"] == pytest.approx(controller.focus.focus_m)
