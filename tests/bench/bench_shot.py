@@ -170,6 +170,15 @@ def run(bench) -> None:
         first_of_look = [runs["after"], *[_shoot(ctx, station, scene, lens, output, performance=nothing_kept)
                                           for _ in range(FIRST_OF_LOOK_REPEATS)]]
         runs["kept"] = repeats[0]
+        # The kiosk's case for a visitor's own focus: the look prepared while they looked at the
+        # focus preview (no device used), then the shot.
+        from app.shoot.session import ShotRequest, ShotSession
+
+        station.looks.clear()
+        prepare_started = time.perf_counter()
+        ShotSession(station, ShotRequest(scene=scene, lens=lens, output=output), gl_context=ctx).prepare_look()
+        prepare_s = time.perf_counter() - prepare_started
+        prepared = _shoot(ctx, station, scene, lens, output)
         from tests.bench.kernel_ratios import recording
 
         with recording() as kernel_calls:
@@ -233,6 +242,11 @@ def run(bench) -> None:
                    f"threads): {', '.join(f'{c:.2f}' for c in cpu)} s; half the median ({cpu[len(cpu) // 2] / 2:.2f} s) "
                    f"is the least wall time two cores allow for that work, so a wall time well above it is the shared "
                    f"machine's load, not the shot's work.")
+    result, _, wall = prepared
+    bench.text(f"A look prepared while the visitor looked at the focus preview (ShotSession.prepare_look, "
+               f"{prepare_s:.2f} s wall before the shot, no device), then its shot: {wall:.2f} s wall vs "
+               f"{result.record['device_time_s']:.2f} s modelled ({wall - result.record['device_time_s']:+.2f} s; "
+               f"look reused: {result.record.get('look_reused')}).")
     bench.text(f"The kernel-recording shot (its arrays copied at every kernel call, for the ratios below; not a "
                f"product figure): {recorded_wall:.2f} s.")
 
