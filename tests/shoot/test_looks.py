@@ -10,27 +10,14 @@ import shutil
 import numpy as np
 import pytest
 
-from app.optics import OutputFormat, Rig, VirtualLens
+from app.optics import VirtualLens
 from app.render.scene import load_scene, resolve_scene
 from app.shoot.looks import LookCache, PreparedLook, look_key
 from app.shoot.performance import PerformanceOptions
 from app.shoot.session import ShotRequest, ShotSession
-from app.shoot.station import open_virtual_station
 
-OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
-SENSOR = (600, 400)
-SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene("room-spheres")
-
-
-@pytest.fixture
-def station():
-    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as s:
-        yield s
+# The end-to-end shots' small rig and its fixtures (room-spheres, the ideal small station).
+from tests.shoot.test_session import OUTPUT, scene, station  # noqa: F401,E402  (fixtures by import)
 
 
 def lens_for(scene, focus_m=None):
