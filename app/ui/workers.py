@@ -114,6 +114,26 @@ class ShotWorker(_Threaded):
         elif isinstance(event, ShotFinished):
             pass  # reported as ``saved`` once the picture is in the gallery
 
+    def _wait_for_look(self) -> None:
+        """Let the look preparation before this shot end: it is making this shot's own work (the
+        kiosk stopped it if it was for another focus), so waiting costs nothing that the shot
+        would not spend itself, and the two never compute side by side (on the booted image under
+        emulation a preparation took 77 s; a shot going on beside it after a fixed wait made both
+        slower). A cancelled shot, or a preparation still running after :data:`LOOK_WAIT_S`, stops
+        it; it stops between layers."""
+        look = self.after
+        if look is None:
+            return
+        started = time.monotonic()
+        while not look.join(0.1):
+            if self.cancel_event.is_set() or time.monotonic() - started > LOOK_WAIT_S:
+                if not self.cancel_event.is_set():
+                    log.warning("the look preparation did not end within %g s: stopped, the shot makes the rest",
+                                LOOK_WAIT_S)
+                look.stop()
+                look.join(LOOK_WAIT_S)
+                return
+
     def _report(self, error: BaseException, visitor: str, operator: str) -> None:
         if not self._failure_reported:
             self._failure_reported = True
@@ -123,8 +143,7 @@ class ShotWorker(_Threaded):
     def _run(self) -> None:
         from app.shoot.kiosk_job import shoot_and_save
 
-        if self.after is not None and not self.after.join(LOOK_WAIT_S):
-            log.warning("the look preparation did not end within %g s: the shot goes on beside it", LOOK_WAIT_S)
+        self._wait_for_look()
         try:
             entry = shoot_and_save(self.station, self.request, self.store, on_event=self._on_event,
                                    cancel=self.cancel_event, extra_record=self.extra_record)
@@ -142,9 +161,10 @@ class ShotWorker(_Threaded):
             self._report(e, BokehBoothError.visitor_message, f"unexpected {type(e).__name__}: {e}")
 
 
-#: The longest a shot waits for the look preparation before it (a digital layer's render is a few
-#: seconds on a 2-core station; the preparation stops between layers when cancelled).
-LOOK_WAIT_S = 30.0
+#: The longest a shot waits for the look preparation before it, which is making the shot's own work:
+#: under a second with a GPU, 3 s on a 2-core machine's llvmpipe, 77 s on the booted image under
+#: emulation; a safety net only (a preparation stops between layers when told).
+LOOK_WAIT_S = 300.0
 
 
 class LookWorker(_Threaded):

@@ -242,3 +242,34 @@ def test_the_look_is_prepared_while_the_visitor_looks_at_the_preview(qtbot, kios
     record = store.entries()[0].record
     assert record["look_reused"] is True
     assert record["lens"]["focus_m"] == pytest.approx(controller.focus.focus_m)
+
+
+def test_a_shot_waits_for_its_look_preparation_and_a_cancel_stops_both(qapp):
+    """The shot waits for the preparation of its own look (it is making the shot's own work)
+    rather than computing beside it, and a visitor's cancel during that wait stops the
+    preparation too."""
+    import threading
+
+    from app.ui.workers import ShotWorker
+
+    class Preparation:
+        """Stands in for a running LookWorker: its join/stop contract, ending only when stopped."""
+
+        def __init__(self):
+            self.stopped = threading.Event()
+
+        def join(self, timeout_s=None):
+            return self.stopped.wait(timeout_s)
+
+        def stop(self):
+            self.stopped.set()
+
+    preparation = Preparation()
+    worker = ShotWorker(station=None, request=None, store=None, after=preparation)
+    waiting = threading.Thread(target=worker._wait_for_look)
+    waiting.start()
+    time.sleep(0.4)
+    assert waiting.is_alive() and not preparation.stopped.is_set()
+    worker.stop()                                 # the visitor cancels
+    waiting.join(5.0)
+    assert not waiting.is_alive() and preparation.stopped.is_set()
