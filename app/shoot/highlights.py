@@ -218,6 +218,51 @@ def _least_room_ratio(premultiplied, alpha, backgrounds):
     return least
 
 
+def excess_and_room(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> tuple[float, float]:
+    """In one pass, without :func:`split_layer`'s full-size arrays: the layer's peak excess over
+    white ``max(F − α, 0)`` and :func:`layer_gain_to_fit`'s gain before its clamp (the least
+    ``(1 − (1 − α) B_k) / F`` over lit values), from its renders over the two backgrounds. Most
+    bright layers need no more than these (they are shown at their own gain); the split itself is
+    made only for a layer that is bracketed. Float32 steps as in :func:`split_layer` (the colour
+    difference's dot product summed left to right; NumPy's may round its last bit differently)."""
+    b1, b2 = (np.asarray(b, np.float32).reshape(3) for b in backgrounds)
+    separation = b1 - b2
+    norm = float(separation @ separation)
+    if norm < 1e-8:
+        raise InvalidParameterError(f"the backgrounds {b1.tolist()} and {b2.tolist()} are too alike to split a layer")
+    if over_1.shape != over_2.shape or over_1.ndim != 3 or over_1.shape[2] != 3:
+        raise InvalidParameterError(f"the two renders must be H×W×3 alike: {over_1.shape} vs {over_2.shape}")
+    colours = np.ascontiguousarray(np.stack([b1, b2]), np.float32)
+    excess, room = _excess_and_room(np.ascontiguousarray(over_1, np.float32).reshape(-1, 3),
+                                    np.ascontiguousarray(over_2, np.float32).reshape(-1, 3),
+                                    separation, np.float32(norm), colours)
+    return float(excess), float(room)
+
+
+@numba.njit(nogil=True, cache=True)
+def _excess_and_room(over_1, over_2, separation, norm, backgrounds):
+    zero, half, one = np.float32(0.0), np.float32(0.5), np.float32(1.0)
+    lit = np.float32(1e-6)
+    excess = zero
+    least = np.float32(np.inf)
+    for i in range(over_1.shape[0]):
+        dot = zero
+        for c in range(3):
+            dot += (over_1[i, c] - over_2[i, c]) * separation[c]
+        uncovered = min(max(dot / norm, zero), one)
+        alpha = one - uncovered
+        for c in range(3):
+            value = max(half * ((over_1[i, c] + over_2[i, c]) - uncovered * (backgrounds[0, c] + backgrounds[1, c])),
+                        zero)
+            excess = max(excess, value - alpha)
+            if value > lit:
+                for k in range(backgrounds.shape[0]):
+                    ratio = (one - uncovered * backgrounds[k, c]) / value
+                    if ratio < least:
+                        least = ratio
+    return excess, least
+
+
 def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: float, max_exposure: float,
                    dither: bool, backgrounds=None, shared: bool = False, gain_max_excess: float = 0.0,
                    frames_at_gain=None, ladder_weight: float = 0.0) -> Brackets | None:
@@ -259,14 +304,13 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
         return Brackets(base=(encode8(over_1, pattern), encode8(over_2, pattern)), highlight=None, excess_scale=0.0,
                         exposure=1.0)
     if shared or gain_max_excess > 0.0:
-        premultiplied, alpha = split_layer(over_1, over_2, backgrounds)
-        excess = np.maximum(premultiplied - alpha, 0.0)
-        excess_scale = float(excess.max())
+        excess_scale, room = excess_and_room(over_1, over_2, backgrounds)
         if excess_scale <= gain_max_excess:
-            gain = layer_gain_to_fit(over_1, over_2, backgrounds, split=(premultiplied, alpha))
+            gain = max(min(1.0, room), 1e-3)          # layer_gain_to_fit's, from the same pass
             if frames_at_gain is not None:
                 return Brackets(base=tuple(frames_at_gain(gain)), highlight=None, excess_scale=0.0, exposure=1.0,
                                 gain=gain)
+            premultiplied, alpha = split_layer(over_1, over_2, backgrounds)
             base = tuple(encode8(np.minimum(gain * premultiplied + (1.0 - alpha) * np.asarray(b, np.float32), 1.0),
                                  pattern) for b in backgrounds)
             return Brackets(base=base, highlight=None, excess_scale=0.0, exposure=1.0, gain=gain)
@@ -274,6 +318,10 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
         if excess_scale <= EXCESS_THRESHOLD:     # over white only by the split's rounding
             return Brackets(base=tuple(encode8(np.minimum(over, 1.0), pattern) for over in (over_1, over_2)),
                             highlight=None, excess_scale=0.0, exposure=1.0)
+        # Bracketed: the excess itself is needed, as an image.
+        premultiplied, alpha = split_layer(over_1, over_2, backgrounds)
+        excess = np.maximum(premultiplied - alpha, 0.0)
+        excess_scale = float(excess.max())
         base_linear = [np.clip(over - excess, 0.0, 1.0) for over in (over_1, over_2)]
         base = tuple(encode8(b, pattern) for b in base_linear)
         bands = _ladder(excess, excess_scale, blur_radius_px, max_exposure, ladder_weight)

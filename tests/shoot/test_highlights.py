@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from app.compose.brackets import merge_highlight
+from app.errors import InvalidParameterError
 from app.hardware.virtual.display import DisplayModel
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.render.layers import LayerRenderer, pixel_focal_length_px
@@ -475,3 +476,22 @@ def test_a_layer_at_its_own_gain_is_encoded_by_the_gpu_within_a_code_of_the_cpu(
     for a, b in zip(gpu.base, cpu.base):
         assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
         assert (a != b).mean() < 0.01
+
+
+@pytest.mark.parametrize("light", [0.4, 3.0, 9.0])
+def test_excess_and_room_in_one_pass_are_the_splits(light):
+    """The one-pass figures (excess_and_room) against split_layer's arrays: the peak excess
+    max(F − α, 0) and the gain layer_gain_to_fit makes of them, on a soft-edged light over two
+    backgrounds, dim (no excess) to 9× white; within float32 rounding."""
+    from app.shoot.highlights import excess_and_room, layer_gain_to_fit, split_layer
+
+    premultiplied, alpha, _ = layer_with_soft_edged_light()
+    light_f = premultiplied * np.float32(light / 9.0)
+    over = tuple(np.ascontiguousarray(light_f + (1.0 - alpha[..., None]) * np.asarray(b, np.float32), np.float32)
+                 for b in BACKGROUNDS)
+    f, a = split_layer(*over, BACKGROUNDS)
+    excess, room = excess_and_room(*over, BACKGROUNDS)
+    assert excess == pytest.approx(max(float(np.maximum(f - a, 0.0).max()), 0.0), rel=1e-6, abs=1e-7)
+    assert max(min(1.0, room), 1e-3) == pytest.approx(layer_gain_to_fit(*over, BACKGROUNDS), rel=1e-6)
+    with pytest.raises(InvalidParameterError, match="too alike"):
+        excess_and_room(*over, (BACKGROUNDS[0], BACKGROUNDS[0]))
