@@ -187,35 +187,17 @@ def split_layer(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> tuple[np
     return premultiplied.astype(np.float32), (1.0 - uncovered).astype(np.float32)
 
 
-def layer_gain_to_fit(over_1: np.ndarray, over_2: np.ndarray, backgrounds, *, split=None) -> float:
+def layer_gain_to_fit(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> float:
     """The largest gain ``g ≤ 1`` on the layer's own light with ``g F + (1 − α) B_k ≤ 1`` over both
-    backgrounds (the backgrounds are shown as they are, so the matte is unchanged). ``split``:
-    :func:`split_layer`'s ``(F, α)`` of the two renders where it is already made."""
-    premultiplied, alpha = split_layer(over_1, over_2, backgrounds) if split is None else split
-    colours = np.ascontiguousarray(np.asarray(backgrounds, np.float32).reshape(-1, 3))
-    gain = _least_room_ratio(np.ascontiguousarray(premultiplied, np.float32).reshape(-1, 3),
-                             np.ascontiguousarray(alpha, np.float32).reshape(-1), colours)
-    return max(min(1.0, float(gain)), 1e-3)
+    backgrounds (the backgrounds are shown as they are, so the matte is unchanged), from its
+    renders over them (:func:`excess_and_room`'s pass)."""
+    return _gain_within_range(excess_and_room(over_1, over_2, backgrounds)[1])
 
 
-@numba.njit(nogil=True, cache=True)
-def _least_room_ratio(premultiplied, alpha, backgrounds):
-    """min over lit values (F > 1e-6) of ``(1 − (1 − α) B_k) / F``, every background k, in one pass:
-    the same float32 operations, in the same order, as numpy's on whole arrays (a tenth of their
-    time at 1431 × 951: no temporaries)."""
-    least = np.float32(np.inf)
-    one = np.float32(1.0)
-    lit = np.float32(1e-6)
-    for i in range(alpha.size):
-        uncovered = one - alpha[i]
-        for c in range(3):
-            value = premultiplied[i, c]
-            if value > lit:
-                for k in range(backgrounds.shape[0]):
-                    ratio = (one - uncovered * backgrounds[k, c]) / value
-                    if ratio < least:
-                        least = ratio
-    return least
+def _gain_within_range(room: float) -> float:
+    """A layer's gain from its least room ratio: at most 1 (a layer under white is shown as it is),
+    at least 1e-3."""
+    return max(min(1.0, float(room)), 1e-3)
 
 
 def excess_and_room(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> tuple[float, float]:
@@ -306,7 +288,7 @@ def bracket_frames(over_1: np.ndarray, over_2: np.ndarray, *, blur_radius_px: fl
     if shared or gain_max_excess > 0.0:
         excess_scale, room = excess_and_room(over_1, over_2, backgrounds)
         if excess_scale <= gain_max_excess:
-            gain = max(min(1.0, room), 1e-3)          # layer_gain_to_fit's, from the same pass
+            gain = _gain_within_range(room)          # layer_gain_to_fit's, from the same pass
             if frames_at_gain is not None:
                 return Brackets(base=tuple(frames_at_gain(gain)), highlight=None, excess_scale=0.0, exposure=1.0,
                                 gain=gain)

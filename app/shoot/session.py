@@ -296,15 +296,13 @@ class ShotSession:
             look = self._look
             layout = self._layout(plan)
             fidelity = self.request.fidelity
-            join = fidelity.surface_join
-            masks_wanted = fidelity.seam_fill or join
-            missing_masks = masks_wanted and any(
-                not layer.digital and (layer.index, layout.render_size, layout.margin) not in look.fill_masks
-                for layer in plan.layers)
+            masks_wanted = fidelity.seam_fill or fidelity.surface_join
+            missing_masks = masks_wanted and any(not layer.digital and _fill_mask_key(layer, layout) not in look.fill_masks
+                                                 for layer in plan.layers)
             if self.look_reused and not missing_masks:
                 return False
             from app.render.layers import LayerRenderer
-            from app.shoot.fidelity import SeamFill, digital_layer, digital_renderer as make_digital_renderer
+            from app.shoot.fidelity import SeamFill
 
             if missing_masks:
                 with LayerRenderer(ctx, scene, layout.render_output, plan.lens) as renderer:
@@ -316,17 +314,12 @@ class ShotSession:
                     fill.release()
             to_make = [layer for layer in plan.layers if layer.digital and layer.index not in look.digital]
             if to_make:
-                lean = self.request.performance
-                renderer = make_digital_renderer(ctx, scene, self.request.output, plan.lens,
-                                                 bands=lean.digital_render_bands,
-                                                 output_texture_filter=fidelity.digital_texture_filter)
+                renderer = self._digital_renderer(ctx, scene, plan)
                 try:
                     fill = SeamFill(renderer, plan) if masks_wanted else None
                     for layer in to_make:
                         self._check_cancel()
-                        look.keep_digital(layer, *digital_layer(renderer, plan, layer, fill=fill,
-                                                                hide_interiors=fidelity.hide_interiors,
-                                                                fill_punch=join, picture=self._picture))
+                        look.keep_digital(layer, *self._digital_layer(renderer, fill, plan, layer))
                 finally:
                     renderer.release()
             self._picture = None
@@ -335,6 +328,23 @@ class ShotSession:
         finally:
             if owns_ctx:
                 ctx.release()
+
+    def _digital_renderer(self, ctx, scene, plan: LayerPlan):
+        """The renderer of this shot's digital layers (:func:`app.shoot.fidelity.digital_renderer`)."""
+        from app.shoot.fidelity import digital_renderer
+
+        return digital_renderer(ctx, scene, self.request.output, plan.lens,
+                                bands=self.request.performance.digital_render_bands,
+                                output_texture_filter=self.request.fidelity.digital_texture_filter)
+
+    def _digital_layer(self, renderer, fill, plan: LayerPlan, layer) -> tuple[np.ndarray, np.ndarray]:
+        """A digital layer's colour and coverage (:func:`app.shoot.fidelity.digital_layer`), with the
+        request's interiors and join, and the pin-hole picture planning kept for it."""
+        from app.shoot.fidelity import digital_layer
+
+        fidelity = self.request.fidelity
+        return digital_layer(renderer, plan, layer, fill=fill, hide_interiors=fidelity.hide_interiors,
+                             fill_punch=fidelity.surface_join, picture=self._picture)
 
     def _kept_look(self):
         """The station's kept work for this shot's scene and look (:mod:`app.shoot.looks`), or None,
@@ -406,13 +416,9 @@ class ShotSession:
         start_steps = station.focus.position
         self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens)
-        from app.shoot.fidelity import digital_renderer as make_digital_renderer
-
         lean = request.performance
         kept_digital = self._look.digital if self._look is not None else {}
-        digital_renderer = make_digital_renderer(ctx, scene, request.output, plan.lens,
-                                                 bands=lean.digital_render_bands,
-                                                 output_texture_filter=request.fidelity.digital_texture_filter) \
+        digital_renderer = self._digital_renderer(ctx, scene, plan) \
             if any(layer.digital and layer.index not in kept_digital for layer in plan.layers) else None
         last_digital = max((n for n, layer in enumerate(plan.layers, start=1) if layer.digital), default=0)
         dither = 1.0 if request.fidelity.dither else 0.0
@@ -432,17 +438,13 @@ class ShotSession:
                 self._layer_number = number
                 if layer.digital:
                     # Under a pixel of blur: the renderer's own layer is what the lens would make.
-                    from app.shoot.fidelity import digital_layer
-
                     if layer.index in kept_digital:
                         # Made by a shot of the same look before (app.shoot.looks).
                         colour, alpha = self._timed(layer.index, "digital layer kept", lambda: kept_digital[layer.index],
                                                     phase="rendering")
                     else:
-                        colour, alpha = self._timed(layer.index, "render digital", lambda: digital_layer(
-                            digital_renderer, plan, layer, fill=digital_fill,
-                            hide_interiors=request.fidelity.hide_interiors, fill_punch=join, picture=self._picture),
-                            phase="rendering")
+                        colour, alpha = self._timed(layer.index, "render digital", lambda: self._digital_layer(
+                            digital_renderer, digital_fill, plan, layer), phase="rendering")
                         self._timer_for().saw_digital_render(self.timings[-1].wall_s)
                         if self._look is not None:
                             colour, alpha = self._look.keep_digital(layer, colour, alpha)
@@ -585,7 +587,7 @@ class ShotSession:
         if fill is None:
             return None
         look = self._look
-        key = (layer.index, layout.render_size, layout.margin)
+        key = _fill_mask_key(layer, layout)
         if look is not None and key in look.fill_masks:
             return look.fill_masks[key]
         mask = fill.mask_for(layer)
@@ -1064,6 +1066,11 @@ class _CompositorWorker:
         if layer.index not in self._join_of:
             self._join_of[layer.index] = self.joins.mask_for(layer)
         return self._join_of[layer.index]
+
+
+def _fill_mask_key(layer, layout: DisplayLayout) -> tuple:
+    """A seam-fill mask's place in a kept look: its layer at the display layout's size and margin."""
+    return (layer.index, layout.render_size, layout.margin)
 
 
 def _check_camera_sees_picture(compositor: ShotCompositor, output: OutputFormat) -> None:

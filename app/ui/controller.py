@@ -421,7 +421,7 @@ class KioskController(QObject):
         self._prepare_look()
 
     def _prepare_look(self) -> None:
-        if self.state is not State.FOCUS or self.shot_running or not self.can_take_picture:
+        if not self.can_take_picture:     # the focus screen, a feasible focus, its preview, no shot
             return
         request = assembly.shot_request(self.config, scene=self.scene.scene, lens=self.current_lens())
         if not request.performance.keep_look:

@@ -492,6 +492,11 @@ def test_excess_and_room_in_one_pass_are_the_splits(light):
     f, a = split_layer(*over, BACKGROUNDS)
     excess, room = excess_and_room(*over, BACKGROUNDS)
     assert excess == pytest.approx(max(float(np.maximum(f - a, 0.0).max()), 0.0), rel=1e-6, abs=1e-7)
-    assert max(min(1.0, room), 1e-3) == pytest.approx(layer_gain_to_fit(*over, BACKGROUNDS), rel=1e-6)
+    # The gain from the split's arrays: the least (1 − (1 − α) B_k) / F over lit values.
+    lit = f > 1e-6
+    ratios = [((1.0 - (1.0 - a) * np.asarray(b, np.float32)) / np.where(lit, f, 1.0))[lit] for b in BACKGROUNDS]
+    expected_gain = max(min(1.0, float(min(r.min() for r in ratios))), 1e-3)
+    assert max(min(1.0, room), 1e-3) == pytest.approx(expected_gain, rel=1e-6)
+    assert layer_gain_to_fit(*over, BACKGROUNDS) == pytest.approx(expected_gain, rel=1e-6)
     with pytest.raises(InvalidParameterError, match="too alike"):
         excess_and_room(*over, (BACKGROUNDS[0], BACKGROUNDS[0]))

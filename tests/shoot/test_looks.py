@@ -116,6 +116,8 @@ def test_a_shot_failing_before_its_digital_layer_keeps_nothing(station, scene, g
 
 
 def test_the_cache_keeps_only_whole_looks():
+    # Stand-ins for a LayerPlan and its layers: all the cache reads of them is each layer's index
+    # and whether it is digital.
     class Layer:
         def __init__(self, index, digital):
             self.index, self.digital = index, digital
