@@ -923,6 +923,15 @@ class LayerRenderer:
         self.restore_framebuffer()
         return images, linear
 
+    def prepare(self, *, margin: float = 0.0, hide_interiors: bool = False) -> None:
+        """Make now what the first :meth:`render_layer` of this image size makes before drawing:
+        its render targets and, for ``hide_interiors``, the pin-hole view's facing map."""
+        targets = self._targets_for(self.image_size(margin))
+        targets.composite_encoded        # noqa: B018 (made on first use)
+        if hide_interiors:
+            self._pinhole_outside_of(margin)
+        self.restore_framebuffer()
+
     def render_pinhole(self, *, margin: float = 0.0, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """The all-in-focus image (``float32`` linear H×W×3, background at infinity where no geometry)
         and, with ``depth``, the axial depth map (``float32`` mm, ``inf`` where no geometry)."""

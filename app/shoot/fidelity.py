@@ -448,15 +448,19 @@ class SeamFill:
         """Drop the maps (made again if another mask is asked for)."""
         self._layer_map = self._continuity = self._to_silhouette = None
 
+    def prepare(self) -> None:
+        """Make the maps every seam's mask is made from (the first mask does otherwise)."""
+        if self._layer_map is None:
+            # Kept: the same for every seam.
+            self._layer_map, self._continuity, self._to_silhouette = seam_maps(
+                self.plan, self.renderer.render_depth(margin=self.margin))
+
     def mask_for(self, layer) -> np.ndarray | None:
         index = self.plan.layers.index(layer)
         if index == 0:
             return None
         front = self.plan.layers[index - 1]
-        if self._layer_map is None:
-            # Kept: the same for every seam.
-            self._layer_map, self._continuity, self._to_silhouette = seam_maps(
-                self.plan, self.renderer.render_depth(margin=self.margin))
+        self.prepare()
         boundary = front.back_boundary
         k = self.renderer.output.width_px / self.plan.output.width_px       # image px per output px
         # The front slice's edge is translucent within its blur; the copy's own edge, within this

@@ -221,6 +221,14 @@ def excess_and_room(over_1: np.ndarray, over_2: np.ndarray, backgrounds) -> tupl
     return float(excess), float(room)
 
 
+def load_kernels() -> None:
+    """Load this module's compiled pass now (its first call in a process loads it from numba's
+    cache: 0.05 s, up to 0.5 s where it is the process's first compiled code), so a shot's first
+    bright layer does not pay it (a shot calls this before its first render)."""
+    pixel = np.zeros((1, 3), np.float32)
+    _excess_and_room(pixel, pixel, np.ones(3, np.float32), np.float32(3.0), np.zeros((2, 3), np.float32))
+
+
 @numba.njit(nogil=True, cache=True)
 def _excess_and_room(over_1, over_2, separation, norm, backgrounds):
     zero, half, one = np.float32(0.0), np.float32(0.5), np.float32(1.0)
@@ -405,12 +413,21 @@ def layers_expected_to_bracket(pinhole_linear: np.ndarray, depth_mm: np.ndarray,
     An estimate for the shot's time only (the shooting screen's remaining time): a light hidden
     behind nearer geometry in the pin-hole image, or spread under white by the layer's own render,
     is decided when the layer is rendered (:func:`bracket_frames`). ``min_excess``: light at most
-    this far over white is shown at the layer's own gain (``bracket_frames``' ``gain_max_excess``)."""
+    this far over white is shown at the layer's own gain (``bracket_frames``' ``gain_max_excess``).
+    A layer counts only with at least :data:`EXPECT_MIN_BRIGHT_PX` such pixels: a glint of a
+    pixel or two falls differently on the layer's own render at the display's resolution (on
+    room-spheres at 50 mm f/1.8, a layer with 2 pixels at 6.8× white in the pin-hole image peaked
+    at 2.9× in its render, shown at its own gain: expected, it made the estimate a photo long)."""
     if pinhole_linear.ndim != 3 or pinhole_linear.shape[:2] != depth_mm.shape:
         raise InvalidParameterError(f"the image {pinhole_linear.shape} and depth map {depth_mm.shape} differ in size")
     bright = pinhole_linear.max(axis=2) > 1.0 + max(EXCESS_THRESHOLD, float(min_excess))
     depths = depth_mm[bright]
-    return [bool(np.any((depths >= front) & (depths < end))) for front, end in ranges_mm]
+    return [int(np.count_nonzero((depths >= front) & (depths < end))) >= EXPECT_MIN_BRIGHT_PX
+            for front, end in ranges_mm]
+
+
+#: The pixels over white (at the output's size) that make a layer expected to take highlight frames.
+EXPECT_MIN_BRIGHT_PX = 4
 
 
 def base_shutter_s(camera) -> float | None:

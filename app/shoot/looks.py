@@ -59,6 +59,10 @@ class PreparedLook:
     expected_brackets: frozenset | None = None     # layer numbers likely to take highlight frames
     digital: dict = field(default_factory=dict)    # layer index: (colour, alpha), read-only
     fill_masks: dict = field(default_factory=dict)  # (layer index, image size, margin): bool mask or None
+    # From the look's last whole shot, for the next one's remaining-time estimate (app.shoot.timing):
+    # each photographed layer's render wall time and its highlight frames' exposures, by layer number.
+    render_s: dict = field(default_factory=dict)
+    shot_brackets: dict | None = None
 
     def complete(self) -> bool:
         """Every digital layer of the plan is made."""
@@ -68,6 +72,11 @@ class PreparedLook:
         kept = (_read_only(colour), _read_only(alpha))
         self.digital[layer.index] = kept
         return kept
+
+    def remember_shot(self, render_s: dict, brackets: dict) -> None:
+        """What a shot of this look measured (see ``render_s`` and ``shot_brackets``)."""
+        self.render_s = dict(render_s)
+        self.shot_brackets = {number: tuple(exposures) for number, exposures in brackets.items()}
 
     def keep_fill_mask(self, key: tuple, mask: np.ndarray | None) -> np.ndarray | None:
         self.fill_masks[key] = None if mask is None else _read_only(mask)

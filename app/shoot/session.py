@@ -156,6 +156,7 @@ class ShotSession:
         # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
         self._expected_brackets: set[int] = set()
         self._rendered_layers: set[int] = set()   # photographed layers rendered, digital ones composited
+        self._render_s: dict[int, float] = {}     # photographed layer number: its render's wall time
         # The pin-hole colour and depth at the output's size (planning), kept for the digital layers'
         # interiors (FidelityOptions.digital_pinhole_interior) until the last of them is made.
         self._picture: tuple[np.ndarray, np.ndarray] | None = None
@@ -270,8 +271,13 @@ class ShotSession:
             if look.brightest is None:
                 look.brightest = self._scene_brightest(ctx, scene, request, pinhole=pinhole)
             self.scene_gain = float(np.clip(1.0 / max(look.brightest, 1e-6), 1.0 / request.max_headroom, 1.0))
-        if self._bracket_shutter_s is not None and look.expected_brackets is not None:
+        if self._bracket_shutter_s is not None and look.shot_brackets is not None:
+            # The look's last shot took these (its renders are this shot's, bit for bit).
+            self._expected_brackets = {number for number, exposures in look.shot_brackets.items() if exposures}
+        elif self._bracket_shutter_s is not None and look.expected_brackets is not None:
             self._expected_brackets = set(look.expected_brackets)
+        if look.render_s:
+            self._timer_for().layer_render_s = dict(look.render_s)
         self._look = look if key is not None else None
         self._keep_look_if_whole()
         return scene, plan
@@ -460,6 +466,12 @@ class ShotSession:
                                 digital_fill.release()
                     worker.put(layer, "digital", (colour, alpha), final=final)
                     continue
+                if number == self._first_photographed_layer():
+                    # What the first render would make for every layer after it too, made apart
+                    # so that each layer's render time is its own (the estimate learns from them).
+                    self._timed(layer.index, "render set-up", lambda: self._render_set_up(renderer, fill, layout),
+                                phase="rendering")
+                layer_started = time.perf_counter()
                 brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
                 self._rendered_layers.add(number)
                 images = brackets.base if brackets is not None else self._timed(
@@ -467,7 +479,7 @@ class ShotSession:
                         renderer, plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
                         **self._layer_extras(layer)),
                     phase="rendering")
-                self._timer_for().saw_render(self.timings[-1].wall_s)
+                render_s = self.timings[-1].wall_s
                 first_photographed = number == self._first_photographed_layer()
                 frames: list[tuple[str, np.ndarray]] = []
                 support = self._support(images, layer, layout, backgrounds)
@@ -477,7 +489,8 @@ class ShotSession:
                     # the last shot's work is left after the last capture.
                     frames += [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))]
                 elif grid is not None and first_photographed:
-                    empty = (self._empty_area(images, layer, layout, backgrounds, worker.compositor, support)
+                    empty = (self._timed(layer.index, "check area", lambda: self._empty_area(
+                        images, layer, layout, backgrounds, worker.compositor, support), phase="rendering")
                              if request.check_plates_in_layer else None)
                     self._check_photo = empty is None
                     if empty is None:
@@ -507,6 +520,14 @@ class ShotSession:
                 elif number in self._expected_brackets:
                     # Expected highlight frames that the render did not need: the estimate follows.
                     self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
+                # The layer's host work before its first frame goes up: its render, and after it
+                # its highlight split, support and frames ("render frames"; the first photographed
+                # layer's check area aside, a shot's once). The estimate counts it per layer to come.
+                layer_s = time.perf_counter() - layer_started - sum(
+                    t.wall_s for t in self.timings[-3:] if t.step == "check area" and t.layer == layer.index)
+                self.timings.append(StepTiming(layer.index, "render frames", 0.0, max(0.0, layer_s - render_s)))
+                self._timer_for().saw_render(layer_s)
+                self._render_s[number] = layer_s
                 # The first frame goes up while the motor turns (the display needs no focus).
                 settled_at = self._show(layer, frames[0])
                 self._timed(layer.index, "focus", lambda: station.focus.move_and_wait(steps, cancel=self.cancel),
@@ -569,6 +590,10 @@ class ShotSession:
             renderer.release()
             if digital_renderer is not None:
                 digital_renderer.release()
+        if self._look is not None:
+            # For the estimate of the look's next shot: what its layers took and which took highlight frames.
+            self._look.remember_shot(self._render_s, {number: self._bracket_exposures.get(number, ())
+                                                       for number in self._render_s})
         # The last photo is usable only once it has downloaded.
         self._timed(None, "download", lambda: station.camera.wait_idle() if hasattr(station.camera, "wait_idle") else None,
                     phase="capturing")
@@ -580,6 +605,20 @@ class ShotSession:
         linear, image = worker.compositor.picture()      # already made for the last partial result
         record = self._record(plan, layout)
         return ShotFinished(image=image, linear=linear, record=record)
+
+    def _render_set_up(self, renderer, fill, layout: DisplayLayout) -> None:
+        """Before the first photographed layer's render: the renderer's targets and its pin-hole
+        facing map (hidden interiors), the seam fill's maps where some layer's mask is not kept,
+        and the highlight pass's compiled code."""
+        renderer.prepare(margin=layout.margin, hide_interiors=self.request.fidelity.hide_interiors)
+        if self._bracket_shutter_s is not None:
+            from app.shoot.highlights import load_kernels
+
+            load_kernels()
+        look = self._look
+        if fill is not None and any(not layer.digital and (look is None or _fill_mask_key(layer, layout)
+                                                           not in look.fill_masks) for layer in self.plan.layers):
+            fill.prepare()
 
     def _fill_mask(self, fill, layer, layout: DisplayLayout):
         """A photographed layer's seam-fill mask at the display's resolution (None: no fill): the
@@ -911,8 +950,10 @@ class ShotSession:
             # A frame at the shot's own exposure (T = 1) is an ordinary photo: no setting changes.
             sequential = [exposure != 1.0 for exposure in exposures]
             if not exposures and number in self._expected_brackets and number not in self._rendered_layers:
-                # Expected, not yet rendered: its frames more, at the base exposure until T is known.
-                exposures = (1.0,) * (1 if self.request.fidelity.shared_highlight else 2)
+                # Expected, not yet rendered: its frames more, at the exposures the look's last
+                # shot took, else at the base exposure until T is known.
+                known = self._look.shot_brackets if self._look is not None else None
+                exposures = (known or {}).get(number) or (1.0,) * (1 if self.request.fidelity.shared_highlight else 2)
                 sequential = [True] * len(exposures)
                 count += len(exposures)
             first_highlight = count - len(exposures)

@@ -99,6 +99,11 @@ class ShotTimer:
         self.file_bytes = getattr(station, "typical_file_bytes", None)
         self.realtime = getattr(station.clock, "realtime", True)
         self.host_render_s: list[float] = []
+        # A kept look's layers (app.shoot.looks): what each layer's render took in the look's last
+        # shot, by layer number. Layers are rendered front to back and a far one, which draws the
+        # room behind everything, takes several times a near one's: the mean of the layers rendered
+        # so far would promise too early an end (by 10 % on the shot benchmark's look).
+        self.layer_render_s: dict[int, float] = {}
         # Until this shot has measured its own, the last shot's (virtual rig in real time only).
         self.host_excess_per_photo: float | None = getattr(station, "host_excess_per_photo", None)
         self._prior_excess = self.host_excess_per_photo
@@ -167,7 +172,8 @@ class ShotTimer:
         pending = download_pending and self.overlap
         for photo in photos:
             move = self.move_s(photo.move_steps) if photo.first_of_layer else 0.0
-            render = host if photo.first_of_layer and not photo.rendered else 0.0
+            render = self.layer_render_s.get(photo.layer_number, host) \
+                if self.realtime and photo.first_of_layer and not photo.rendered else 0.0
             settle = 0.0 if photo.settled else self.settle_s
             exposure = lag + photo.exposure_factor * self.exposure_s
             if self.overlap and not photo.overlapped:

@@ -310,15 +310,20 @@ def test_the_layers_expected_to_bracket_are_those_with_light_above_white_in_thei
     from app.errors import BokehBoothError
     from app.shoot.highlights import layers_expected_to_bracket
 
-    image = np.full((4, 6, 3), 0.5, np.float32)
-    depth = np.full((4, 6), np.inf, np.float32)
-    depth[:, :3] = 1000.0
-    depth[:, 3:] = 3000.0
-    image[1, 4] = (0.2, 3.0, 0.2)            # one light above white, at 3 m
-    image[2, 1] = (1.0, 1.0, 1.0)            # white exactly: fits on the display
+    from app.shoot.highlights import EXPECT_MIN_BRIGHT_PX
+
+    assert EXPECT_MIN_BRIGHT_PX == 4
+    image = np.full((8, 12, 3), 0.5, np.float32)
+    depth = np.full((8, 12), np.inf, np.float32)
+    depth[:, :6] = 1000.0
+    depth[:, 6:] = 3000.0
+    image[2:4, 8:10] = (0.2, 3.0, 0.2)       # one light above white (2 x 2 pixels), at 3 m
+    image[4:6, 2:4] = (1.0, 1.0, 1.0)        # white exactly: fits on the display
     ranges = [(500.0, 2000.0), (2000.0, 4000.0), (4000.0, np.inf)]
     assert layers_expected_to_bracket(image, depth, ranges) == [False, True, False]
-    image[0, 0] = 1.5                        # and one at 1 m
+    image[0, 0:3] = 1.5                      # a glint of 3 pixels at 1 m: its render may miss it
+    assert layers_expected_to_bracket(image, depth, ranges) == [False, True, False]
+    image[1, 0] = 1.5                        # a fourth: a light
     assert layers_expected_to_bracket(image, depth, ranges) == [True, True, False]
     # Light at most ``min_excess`` over white is shown at the layer's own gain: no frames expected.
     assert layers_expected_to_bracket(image, depth, ranges, min_excess=1.5) == [False, True, False]

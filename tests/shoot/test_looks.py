@@ -64,6 +64,29 @@ def test_the_next_shot_of_a_look_reuses_its_work_and_makes_the_same_picture(stat
     assert np.array_equal(third.linear, first.linear)
 
 
+def test_the_next_shot_of_a_look_estimates_with_what_the_last_one_measured(station, scene, gl_context):
+    """The look's last shot leaves each photographed layer's host time (its render and its frames)
+    and its highlight frames: the next shot's estimate takes them instead of the mean of the layers
+    rendered so far and of what the pin-hole image suggests (app.shoot.timing)."""
+    first_session, _ = shoot(station, gl_context, scene)
+    look = station.looks.get(look_key(first_session.request, station))
+    photographed = [n for n, layer in enumerate(first_session.plan.layers, start=1) if not layer.digital]
+    assert sorted(look.render_s) == photographed and all(v > 0 for v in look.render_s.values())
+    assert sorted(look.shot_brackets) == photographed
+    assert look.shot_brackets == {n: first_session._bracket_exposures.get(n, ()) for n in photographed}
+    steps = [t.step for t in first_session.timings]
+    # The first render's set-up apart; each layer's frames after its render timed with it.
+    assert steps.count("render set-up") == 1 and steps.count("render frames") == len(photographed)
+    for number in photographed:
+        layer = first_session.plan.layers[number - 1]
+        render = [t.wall_s for t in first_session.timings if t.layer == layer.index and t.step in ("render", "render frames")]
+        assert look.render_s[number] == pytest.approx(sum(render), abs=1e-6)
+    second_session, second = shoot(station, gl_context, scene)
+    assert second.record["look_reused"]
+    assert second_session._timer.layer_render_s == first_session._render_s
+    assert second_session._expected_brackets == {n for n, e in look.shot_brackets.items() if e}
+
+
 def test_kept_arrays_are_read_only(station, scene, gl_context):
     shoot(station, gl_context, scene)
     look = station.looks.get(look_key(ShotRequest(scene=scene, lens=lens_for(scene), output=OUTPUT), station))

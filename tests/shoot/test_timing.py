@@ -102,6 +102,25 @@ def test_a_layer_already_rendered_moved_to_and_settled_costs_only_its_exposure_a
         assert timer.remaining_s([done], download_pending=False) == pytest.approx(lag + exposure + download)
 
 
+def test_a_kept_look_s_layers_are_estimated_with_their_own_host_time():
+    """A layer whose host time the look's last shot measured (ShotTimer.layer_render_s) is counted
+    at it; another at the mean of the layers rendered so far."""
+    from app.shoot.timing import PhotoStep
+
+    timing = CameraTiming(shutter_lag_s=0.12, download_overhead_s=0.35, download_bytes_per_s=12e6, buffered=True)
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, camera_timing=timing) as station:
+        timer = ShotTimer(station, overlap=False)
+        timer.file_bytes = 0.3e6
+        timer.realtime, timer.host_render_s = True, [0.4]
+        steps = [PhotoStep(1, True, 0.0), PhotoStep(2, True, 0.0)]
+        plain = timer.remaining_s(steps, download_pending=False)
+        timer.layer_render_s = {2: 1.5}
+        assert timer.remaining_s(steps, download_pending=False) == pytest.approx(plain - 0.4 + 1.5)
+        # Not on a clock that does not run in real time (the host's time is not the station's).
+        timer.realtime = False
+        assert timer.remaining_s(steps, download_pending=False) == pytest.approx(plain - 0.8)
+
+
 def run_and_check_estimate(station, scene, gl_context, f_number=2.8, **request):
     events = []
     session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, f_number, scene.focus_m, 23.7),
