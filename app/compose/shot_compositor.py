@@ -39,6 +39,27 @@ from app.errors import CameraError, InvalidParameterError
 PHOTO_ROLES = ("shot_1", "shot_2", "plate_1", "plate_2", "highlight", "highlight_1", "highlight_2", "highlight_rung2")
 MIN_SEPARATION = 1e-4      # squared linear distance of the backgrounds below which alpha is undetermined (matting)
 PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's scale, averages ~200 px of noise
+# A highlight photo's black is measured on at least this many of its pixels outside its reach.
+MIN_BLACK_PIXELS = 1000
+
+
+def _black_as_photographed(frame: np.ndarray, black_map: np.ndarray, inside: np.ndarray, exposure: float) -> np.ndarray:
+    """The display's black as a highlight photo recorded it (``g b``, at the shot's exposure, H×W×3):
+    the calibrated map scaled per channel to the photo's own mean outside its reach, where the
+    display showed only black. At ``T`` times the exposure the pedestal is one 8-bit code rounded
+    (the camera's quantisation, not shared by the calibration's ``T g b``); merged at weight
+    ``E / T`` that code was a disc of light around each lamp (night-street: 0.04 of white around
+    lights at 499× white, 1/3 of the picture's squared error). Too few such pixels: the map as is."""
+    outside = ~inside
+    if int(np.count_nonzero(outside)) < MIN_BLACK_PIXELS:
+        return black_map
+    measured = frame[outside].mean(axis=0, dtype=np.float64)
+    predicted = np.float32(exposure) * black_map[outside].mean(axis=0, dtype=np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(predicted > 0, measured / predicted, 1.0)
+    # A photo far off its calibrated black is not quantisation: keep the calibration's.
+    scale = np.where((scale > 0.5) & (scale < 2.0), scale, 1.0).astype(np.float32)
+    return black_map * scale
 
 
 class ShotCompositor:
@@ -187,14 +208,16 @@ class ShotCompositor:
             black_camera = camera_from_display_value(0.0, gain=gain, black_level=black)
             for merge in photos["_highlight"]:
                 frame = photos[merge.role]
+                black_merge = black_camera
                 if merge.reach is not None:
                     black_map = np.broadcast_to(np.asarray(black_camera, np.float32), frame.shape)
                     inside = np.asarray(merge.reach, np.float32)[..., None] > 0
+                    black_merge = _black_as_photographed(frame, black_map, inside[..., 0], merge.exposure)
                     # Outside the reach the photo counts as exactly the black it shows (no excess there).
-                    frame = np.where(inside, frame, np.float32(merge.exposure) * black_map)
+                    frame = np.where(inside, frame, np.float32(merge.exposure) * black_merge)
                 for n in merge.serves:
                     shots[n] = np.ascontiguousarray(merge_highlight(
-                        shots[n], frame, weight=merge.weight, exposure=merge.exposure, black_camera=black_camera),
+                        shots[n], frame, weight=merge.weight, exposure=merge.exposure, black_camera=black_merge),
                         np.float32)
         # Eq 21, the scene's colour (scene_from_camera, the scene gain undone, the support mask
         # applied) and eq 22 in one pass: this is the work left after the last capture.

@@ -162,3 +162,42 @@ def test_plates_are_low_passed_so_their_noise_stays_out_of_the_matte():
     empty = (u > 6) & (u < 30) & (v > 6) & (v < OUT_H - 7)
     rms = float(np.sqrt(np.mean(alpha[empty] ** 2)))
     assert rms < 0.021
+
+
+def test_a_highlight_photo_s_black_is_taken_from_the_photo_so_its_rounding_adds_no_light():
+    """A highlight frame (the display black but for a small bright disc) photographed at T times the
+    exposure records the display's black as one 8-bit code, rounded: not T times the calibrated
+    black. Merged at weight E / T, the calibrated one would leave that rounding as a disc of light
+    over the whole reach; measured on the photo outside its reach, the merge adds nothing where the
+    frame is black. (Flat camera gain: the black's rounding is then the same code everywhere.)"""
+    from app.compose.brackets import HighlightMerge
+
+    response = CameraResponse.srgb()
+    gain = np.full((CAM_H, CAM_W), 0.9, np.float32)
+    shots = photos(response, gain)
+    exposure, weight = 8.0, 5.0
+    u, v = camera_grid()
+    bright = (np.hypot(u - 62.0, v - 32.0) < 4.0)[..., None]
+    light = exposure * gain[..., None] * (BLACK + (1 - BLACK) * np.where(bright, 1.0, 0.0)) * np.ones(3)
+    shots["highlight"] = encode(np.clip(light, 0, 1).astype(np.float32), response)
+    # The photo's black code at T is not T x the calibrated black (the test's premise).
+    recorded = response.linearise(shots["highlight"][:4, :4])[0, 0, 1]
+    assert abs(recorded - exposure * 0.9 * BLACK) > 2e-4
+    uo, vo = output_grid()
+    reach = (np.hypot(uo - 62.0, vo - 32.0) < 14.0).astype(np.float32)
+    annulus = (np.hypot(uo - 62.0, vo - 32.0) > 7.0) & (reach > 0)
+
+    def layer(with_highlight: bool):
+        compositor = ShotCompositor(output_size=(OUT_W, OUT_H), output_from_display=np.eye(3),
+                                    calibration=calibration(response, gain), backgrounds=(BACKGROUND_1, BACKGROUND_2),
+                                    use_plates=True, camera_size=(CAM_W, CAM_H))
+        merge = (HighlightMerge("highlight", weight, exposure, (0, 1), reach),) if with_highlight else None
+        done = None
+        for role in ("plate_1", "plate_2", "shot_1", "shot_2") + (("highlight",) if with_highlight else ()):
+            done = compositor.add_photo(0, role, shots[role], 1.0, highlight=merge)
+        return done
+
+    plain, merged = layer(False), layer(True)
+    added = merged[0] - plain[0]
+    assert np.abs(added[annulus]).max() < 5e-5           # nothing where the frame was black
+    assert added[(np.hypot(uo - 62.0, vo - 32.0) < 2.0)].min() > 1.0     # the light itself is merged
