@@ -609,12 +609,14 @@ class ShotSession:
     def _render_set_up(self, renderer, fill, layout: DisplayLayout) -> None:
         """Before the first photographed layer's render: the renderer's targets and its pin-hole
         facing map (hidden interiors), the seam fill's maps where some layer's mask is not kept,
-        and the highlight pass's compiled code."""
+        the highlight pass's compiled code and the frames' dither pattern."""
         renderer.prepare(margin=layout.margin, hide_interiors=self.request.fidelity.hide_interiors)
         if self._bracket_shutter_s is not None:
-            from app.shoot.highlights import load_kernels
+            from app.shoot.highlights import dither_pattern, load_kernels
 
             load_kernels()
+            if self.request.fidelity.dither:
+                dither_pattern(layout.render_size[1], layout.render_size[0])     # made once a size, kept
         look = self._look
         if fill is not None and any(not layer.digital and (look is None or _fill_mask_key(layer, layout)
                                                            not in look.fill_masks) for layer in self.plan.layers):
