@@ -34,6 +34,9 @@ prepares it while the visitor looks at the focus preview (:meth:`ShotSession.pre
 prepares the new focus); the shot waits for a preparation of its own look, in its own thread, and
 reuses it.
 
+The look also remembers what its last shot measured, for the next shot's remaining-time estimate
+(:mod:`app.shoot.timing`): each photographed layer's host time and its highlight frames' exposures.
+
 A look's entry is stored only once it is whole (every digital layer made): a shot that fails before
 leaves nothing half-made behind. ``[performance] keep_look`` off makes every shot compute its own
 (for comparison; the pictures are the same, bit for bit, on the ideal rig).

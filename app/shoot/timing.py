@@ -30,6 +30,15 @@ the rendering per layer as before, and the render of each digital in-focus layer
 (issue 12: at twice the output's size, several times a photographed layer's render: 8.8 s against
 2.0 s measured at 1203 × 800 under load; :data:`DIGITAL_RENDER_FACTOR` until one is measured); the
 next shot starts from the last one's figures.
+
+A layer's host time is its render and the frames made from it before its first frame goes up
+(the highlight split, the support mask, the canvases); the first photographed layer's one-time
+set-up (render targets, the facing and seam maps, compiled code) is timed apart, so the mean of
+the layers so far is not inflated by it. A shot of a look the station kept
+(:mod:`app.shoot.looks`) knows more: each layer's host time and highlight frames from the look's
+last shot, which it takes for the layers still to come instead of that mean (a far layer, which
+draws the room behind everything, takes several times a near one's) and of the pin-hole image's
+guess at the brackets.
 """
 
 from __future__ import annotations
