@@ -156,7 +156,7 @@ class ShotSession:
         # Before a layer is rendered: the layers expected to take highlight frames (time estimate only).
         self._expected_brackets: set[int] = set()
         self._rendered_layers: set[int] = set()   # photographed layers rendered, digital ones composited
-        self._render_s: dict[int, float] = {}     # photographed layer number: its render's wall time
+        self._render_s: dict[int, float] = {}     # photographed layer number: its host time (render, frames)
         # The pin-hole colour and depth at the output's size (planning), kept for the digital layers'
         # interiors (FidelityOptions.digital_pinhole_interior) until the last of them is made.
         self._picture: tuple[np.ndarray, np.ndarray] | None = None
@@ -954,9 +954,10 @@ class ShotSession:
             if not exposures and number in self._expected_brackets and number not in self._rendered_layers:
                 # Expected, not yet rendered: its frames more, at the exposures the look's last
                 # shot took, else at the base exposure until T is known.
-                known = self._look.shot_brackets if self._look is not None else None
-                exposures = (known or {}).get(number) or (1.0,) * (1 if self.request.fidelity.shared_highlight else 2)
-                sequential = [True] * len(exposures)
+                known = (self._look.shot_brackets or {}).get(number) if self._look is not None else None
+                exposures = known or (1.0,) * (1 if self.request.fidelity.shared_highlight else 2)
+                # A known frame at T = 1 overlaps as any photo; an unknown T is counted sequential.
+                sequential = [exposure != 1.0 for exposure in exposures] if known else [True] * len(exposures)
                 count += len(exposures)
             first_highlight = count - len(exposures)
             steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0,
