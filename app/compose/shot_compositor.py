@@ -43,23 +43,24 @@ PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's s
 MIN_BLACK_PIXELS = 1000
 
 
-def _black_as_photographed(frame: np.ndarray, black_map: np.ndarray, inside: np.ndarray, exposure: float) -> np.ndarray:
-    """The display's black as a highlight photo recorded it (``g b``, at the shot's exposure, H×W×3):
-    the calibrated map scaled per channel to the photo's own mean outside its reach, where the
-    display showed only black. At ``T`` times the exposure the pedestal is one 8-bit code rounded
-    (the camera's quantisation, not shared by the calibration's ``T g b``); merged at weight
-    ``E / T`` that code was a disc of light around each lamp (night-street: 0.04 of white around
-    lights at 499× white, 1/3 of the picture's squared error). Too few such pixels: the map as is."""
-    outside = ~inside
+def _black_as_photographed(frame: np.ndarray, black_camera, outside: np.ndarray, exposure: float):
+    """The display's black as a highlight photo recorded it (``g b`` at the shot's exposure, in
+    ``black_camera``'s shape: a number, a triple or an H×W×3 map): the calibrated one scaled per
+    channel to the photo's own mean ``outside`` its reach (H×W bool), where the display showed only
+    black. At ``T`` times the exposure the pedestal is one 8-bit code rounded (the camera's
+    quantisation, not shared by the calibration's ``T g b``); merged at weight ``E / T`` that code
+    was a disc of light around each lamp (night-street: 0.04 of white around its 499× lamps; the
+    measure took it from 29.29 to 29.60 dB). Too few such pixels: the calibrated one as is."""
+    black = np.asarray(black_camera, np.float32)
     if int(np.count_nonzero(outside)) < MIN_BLACK_PIXELS:
-        return black_map
+        return black
     measured = frame[outside].mean(axis=0, dtype=np.float64)
-    predicted = np.float32(exposure) * black_map[outside].mean(axis=0, dtype=np.float64)
+    predicted = np.float32(exposure) * np.broadcast_to(black, frame.shape)[outside].mean(axis=0, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(predicted > 0, measured / predicted, 1.0)
     # A photo far off its calibrated black is not quantisation: keep the calibration's.
     scale = np.where((scale > 0.5) & (scale < 2.0), scale, 1.0).astype(np.float32)
-    return black_map * scale
+    return black * scale
 
 
 class ShotCompositor:
@@ -210,11 +211,10 @@ class ShotCompositor:
                 frame = photos[merge.role]
                 black_merge = black_camera
                 if merge.reach is not None:
-                    black_map = np.broadcast_to(np.asarray(black_camera, np.float32), frame.shape)
-                    inside = np.asarray(merge.reach, np.float32)[..., None] > 0
-                    black_merge = _black_as_photographed(frame, black_map, inside[..., 0], merge.exposure)
+                    inside = np.asarray(merge.reach, np.float32) > 0
+                    black_merge = _black_as_photographed(frame, black_camera, ~inside, merge.exposure)
                     # Outside the reach the photo counts as exactly the black it shows (no excess there).
-                    frame = np.where(inside, frame, np.float32(merge.exposure) * black_merge)
+                    frame = np.where(inside[..., None], frame, np.float32(merge.exposure) * black_merge)
                 for n in merge.serves:
                     shots[n] = np.ascontiguousarray(merge_highlight(
                         shots[n], frame, weight=merge.weight, exposure=merge.exposure, black_camera=black_merge),

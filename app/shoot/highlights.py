@@ -225,8 +225,8 @@ def load_kernels() -> None:
     """Load this module's compiled pass now (its first call in a process loads it from numba's
     cache: 0.05 s, up to 0.5 s where it is the process's first compiled code), so a shot's first
     bright layer does not pay it (a shot calls this before its first render)."""
-    pixel = np.zeros((1, 3), np.float32)
-    _excess_and_room(pixel, pixel, np.ones(3, np.float32), np.float32(3.0), np.zeros((2, 3), np.float32))
+    pixel = np.zeros((1, 1, 3), np.float32)
+    excess_and_room(pixel, pixel, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)))
 
 
 @numba.njit(nogil=True, cache=True)

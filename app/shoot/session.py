@@ -303,8 +303,7 @@ class ShotSession:
             layout = self._layout(plan)
             fidelity = self.request.fidelity
             masks_wanted = fidelity.seam_fill or fidelity.surface_join
-            missing_masks = masks_wanted and any(not layer.digital and _fill_mask_key(layer, layout) not in look.fill_masks
-                                                 for layer in plan.layers)
+            missing_masks = masks_wanted and _masks_missing(look, plan, layout)
             if self.look_reused and not missing_masks:
                 return False
             from app.render.layers import LayerRenderer
@@ -466,7 +465,8 @@ class ShotSession:
                                 digital_fill.release()
                     worker.put(layer, "digital", (colour, alpha), final=final)
                     continue
-                if number == self._first_photographed_layer():
+                first_photographed = number == self._first_photographed_layer()
+                if first_photographed:
                     # What the first render would make for every layer after it too, made apart
                     # so that each layer's render time is its own (the estimate learns from them).
                     self._timed(layer.index, "render set-up", lambda: self._render_set_up(renderer, fill, layout),
@@ -480,7 +480,7 @@ class ShotSession:
                         **self._layer_extras(layer)),
                     phase="rendering")
                 render_s = self.timings[-1].wall_s
-                first_photographed = number == self._first_photographed_layer()
+                check_s = 0.0       # the stored plates' check area: a shot's once, not the layer's
                 frames: list[tuple[str, np.ndarray]] = []
                 support = self._support(images, layer, layout, backgrounds)
                 empty = None      # stored plates checked on this layer's empty area (its first shot)
@@ -489,9 +489,11 @@ class ShotSession:
                     # the last shot's work is left after the last capture.
                     frames += [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))]
                 elif grid is not None and first_photographed:
-                    empty = (self._timed(layer.index, "check area", lambda: self._empty_area(
-                        images, layer, layout, backgrounds, worker.compositor, support), phase="rendering")
-                             if request.check_plates_in_layer else None)
+                    empty = None
+                    if request.check_plates_in_layer:
+                        empty = self._timed(layer.index, "check area", lambda: self._empty_area(
+                            images, layer, layout, backgrounds, worker.compositor, support), phase="rendering")
+                        check_s = self.timings[-1].wall_s
                     self._check_photo = empty is None
                     if empty is None:
                         frames.append(("check", layout.plain(backgrounds[0])))
@@ -521,10 +523,9 @@ class ShotSession:
                     # Expected highlight frames that the render did not need: the estimate follows.
                     self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
                 # The layer's host work before its first frame goes up: its render, and after it
-                # its highlight split, support and frames ("render frames"; the first photographed
-                # layer's check area aside, a shot's once). The estimate counts it per layer to come.
-                layer_s = time.perf_counter() - layer_started - sum(
-                    t.wall_s for t in self.timings[-3:] if t.step == "check area" and t.layer == layer.index)
+                # its highlight split, support and frames ("render frames"). The estimate counts it
+                # per layer to come.
+                layer_s = time.perf_counter() - layer_started - check_s
                 self.timings.append(StepTiming(layer.index, "render frames", 0.0, max(0.0, layer_s - render_s)))
                 self._timer_for().saw_render(layer_s)
                 self._render_s[number] = layer_s
@@ -617,9 +618,7 @@ class ShotSession:
             load_kernels()
             if self.request.fidelity.dither:
                 dither_pattern(layout.render_size[1], layout.render_size[0])     # made once a size, kept
-        look = self._look
-        if fill is not None and any(not layer.digital and (look is None or _fill_mask_key(layer, layout)
-                                                           not in look.fill_masks) for layer in self.plan.layers):
+        if fill is not None and _masks_missing(self._look, self.plan, layout):
             fill.prepare()
 
     def _fill_mask(self, fill, layer, layout: DisplayLayout):
@@ -1110,6 +1109,12 @@ class _CompositorWorker:
         if layer.index not in self._join_of:
             self._join_of[layer.index] = self.joins.mask_for(layer)
         return self._join_of[layer.index]
+
+
+def _masks_missing(look, plan: LayerPlan, layout: DisplayLayout) -> bool:
+    """Whether some photographed layer's seam-fill mask is not kept with ``look`` (None: none is)."""
+    return any(not layer.digital and (look is None or _fill_mask_key(layer, layout) not in look.fill_masks)
+               for layer in plan.layers)
 
 
 def _fill_mask_key(layer, layout: DisplayLayout) -> tuple:
