@@ -33,6 +33,7 @@ from app.compose.backgrounds import BACKGROUNDS, CLEAN_PLATES_BY_DEFAULT, DEFAUL
 from app.compose import kernels
 from app.compose.brackets import HighlightMerge
 from app.compose.shot_compositor import ShotCompositor
+from app.hardware.camera.base import PendingFrame
 from app.errors import BokehBoothError, CancelledError, InfeasibleError, InvalidParameterError, StationBusyError
 from app.optics.lens import OutputFormat, VirtualLens
 from app.io.images import write_image
@@ -170,6 +171,7 @@ class ShotSession:
         self._timer = None
         self._photo_steps = None
         self._photos_taken = 0
+        self._last_photo: PendingFrame | None = None
         self._moved_to_layer = 0
 
     # -- the state machine ------------------------------------------------------------------
@@ -556,10 +558,10 @@ class ShotSession:
                         photo = self._timed(layer.index, f"capture {role}", lambda: self._capture(settled_at),
                                             phase="capturing")
                     self._photos_taken += 1
-                    self._timer_for().saw_photo(photo)
+                    self._saw_photo(photo)
                     self._measure_host_excess()
                     if role == "check":
-                        if self._check_plates(grid, photo.pixels, steps, worker.compositor, layer.focus.scale):
+                        if self._check_plates(grid, photo.result().pixels, steps, worker.compositor, layer.focus.scale):
                             worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
                         else:
                             # The check photo is this layer's first plate: falling back costs no photo.
@@ -569,7 +571,7 @@ class ShotSession:
                             self._photo_count = sum(self._photos_per_layer(False))
                             self._schedule(targets, start_steps, self._photos_per_layer(False))
                     elif role == "shot_1" and empty is not None:
-                        if self._check_plates(grid, photo.pixels, steps, worker.compositor, layer.focus.scale,
+                        if self._check_plates(grid, photo.result().pixels, steps, worker.compositor, layer.focus.scale,
                                               empty=empty):
                             worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
                         else:
@@ -583,7 +585,7 @@ class ShotSession:
                             self._photo_count = sum(self._photos_per_layer(False))
                             self._schedule(targets, start_steps, self._photos_per_layer(False))
                     if role != "check":
-                        worker.put(layer, role, photo.pixels, (highlight, support, gain),
+                        worker.put(layer, role, photo, (highlight, support, gain),
                                    final=number == len(plan.layers) and index == len(frames) - 1)
                     worker.raise_if_failed()
                     index += 1
@@ -648,9 +650,11 @@ class ShotSession:
         clock, camera = self.station.clock, self.station.camera
         if settled_at is not None:
             clock.wait_until(settled_at)
-        if self.request.overlap_devices and hasattr(camera, "capture_overlapped"):
-            return camera.capture_overlapped()
-        return camera.capture()
+        if self.request.overlap_devices:
+            # The exposure now; the file is made and decoded behind the host's next work (the
+            # compositor's thread decodes it): :meth:`app.hardware.camera.base.Camera.capture_pending`.
+            return camera.capture_pending()
+        return PendingFrame.complete(camera.capture())
 
     # -- clean plates ---------------------------------------------------------------------
     def _choose_plates(self, backgrounds):
@@ -699,6 +703,14 @@ class ShotSession:
         """The number (from 1) of the first layer the camera photographs (0 if none is)."""
         return next((number for number, layer in enumerate(self.plan.layers, start=1) if not layer.digital), 0)
 
+    def _saw_photo(self, photo: PendingFrame) -> None:
+        """The timer learns the file size of the photo before this one: its file is made by now
+        (this capture waited for its download), where asking this one's would wait for the
+        camera's simulation."""
+        previous, self._last_photo = self._last_photo, photo
+        if previous is not None:
+            self._timer_for().saw_photo(previous)
+
     def _capture_bracket(self, settled_at: float | None, exposure: float):
         """A highlight frame at a longer exposure: sequential (the previous download finished and
         the frame settled before the exposure changes; the camera set back after it)."""
@@ -709,7 +721,8 @@ class ShotSession:
             clock.wait_until(settled_at)
         if hasattr(camera, "wait_idle"):
             camera.wait_idle()
-        return capture_with_exposure(camera, self._bracket_shutter_s, exposure)
+        photo, used = capture_with_exposure(camera, self._bracket_shutter_s, exposure)
+        return PendingFrame.complete(photo), used
 
     def _timer_for(self):
         from app.shoot.timing import ShotTimer
@@ -1086,6 +1099,8 @@ class _CompositorWorker:
                                               layer.focus.scale)
             return
         else:
+            if isinstance(pixels, PendingFrame):
+                pixels = pixels.result().pixels       # decoded here, off the capture thread
             if layers_dir is not None:
                 write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
             highlight, support, gain = extra or (None, None, 1.0)

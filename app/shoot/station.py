@@ -140,16 +140,27 @@ def open_virtual_station(preset: str = "ideal", *, rig: Rig | None = None, realt
                           download_bytes_per_s=sensor.download_bytes_per_s,
                           buffered=sensor.buffered and camera == "virtual")
     virtual = VirtualStation(model, clock=VirtualClock(realtime=realtime), camera=camera)
-    # In real time the visitor waits for the host's simulation of every photo too: one photo's,
-    # timed now, is the remaining-time estimate's first figure for it (app.shoot.timing; each shot
-    # then measures its own).
-    host_excess = virtual.host_photo_s() if realtime else None
-    # A plain frame (a plate) is simulated faster: half of a fresh station's photos are.
-    plain_share = min(1.0, virtual.host_photo_s(plain=True) / max(host_excess, 1e-6)) if realtime else 1.0
+    # In real time the visitor waits for the host's simulation of a photo where it takes longer
+    # than the photo's modelled download: the camera's thread makes the file while the download
+    # runs (VirtualCamera.capture_pending). One photo's simulation, timed now, less the download
+    # of a typical file, is the remaining-time estimate's first figure for that lag
+    # (app.shoot.timing; each shot then measures its own).
+    host_excess = plain_share = None
+    if realtime:
+        from app.shoot.timing import DEFAULT_BYTES_PER_PX
+
+        photo_s = virtual.host_photo_s()
+        if virtual.camera.__class__.capture_pending is not Camera.capture_pending and timing.buffered:
+            width, height = virtual.model.sensor.width_px, virtual.model.sensor.height_px
+            host_excess = max(0.0, photo_s - timing.download_s(DEFAULT_BYTES_PER_PX * width * height))
+        else:
+            host_excess = photo_s
+        # A plain frame (a plate) is simulated faster: half of a fresh station's photos are.
+        plain_share = min(1.0, virtual.host_photo_s(plain=True) / max(photo_s, 1e-6))
     return Station(rig=model.rig, display=virtual.display, focus=virtual.focus, camera=virtual.camera,
                    clock=virtual.clock, calibration=calibration_from_virtual_truth(virtual), kind=f"virtual ({preset})",
                    virtual=virtual, plates=PlateKeeper() if plates is None else plates, camera_timing=timing,
-                   host_excess_per_photo=host_excess, host_plain_share=plain_share)
+                   host_excess_per_photo=host_excess, host_plain_share=plain_share or 1.0)
 
 
 def open_station(config, *, virtual_preset: str = "ideal", realtime: bool = False, calibration=None,

@@ -290,10 +290,16 @@ def test_the_session_measures_the_host_lag_only_in_real_time(scene, gl_context, 
 
 def test_a_real_time_virtual_station_starts_from_one_photos_simulation():
     """Before its first shot has measured anything, a virtual station in real time knows what one
-    photo's simulation costs the host (the estimate's first figure for the lag per photo); an
-    instant one adds nothing for the host."""
-    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=True) as station:
+    photo's simulation costs the host (the estimate's first figure for the lag per photo): all of
+    it where the camera blocks until its file is on the host, only what exceeds the modelled
+    download where the body buffers (the camera's thread makes the file meanwhile); an instant one
+    adds nothing for the host."""
+    blocking = CameraTiming(shutter_lag_s=0.12, download_overhead_s=0.35, download_bytes_per_s=12e6, buffered=False)
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=True, camera_timing=blocking) as station:
         assert station.host_excess_per_photo is not None and station.host_excess_per_photo > 0.0
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=True) as station:
+        # A 600 x 400 photo's simulation takes a few ms, its download at least the 0.35 s overhead.
+        assert station.host_excess_per_photo == 0.0
         assert station.virtual.display.frames_shown == 0          # timed off the display: nothing shown
         assert ShotTimer(station, overlap=True).host_excess_per_photo == station.host_excess_per_photo
         # A plain frame's (a plate's) share of one with content: timed, so only its range is

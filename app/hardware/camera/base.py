@@ -7,6 +7,7 @@ raw-derived linear data; ``CameraFrame.linear`` says which.
 
 from __future__ import annotations
 
+import threading
 from abc import ABC, abstractmethod
 
 from dataclasses import dataclass, field
@@ -61,6 +62,45 @@ class CameraFrame:
     metadata: dict = field(default_factory=dict)
 
 
+class PendingFrame:
+    """A capture whose pixels may still be on their way (:meth:`Camera.capture_pending`): the
+    exposure has been made; :meth:`result` waits for the frame (its download, its decoding) and
+    raises what the capture raised. Safe to call from any thread, and again (the same frame)."""
+
+    def __init__(self, finish, metadata=None):
+        self._finish = finish
+        self._metadata = metadata      # what the camera says of the file before it is decoded, where it can
+        self._frame: CameraFrame | None = None
+        self._error: BaseException | None = None
+        self._lock = threading.Lock()
+
+    @staticmethod
+    def complete(frame: CameraFrame) -> "PendingFrame":
+        pending = PendingFrame(None)
+        pending._frame = frame
+        return pending
+
+    @property
+    def metadata(self) -> dict:
+        """The frame's metadata (waits for the file, not for its decoding, where the camera can)."""
+        if self._metadata is not None and self._frame is None:
+            return self._metadata()
+        return self.result().metadata
+
+    def result(self) -> CameraFrame:
+        with self._lock:
+            if self._frame is None and self._error is None:
+                try:
+                    self._frame = self._finish()
+                except BaseException as error:    # kept: a second caller gets the same error
+                    self._error = error
+                self._finish = None
+        if self._error is not None:
+            raise self._error
+        assert self._frame is not None
+        return self._frame
+
+
 class Camera(ABC):
     """A still camera. Use as a context manager; ``close()`` is safe to call twice."""
 
@@ -80,6 +120,13 @@ class Camera(ABC):
         next capture (or :meth:`wait_idle`) waits for it. The frame returned is complete either
         way. This default cannot overlap: it is :meth:`capture`."""
         return self.capture(timeout_s=timeout_s)
+
+    def capture_pending(self, *, timeout_s: float = 20.0) -> PendingFrame:
+        """A capture that returns once the exposure is made, where the camera can hand the frame
+        over later: the host renders the next layer while the body (or the virtual rig's
+        simulation of it) makes the file. This default returns the complete
+        :meth:`capture_overlapped`."""
+        return PendingFrame.complete(self.capture_overlapped(timeout_s=timeout_s))
 
     def wait_idle(self) -> None:
         """Wait until the last capture's download has finished (nothing to wait for by default)."""

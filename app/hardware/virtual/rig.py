@@ -3,7 +3,9 @@
 The display is a :class:`~app.hardware.virtual.display.VirtualDisplay`; the focus motor is the
 real Tic driver (:class:`app.hardware.focus.tic.TicFocusDrive`) talking I²C bytes to the Tic
 emulator; the lens's helicoid follows the emulated motor shaft (with backlash); the camera
-(:class:`VirtualCamera`) photographs whatever the display shows through the lens as it stands.
+(:class:`VirtualCamera`) photographs whatever the display shows through the lens as it stands:
+what the sensor sees is taken at the exposure, and the photo is simulated on the camera's own
+thread, as a body makes its file while the host goes on.
 Every action spends its modelled duration on the rig's clock, so a shot's timings predict the
 real station's.
 
@@ -18,12 +20,14 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from app.errors import CameraError, DeviceTimeoutError, FocusError, InvalidParameterError
-from app.hardware.camera.base import Camera, CameraFrame, CameraSettings
+from app.hardware.camera.base import Camera, CameraFrame, CameraSettings, PendingFrame
 from app.hardware.clock import Clock, VirtualClock
 from app.hardware.virtual.display import DisplayModel, VirtualDisplay
 from app.hardware.virtual.imaging import blurred_screen, misalignment_homography
@@ -92,6 +96,19 @@ class VirtualRigModel:
         raise InvalidParameterError(f"unknown virtual rig {name!r}; choose ideal, realistic or aberrated")
 
 
+@dataclass(frozen=True)
+class SensorView:
+    """What one exposure records (:meth:`VirtualStation.what_the_sensor_sees`): the display's frame
+    and panel, the lens's extension (mm), the motor's shaft position and the station clock's time
+    at the exposure."""
+
+    frame: np.ndarray
+    panel: DisplayModel
+    extension_mm: float
+    motor_steps: int
+    time_s: float
+
+
 class VirtualCamera(Camera):
     """A camera that photographs the virtual display through the virtual lens."""
 
@@ -106,6 +123,8 @@ class VirtualCamera(Camera):
         self.corrupt_at_capture: int | None = None   # fault injection: capture k's file arrives cut short
         self.last_jpeg: bytes | None = None
         self._ready_at = 0.0                         # station clock: the last download is done
+        self._making = None                          # the last capture's file being made, and its exposure's end
+        self._executor: ThreadPoolExecutor | None = None   # the body's processor (one file at a time)
         self._closed = False
 
     def configure(self, settings: CameraSettings) -> None:
@@ -117,13 +136,33 @@ class VirtualCamera(Camera):
         return frame
 
     def wait_idle(self) -> None:
+        self._file_made()
         self.station.clock.wait_until(self._ready_at)
+
+    def _file_made(self) -> None:
+        """Wait for the body to have made the last capture's file: its size says when its modelled
+        download ends (a capture's download starts at the end of its exposure)."""
+        making, self._making = self._making, None
+        if making is not None:
+            future, exposed_at = making
+            jpeg, _ = future.result()
+            self._ready_at = exposed_at + self.station.model.sensor.download_s(len(jpeg))
 
     def capture_overlapped(self, *, timeout_s: float = 20.0) -> CameraFrame:
         """Exposure now; the download's modelled time runs on after the return when the body
         buffers its captures (``SensorModel.buffered``): the next capture first waits for it. The
-        pixels are what the camera will deliver (computed now, from what the display shows
-        during the exposure)."""
+        pixels are what the camera will deliver (from what the display showed during the
+        exposure)."""
+        return self.capture_pending(timeout_s=timeout_s).result()
+
+    def capture_pending(self, *, timeout_s: float = 20.0) -> PendingFrame:
+        """:meth:`capture_overlapped` whose photo is simulated on the camera's own thread, as a real
+        body develops and encodes its file on its own processor: what the sensor sees (the frame
+        on show, the panel, the lens as it stands) is taken now, on the calling thread; the optics,
+        the sensor and the JPEG file are made behind the host's next work, one capture after
+        another in order; the pending frame's :meth:`~PendingFrame.result` decodes the file on the
+        thread that wants the pixels (the host's work on a real station). The photo, its file and
+        every modelled time are the same as made in line."""
         if self._closed:
             raise CameraError("the camera is closed")
         self.wait_idle()
@@ -144,21 +183,40 @@ class VirtualCamera(Camera):
         if not shutter_s > 0:
             raise InvalidParameterError(f"shutter_s must be positive, got {self.settings.shutter_s!r}")
         clock.sleep(model.sensor.shutter_lag_s + shutter_s)
-        rgb, metadata = self.station.photograph(capture_index=k, exposure_scale=shutter_s / model.sensor.shutter_s)
-        metadata["shutter_s"] = shutter_s
-        jpeg = model.sensor.encode_jpeg(rgb)
-        if self.corrupt_at_capture is not None and k == self.corrupt_at_capture:
-            jpeg = jpeg[:len(jpeg) // 2]             # a transfer broken off half-way
-        self.last_jpeg = jpeg
-        self._ready_at = clock.now() + model.sensor.download_s(len(jpeg))
+        seen = self.station.what_the_sensor_sees()
+        cut_short = self.corrupt_at_capture is not None and k == self.corrupt_at_capture
+
+        def make_file() -> tuple[bytes, dict]:
+            rgb, metadata = self.station.photograph(capture_index=k, exposure_scale=shutter_s / model.sensor.shutter_s,
+                                                    seen=seen)
+            jpeg = model.sensor.encode_jpeg(rgb)
+            if cut_short:
+                jpeg = jpeg[:len(jpeg) // 2]             # a transfer broken off half-way
+            self.last_jpeg = jpeg
+            metadata.update(shutter_s=shutter_s, file_bytes=len(jpeg), camera=self.name)
+            return jpeg, metadata
+
+        future = self._processor().submit(make_file)
+        self._making = (future, seen.time_s)
         if not model.sensor.buffered:
             self.wait_idle()
-        pixels = decode_jpeg(jpeg)
-        metadata.update(file_bytes=len(jpeg), camera=self.name)
-        return CameraFrame(pixels=pixels, linear=False, metadata=metadata)
+
+        def delivered() -> CameraFrame:
+            jpeg, metadata = future.result()
+            return CameraFrame(pixels=decode_jpeg(jpeg), linear=False, metadata=dict(metadata))
+
+        return PendingFrame(delivered, metadata=lambda: dict(future.result()[1]))
+
+    def _processor(self) -> ThreadPoolExecutor:
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="virtual-camera")
+        return self._executor
 
     def close(self) -> None:
         self._closed = True
+        if self._executor is not None:
+            self._executor.shutdown(wait=True)
+            self._executor = None
 
 
 class VirtualCameraThroughGphoto2(Camera):
@@ -234,6 +292,7 @@ class VirtualStation:
         from app.hardware.virtual.imaging import DefocusMemo
 
         self._defocus_memo = DefocusMemo()
+        self._optics_lock = threading.Lock()
         self.helicoid = Helicoid(self.model.lens)
         lens = self.model.lens
         # The drive may go a little past the close-focus stop (the ring then stops, the motor
@@ -269,39 +328,53 @@ class VirtualStation:
         return v_s / u_s
 
     # -- what the camera sees -------------------------------------------------------------
+    def what_the_sensor_sees(self, frame: np.ndarray | None = None) -> "SensorView":
+        """What an exposure now records, taken apart from making the photo (the camera's thread
+        makes it later): the frame on show (or ``frame``), the panel as it is, the lens's
+        extension where the helicoid stands, the motor and the clock."""
+        self.helicoid.follow(self.tic.true_position_steps)
+        return SensorView(frame=self.display.frame if frame is None else frame, panel=self.display.model,
+                          extension_mm=self.helicoid.extension_mm, motor_steps=self.tic.true_position_steps,
+                          time_s=self.clock.now())
+
     def photograph(self, *, capture_index: int, exposure_scale: float = 1.0,
-                   frame: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
-        """What the camera records now; ``exposure_scale`` multiplies the sensor's nominal exposure
-        (a longer or shorter shutter time); ``frame``: of this display frame instead of the one on
-        show (:meth:`host_photo_s`)."""
+                   frame: np.ndarray | None = None, seen: "SensorView | None" = None) -> tuple[np.ndarray, dict]:
+        """What the camera records now, or of ``seen`` (:meth:`what_the_sensor_sees`, taken at
+        the exposure); ``exposure_scale`` multiplies the sensor's nominal exposure (a longer or
+        shorter shutter time); ``frame``: of this display frame instead of the one on show
+        (:meth:`host_photo_s`). Any thread: one photo is made at a time."""
         model = self.model
-        screen, extension = self._blurred_screen(frame)
-        sensor = model.sensor
-        rng = np.random.default_rng([model.seed, capture_index]) if model.noise else None
-        # Without noise (the ideal rig) the sensor is made in one pass where it can be.
-        rgb = screen.encoded_noiseless(exposure_scale) if rng is None else None
-        if rgb is None:
-            rgb = np.empty((sensor.height_px, sensor.width_px, 3), np.uint8)
-            band = model.band_rows or sensor.height_px
-            # Band by band, top to bottom: the noise generator's stream is drawn in the same order
-            # as for the whole frame at once, so the photo is the same.
-            for y0 in range(0, sensor.height_px, band):
-                y1 = min(sensor.height_px, y0 + band)
-                irradiance = screen.irradiance((y0, y1))
-                if exposure_scale != 1.0:
-                    irradiance *= np.float32(exposure_scale)
-                rgb[y0:y1] = sensor.expose(irradiance, rng) if rng is not None else sensor.expose_noiseless(irradiance)
+        seen = seen or self.what_the_sensor_sees(frame)
+        with self._optics_lock:      # the defocus memo is shared
+            screen = self._blurred_screen(seen)
+            sensor = model.sensor
+            rng = np.random.default_rng([model.seed, capture_index]) if model.noise else None
+            # Without noise (the ideal rig) the sensor is made in one pass where it can be.
+            rgb = screen.encoded_noiseless(exposure_scale) if rng is None else None
+            if rgb is None:
+                rgb = np.empty((sensor.height_px, sensor.width_px, 3), np.uint8)
+                band = model.band_rows or sensor.height_px
+                # Band by band, top to bottom: the noise generator's stream is drawn in the same
+                # order as for the whole frame at once, so the photo is the same.
+                for y0 in range(0, sensor.height_px, band):
+                    y1 = min(sensor.height_px, y0 + band)
+                    irradiance = screen.irradiance((y0, y1))
+                    if exposure_scale != 1.0:
+                        irradiance *= np.float32(exposure_scale)
+                    rgb[y0:y1] = sensor.expose(irradiance, rng) if rng is not None else sensor.expose_noiseless(irradiance)
+        extension = seen.extension_mm
         blur_mm = model.lens.screen_blur_mm(extension, model.rig.sensor_to_screen_mm)
         return rgb, {"extension_mm": extension, "screen_blur_mm": blur_mm,
                      "focus_from_sensor_mm": _focus_from_sensor(model.lens, extension),
-                     "motor_steps": self.tic.true_position_steps, "time_s": self.clock.now()}
+                     "motor_steps": seen.motor_steps, "time_s": seen.time_s}
 
     def irradiance(self) -> tuple[np.ndarray, float]:
         """The sensor's irradiance now (relative to the display's peak white, before exposure,
         noise and the tone curve: the camera's mean signal divided by its exposure), and the
         lens's extension in mm."""
-        screen, extension = self._blurred_screen()
-        return screen.irradiance(), extension
+        seen = self.what_the_sensor_sees()
+        with self._optics_lock:
+            return self._blurred_screen(seen).irradiance(), seen.extension_mm
 
     def host_photo_s(self, *, plain: bool = False) -> float:
         """The host seconds one photo's simulation takes (the optics, the sensor, the JPEG file and
@@ -323,21 +396,17 @@ class VirtualStation:
             times.append(time.perf_counter() - started)
         return min(times)
 
-    def _blurred_screen(self, frame: np.ndarray | None = None):
+    def _blurred_screen(self, seen: "SensorView"):
         model = self.model
-        self.helicoid.follow(self.tic.true_position_steps)
-        extension = self.helicoid.extension_mm
         misalignment = None if model.misalignment is None else np.array(model.misalignment)
         oversample = 3 if model.display.subpixel_stripes else 1
-        frame = self.display.frame if frame is None else frame
-        panel = self.display.model      # the display's own (its brightness may drift: plate checks)
+        frame, panel = seen.frame, seen.panel      # the display's own panel (its brightness may drift: plate checks)
         radiance = panel.radiance_with_stripes(frame, oversample) if oversample > 1 else panel.radiance(frame)
-        screen = blurred_screen(radiance, lens=model.lens, extension_mm=extension,
-                                sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
-                                sensor=model.sensor, oversample=oversample, misalignment=misalignment,
-                                standard_magnification=self.standard_magnification, memo=self._defocus_memo,
-                                codes=None if oversample > 1 else frame)
-        return screen, extension
+        return blurred_screen(radiance, lens=model.lens, extension_mm=seen.extension_mm,
+                              sensor_to_screen_mm=model.rig.sensor_to_screen_mm, pitch_mm=model.display.pitch_mm,
+                              sensor=model.sensor, oversample=oversample, misalignment=misalignment,
+                              standard_magnification=self.standard_magnification, memo=self._defocus_memo,
+                              codes=None if oversample > 1 else frame)
 
     def describe(self) -> dict:
         m = self.model
