@@ -79,17 +79,21 @@ class VirtualClock(Clock):
             time.sleep(seconds)
         self.advance(seconds)
 
-    def wait_until(self, when: float) -> None:
+    def wait_until(self, when: float, *, host_deadline: float | None = None) -> None:
         """In real time, an action that began when the modelled clock last moved ends ``when - then``
         after that on the host too: the host's computing meanwhile (rendering while a photo
-        downloads) overlaps the wait instead of adding to it, as on the real station."""
+        downloads) overlaps the wait instead of adding to it, as on the real station.
+        ``host_deadline`` (``time.monotonic()``): where the action's own start on the host is known
+        (a download starts at its exposure's end), it ends then on the host, however long the host
+        computed after the modelled clock last moved (the modelled clock stands still while the host
+        renders; a real download does not)."""
         with self._lock:
             seconds = when - self._now
             wall_then, model_then = self._anchor
         if seconds <= 0:
             return
         if self.realtime:
-            delay = wall_then + (when - model_then) - time.monotonic()
+            delay = (host_deadline if host_deadline is not None else wall_then + (when - model_then)) - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
         self.advance(seconds)

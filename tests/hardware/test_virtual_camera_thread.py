@@ -111,3 +111,23 @@ def test_a_closed_camera_takes_no_pending_photo_and_its_thread_ends():
         assert camera._executor is None
         with pytest.raises(CameraError, match="closed"):
             camera.capture_pending()
+
+
+def test_in_real_time_a_download_runs_on_while_the_host_computes():
+    """Real time: the host computes longer than the download after a capture (a layer's render),
+    then the motor turns: the next capture does not wait for the download again (it ran on the
+    host meanwhile), while the modelled clock still spends it."""
+    import time
+
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=True) as station:
+        clock, camera = station.clock, station.camera
+        clock.wait_until(station.display.show_nowait(_frame(1)))
+        first = camera.capture_pending()
+        exposed = clock.now()
+        download = station.virtual.model.sensor.download_s(first.metadata["file_bytes"])
+        time.sleep(download + 0.1)             # the host renders
+        clock.sleep(0.05)                       # the motor turns
+        wall = time.monotonic()
+        camera.wait_idle()
+        assert time.monotonic() - wall < 0.1 < download
+        assert clock.now() == pytest.approx(exposed + download)

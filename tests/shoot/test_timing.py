@@ -169,6 +169,26 @@ def test_realtime_waits_overlap_the_hosts_work():
     assert clock.now() == pytest.approx(ends)
 
 
+def test_a_download_runs_on_the_host_while_the_modelled_clock_stands_still():
+    """A download starts at its exposure's end on the host too: the host renders (the modelled
+    clock does not move), then the motor turns (it does), and the capture that waits for the
+    download waits only for what is left of it on the host, not for what is left on the modelled
+    clock since the motor's move."""
+    import time
+
+    from app.hardware.clock import VirtualClock
+
+    clock = VirtualClock(realtime=True)
+    exposed_host, exposed = time.monotonic(), clock.now()
+    download = 0.5
+    time.sleep(0.4)                           # the host renders the next layer
+    clock.sleep(0.2)                          # then the focus moves (0.3 s of the download left on the model)
+    wall = time.monotonic()
+    clock.wait_until(exposed + download, host_deadline=exposed_host + download)
+    assert time.monotonic() - wall < 0.15     # done on the host by now; 0.3 s if only the model's anchor counted
+    assert clock.now() == pytest.approx(exposed + download)
+
+
 BACKGROUNDS = ShotRequest(scene=None).background_colours()
 
 

@@ -21,6 +21,7 @@ import dataclasses
 import logging
 import math
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
@@ -124,6 +125,7 @@ class VirtualCamera(Camera):
         self.last_jpeg: bytes | None = None
         self._ready_at = 0.0                         # station clock: the last download is done
         self._making = None                          # the last capture's file being made, and its exposure's end
+        self._ready_host: float | None = None        # time.monotonic(): the last download is done (real time)
         self._executor: ThreadPoolExecutor | None = None   # the body's processor (one file at a time)
         self._closed = False
 
@@ -137,16 +139,22 @@ class VirtualCamera(Camera):
 
     def wait_idle(self) -> None:
         self._file_made()
-        self.station.clock.wait_until(self._ready_at)
+        clock = self.station.clock
+        if isinstance(clock, VirtualClock):
+            clock.wait_until(self._ready_at, host_deadline=self._ready_host)
+        else:
+            clock.wait_until(self._ready_at)
 
     def _file_made(self) -> None:
         """Wait for the body to have made the last capture's file: its size says when its modelled
         download ends (a capture's download starts at the end of its exposure)."""
         making, self._making = self._making, None
         if making is not None:
-            future, exposed_at = making
+            future, exposed_at, exposed_host = making
             jpeg, _ = future.result()
-            self._ready_at = exposed_at + self.station.model.sensor.download_s(len(jpeg))
+            download = self.station.model.sensor.download_s(len(jpeg))
+            self._ready_at = exposed_at + download
+            self._ready_host = exposed_host + download
 
     def capture_overlapped(self, *, timeout_s: float = 20.0) -> CameraFrame:
         """Exposure now; the download's modelled time runs on after the return when the body
@@ -183,6 +191,7 @@ class VirtualCamera(Camera):
         if not shutter_s > 0:
             raise InvalidParameterError(f"shutter_s must be positive, got {self.settings.shutter_s!r}")
         clock.sleep(model.sensor.shutter_lag_s + shutter_s)
+        exposed_host = time.monotonic()       # the download runs from here, on the host too (real time)
         seen = self.station.what_the_sensor_sees()
         cut_short = self.corrupt_at_capture is not None and k == self.corrupt_at_capture
 
@@ -197,7 +206,7 @@ class VirtualCamera(Camera):
             return jpeg, metadata
 
         future = self._processor().submit(make_file)
-        self._making = (future, seen.time_s)
+        self._making = (future, seen.time_s, exposed_host)
         if not model.sensor.buffered:
             self.wait_idle()
 
@@ -381,7 +390,6 @@ class VirtualStation:
         its decoding), timed on a frame of the display's size with content, or ``plain`` (one
         colour, a clean plate's: no convolution, a small file): what the virtual rig in real time
         adds to such a photo beyond the modelled camera, known before a shot has measured it."""
-        import time
 
         frame = np.zeros((self.model.display.height_px, self.model.display.width_px, 3), np.uint8)
         if plain:
