@@ -271,6 +271,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("threaded_after_last_capture", bool, True, "The work left after the last photo (its layer's "
                 "matte and blend, the picture) uses several threads: nothing else of the shot runs then",
                 operator_editable=False),
+        Setting("render_ahead", bool, True, "The next layer is rendered before this layer's last photo, while "
+                "the previous photo downloads, not after it", operator_editable=False),
         Setting("keep_look", bool, True, "The station keeps the last look's plan, digital layers and seam-fill "
                 "masks, and the next shot of the same scene and look reuses them", operator_editable=False),
     ),

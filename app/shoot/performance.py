@@ -21,6 +21,10 @@ changes the picture beyond float rounding.
   numba's threads instead of in the compositor's own thread (measured slower here: see there).
 - ``threaded_after_last_capture``: the work left after the last photo (its layer's matte and
   blend, the picture) runs with numba's threads: then nothing else of the shot needs the cores.
+- ``render_ahead``: the next layer's host work (its render and frames, and any digital layer
+  before it) is made before this layer's last photo, while the previous photo downloads and the
+  camera makes its file, instead of after the last photo: the render then overlaps a download it
+  used to follow. The photos, and the picture, are the same.
 - ``keep_look``: the station keeps the last look's scene-only work (the plan, the digital layers,
   the seam-fill masks: :mod:`app.shoot.looks`) and the next shot of the same look reuses it.
 
@@ -49,6 +53,7 @@ class PerformanceOptions:
     allocator_mmap_threshold_mb: float = 4.0
     parallel_kernels: bool = False
     threaded_after_last_capture: bool = True
+    render_ahead: bool = True
     keep_look: bool = True
 
     def __post_init__(self):
@@ -63,7 +68,8 @@ class PerformanceOptions:
     def off(cls) -> "PerformanceOptions":
         """As before issue 13's memory work (for comparison)."""
         return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0,
-                   parallel_kernels=True, threaded_after_last_capture=False, keep_look=False)
+                   parallel_kernels=True, threaded_after_last_capture=False, render_ahead=False,
+                   keep_look=False)
 
     @classmethod
     def from_config(cls, config) -> "PerformanceOptions":

@@ -78,6 +78,20 @@ class ShotRequest:
 
 
 @dataclass
+class _LayerFrames:
+    """A photographed layer's host work, ready for its photos: its frames (role, display frame) in
+    order, its stored-plate check area, highlight merges and exposures, support and gain."""
+
+    frames: list = field(default_factory=list)
+    support: np.ndarray | None = None
+    empty: np.ndarray | None = None          # stored plates checked on this layer's empty area (its first shot)
+    highlight: tuple | None = None
+    exposures: dict = field(default_factory=dict)
+    gain: float = 1.0
+    stored_plates: bool = False              # the stored plates serve it (handed over at its first photo)
+
+
+@dataclass
 class StepTiming:
     layer: int | None
     step: str
@@ -171,6 +185,7 @@ class ShotSession:
         self._timer = None
         self._photo_steps = None
         self._photos_taken = 0
+        self._render_ahead = request.performance.render_ahead
         self._last_photo: PendingFrame | None = None
         self._moved_to_layer = 0
 
@@ -440,97 +455,120 @@ class ShotSession:
                                                 hide_interiors=request.fidelity.hide_interiors, fill_punch=join)
         if join:
             worker.joins = self._surface_join_masks(ctx, scene, plan, layout)
+
+        def make_digital(number: int, layer):
+            """A digital layer's colour and coverage: kept with the look, or rendered now."""
+            nonlocal digital_renderer, digital_fill
+            if layer.index in kept_digital:
+                # Made by a shot of the same look before (app.shoot.looks).
+                made = self._timed(layer.index, "digital layer kept", lambda: kept_digital[layer.index],
+                                   phase="rendering")
+            else:
+                made = self._timed(layer.index, "render digital", lambda: self._digital_layer(
+                    digital_renderer, digital_fill, plan, layer), phase="rendering")
+                self._timer_for().saw_digital_render(self.timings[-1].wall_s)
+                if self._look is not None:
+                    made = self._look.keep_digital(layer, *made)
+                    self._keep_look_if_whole()
+            self._rendered_layers.add(number)
+            if number == last_digital:
+                self._picture = None
+                if lean.free_render_targets and digital_renderer is not None:
+                    digital_renderer.release()
+                    digital_renderer = None
+                    if digital_fill is not None:
+                        digital_fill.release()
+            return made
+
+        def make_frames(number: int, layer) -> _LayerFrames:
+            """A photographed layer's host work before its first frame goes up: its render, and
+            after it its highlight split, support and frames ("render frames"); the estimate
+            counts it per layer to come."""
+            if number == first_photographed:
+                # What the first render would make for every layer after it too, made apart
+                # so that each layer's render time is its own (the estimate learns from them).
+                self._timed(layer.index, "render set-up", lambda: self._render_set_up(renderer, fill, layout),
+                            phase="rendering")
+            layer_started = time.perf_counter()
+            brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
+            self._rendered_layers.add(number)
+            images = brackets.base if brackets is not None else self._timed(
+                layer.index, "render", lambda: self._render(
+                    renderer, plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
+                    **self._layer_extras(layer)),
+                phase="rendering")
+            render_s = self.timings[-1].wall_s
+            check_s = 0.0       # the stored plates' check area: a shot's once, not the layer's
+            made = _LayerFrames(support=self._support(images, layer, layout, backgrounds))
+            if request.clean_plates and grid is None:
+                # Plates first: their low-pass is then done while the shots are taken, and only
+                # the last shot's work is left after the last capture.
+                made.frames += [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))]
+            elif grid is not None and number == first_photographed:
+                if request.check_plates_in_layer:
+                    made.empty = self._timed(layer.index, "check area", lambda: self._empty_area(
+                        images, layer, layout, backgrounds, worker.compositor, made.support), phase="rendering")
+                    check_s = self.timings[-1].wall_s
+                self._check_photo = made.empty is None
+                if made.empty is None:
+                    made.frames.append(("check", layout.plain(backgrounds[0])))
+                self._photo_count = sum(self._photos_per_layer(True))
+                self._schedule(targets, start_steps, self._photos_per_layer(True))
+            elif grid is not None:
+                made.stored_plates = True      # handed to the compositor when the layer's photos start
+            made.frames += [("shot_1", layout.canvas(images[0], backgrounds[0])),
+                            ("shot_2", layout.canvas(images[1], backgrounds[1]))]
+            made.gain = brackets.gain if brackets is not None else 1.0
+            if made.gain != 1.0:
+                self.layer_gains.append({"layer": layer.index, "gain": round(made.gain, 5)})
+            if brackets is not None and brackets.highlight is not None:
+                black = (0.0, 0.0, 0.0)    # no excess around the layer
+                wanted = brackets.photos()
+                made.frames += [(photo.role, layout.canvas(photo.frame, black)) for photo in wanted]
+                made.exposures = {photo.role: photo.exposure for photo in wanted}
+                made.highlight = tuple(HighlightMerge(p.role, p.weight, p.exposure, p.serves, reach) for p, reach
+                                       in zip(wanted, self._highlight_reaches(brackets, wanted, layer, layout)))
+                # One photo more for this layer per highlight frame: the count and the time
+                # estimate follow.
+                self._bracket_exposures[number] = tuple(float(p.exposure) for p in wanted)
+                self._photo_count = sum(self._photos_per_layer(grid is not None))
+                self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
+            elif number in self._expected_brackets:
+                # Expected highlight frames that the render did not need: the estimate follows.
+                self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
+            layer_s = time.perf_counter() - layer_started - check_s
+            self.timings.append(StepTiming(layer.index, "render frames", 0.0, max(0.0, layer_s - render_s)))
+            self._timer_for().saw_render(layer_s)
+            self._render_s[number] = layer_s
+            return made
+
+        def make(number: int):
+            layer = plan.layers[number - 1]
+            return make_digital(number, layer) if layer.digital else make_frames(number, layer)
+
+        def make_ahead(number: int) -> None:
+            """Before layer ``number``'s last photo: the host work of the layers up to the next
+            photographed one, while the camera makes this layer's files and the display settles
+            (the visitor waits for the longer of the two, not their sum)."""
+            for following in range(number + 1, len(plan.layers) + 1):
+                ahead[following] = make(following)
+                if not plan.layers[following - 1].digital:
+                    return
+
+        first_photographed = self._first_photographed_layer()
+        ahead: dict[int, object] = {}      # layer number: its host work, made during the previous layer's photos
         try:
             for number, (layer, steps) in enumerate(zip(plan.layers, targets), start=1):
                 self._layer_number = number
+                made = ahead.pop(number) if number in ahead else make(number)
                 if layer.digital:
                     # Under a pixel of blur: the renderer's own layer is what the lens would make.
-                    if layer.index in kept_digital:
-                        # Made by a shot of the same look before (app.shoot.looks).
-                        colour, alpha = self._timed(layer.index, "digital layer kept", lambda: kept_digital[layer.index],
-                                                    phase="rendering")
-                    else:
-                        colour, alpha = self._timed(layer.index, "render digital", lambda: self._digital_layer(
-                            digital_renderer, digital_fill, plan, layer), phase="rendering")
-                        self._timer_for().saw_digital_render(self.timings[-1].wall_s)
-                        if self._look is not None:
-                            colour, alpha = self._look.keep_digital(layer, colour, alpha)
-                            self._keep_look_if_whole()
-                    self._rendered_layers.add(number)
-                    final = number == len(plan.layers)
-                    if number == last_digital:
-                        self._picture = None
-                        if lean.free_render_targets and digital_renderer is not None:
-                            digital_renderer.release()
-                            digital_renderer = None
-                            if digital_fill is not None:
-                                digital_fill.release()
-                    worker.put(layer, "digital", (colour, alpha), final=final)
+                    worker.put(layer, "digital", made, final=number == len(plan.layers))
                     continue
-                first_photographed = number == self._first_photographed_layer()
-                if first_photographed:
-                    # What the first render would make for every layer after it too, made apart
-                    # so that each layer's render time is its own (the estimate learns from them).
-                    self._timed(layer.index, "render set-up", lambda: self._render_set_up(renderer, fill, layout),
-                                phase="rendering")
-                layer_started = time.perf_counter()
-                brackets = self._brackets(renderer, plan, layer, layout, backgrounds)
-                self._rendered_layers.add(number)
-                images = brackets.base if brackets is not None else self._timed(
-                    layer.index, "render", lambda: self._render(
-                        renderer, plan, layer, backgrounds, margin=layout.margin, gain=self.scene_gain, dither=dither,
-                        **self._layer_extras(layer)),
-                    phase="rendering")
-                render_s = self.timings[-1].wall_s
-                check_s = 0.0       # the stored plates' check area: a shot's once, not the layer's
-                frames: list[tuple[str, np.ndarray]] = []
-                support = self._support(images, layer, layout, backgrounds)
-                empty = None      # stored plates checked on this layer's empty area (its first shot)
-                if request.clean_plates and grid is None:
-                    # Plates first: their low-pass is then done while the shots are taken, and only
-                    # the last shot's work is left after the last capture.
-                    frames += [("plate_1", layout.plain(backgrounds[0])), ("plate_2", layout.plain(backgrounds[1]))]
-                elif grid is not None and first_photographed:
-                    empty = None
-                    if request.check_plates_in_layer:
-                        empty = self._timed(layer.index, "check area", lambda: self._empty_area(
-                            images, layer, layout, backgrounds, worker.compositor, support), phase="rendering")
-                        check_s = self.timings[-1].wall_s
-                    self._check_photo = empty is None
-                    if empty is None:
-                        frames.append(("check", layout.plain(backgrounds[0])))
-                    self._photo_count = sum(self._photos_per_layer(True))
-                    self._schedule(targets, start_steps, self._photos_per_layer(True))
-                elif grid is not None:
+                frames, empty, highlight, exposures = made.frames, made.empty, made.highlight, made.exposures
+                support, gain = made.support, made.gain
+                if made.stored_plates and grid is not None:
                     worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
-                frames += [("shot_1", layout.canvas(images[0], backgrounds[0])),
-                           ("shot_2", layout.canvas(images[1], backgrounds[1]))]
-                highlight, exposures = None, {}
-                gain = brackets.gain if brackets is not None else 1.0
-                if gain != 1.0:
-                    self.layer_gains.append({"layer": layer.index, "gain": round(gain, 5)})
-                if brackets is not None and brackets.highlight is not None:
-                    black = (0.0, 0.0, 0.0)    # no excess around the layer
-                    wanted = brackets.photos()
-                    frames += [(photo.role, layout.canvas(photo.frame, black)) for photo in wanted]
-                    exposures = {photo.role: photo.exposure for photo in wanted}
-                    highlight = tuple(HighlightMerge(p.role, p.weight, p.exposure, p.serves, reach) for p, reach
-                                      in zip(wanted, self._highlight_reaches(brackets, wanted, layer, layout)))
-                    # One photo more for this layer per highlight frame: the count and the time
-                    # estimate follow.
-                    self._bracket_exposures[number] = tuple(float(p.exposure) for p in wanted)
-                    self._photo_count = sum(self._photos_per_layer(grid is not None))
-                    self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
-                elif number in self._expected_brackets:
-                    # Expected highlight frames that the render did not need: the estimate follows.
-                    self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
-                # The layer's host work before its first frame goes up: its render, and after it
-                # its highlight split, support and frames ("render frames"). The estimate counts it
-                # per layer to come.
-                layer_s = time.perf_counter() - layer_started - check_s
-                self.timings.append(StepTiming(layer.index, "render frames", 0.0, max(0.0, layer_s - render_s)))
-                self._timer_for().saw_render(layer_s)
-                self._render_s[number] = layer_s
                 # The first frame goes up while the motor turns (the display needs no focus).
                 settled_at = self._show(layer, frames[0])
                 self._timed(layer.index, "focus", lambda: station.focus.move_and_wait(steps, cancel=self.cancel),
@@ -541,6 +579,8 @@ class ShotSession:
                     role, frame = frames[index]
                     if index > 0:
                         settled_at = self._show(layer, (role, frame))
+                    if lean.render_ahead and index == len(frames) - 1 and number < len(plan.layers):
+                        make_ahead(number)
                     self._photo_number += 1
                     if role.startswith("highlight") and exposures[role] != 1.0:
                         photo, used = self._timed(layer.index, f"capture {role}", lambda: self._capture_bracket(
@@ -549,12 +589,9 @@ class ShotSession:
                         highlight = tuple(dataclasses.replace(merge, weight=merge.weight * merge.exposure / used,
                                                               exposure=used) if merge.role == role else merge
                                           for merge in highlight)
-                    elif role.startswith("highlight"):
-                        # At the shot's own exposure (a large bright area: T = 1): the camera's
-                        # setting does not change, so it is an ordinary, overlapped photo.
-                        photo = self._timed(layer.index, f"capture {role}", lambda: self._capture(settled_at),
-                                            phase="capturing")
                     else:
+                        # A highlight frame at the shot's own exposure (a large bright area: T = 1)
+                        # changes no setting: an ordinary, overlapped photo.
                         photo = self._timed(layer.index, f"capture {role}", lambda: self._capture(settled_at),
                                             phase="capturing")
                     self._photos_taken += 1
@@ -729,6 +766,7 @@ class ShotSession:
 
         if self._timer is None:
             self._timer = ShotTimer(self.station, overlap=self.request.overlap_devices)
+            self._timer.render_ahead = self._render_ahead
         return self._timer
 
     def _check_plates(self, grid, pixels: np.ndarray, steps: int, compositor, scale: float, *,
@@ -922,8 +960,9 @@ class ShotSession:
 
         timer = self._timer_for()
         kept = self._look.digital if self._look is not None else {}
-        digital_left = sum(1 for number, layer in enumerate(plan.layers, start=1)
-                           if layer.digital and number not in self._rendered_layers and layer.index not in kept)
+        digital_numbers = tuple(number for number, layer in enumerate(plan.layers, start=1)
+                                if layer.digital and number not in self._rendered_layers and layer.index not in kept)
+        digital_left = len(digital_numbers)
         if self._photo_steps is None:
             per_layer = 4 if self.request.clean_plates else 2
             return timer.remaining_s(
@@ -931,23 +970,20 @@ class ShotSession:
                  for k in range(per_layer)],
                 download_pending=False, homing=not getattr(self.station, "_homed", True),
                 digital_layers=digital_left)
-        steps = self._photo_steps[self._photos_taken:]
-        if steps and steps[0].first_of_layer:
-            # The next layer's render, its focus move and its first frame's settle (the frame goes up
-            # while the motor turns) may be behind us already.
-            first, changes = steps[0], {}
-            if first.layer_number in self._rendered_layers:
-                changes["rendered"] = True
-            if self._moved_to_layer >= first.layer_number:
-                changes.update(move_steps=0.0, settled=True)
-            steps = [dataclasses.replace(first, **changes), *steps[1:]]
+        # A layer rendered already (the next one, made during this layer's photos) costs no more.
+        steps = [dataclasses.replace(step, rendered=True) if step.first_of_layer and step.layer_number
+                 in self._rendered_layers else step for step in self._photo_steps[self._photos_taken:]]
+        if steps and steps[0].first_of_layer and self._moved_to_layer >= steps[0].layer_number:
+            # The next layer's focus move and its first frame's settle (the frame goes up while
+            # the motor turns) may be behind us already.
+            steps = [dataclasses.replace(steps[0], move_steps=0.0, settled=True), *steps[1:]]
         # Homing is part of what is left until the station has homed (the schedule made before it
         # starts from the motor's position then; the approach is the move to the first layer).
         # A download is pending after an overlapped photo only: a highlight frame waits for its own.
         taken = self._photo_steps[self._photos_taken - 1] if 0 < self._photos_taken <= len(self._photo_steps) else None
         pending = self._photos_taken > 0 and (taken is None or taken.overlapped)
         return timer.remaining_s(steps, download_pending=pending, homing=not getattr(self.station, "_homed", True),
-                                 digital_layers=digital_left)
+                                 digital_layers=digital_left, digital_numbers=digital_numbers)
 
     def _schedule(self, targets: list[int], start_steps: float, photos_per_layer: list[int]) -> None:
         from app.shoot.timing import PhotoStep

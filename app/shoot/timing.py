@@ -120,6 +120,8 @@ class ShotTimer:
         # convolution, a small file): its share of the excess (measured when the station opened).
         self.plain_share: float = float(getattr(station, "host_plain_share", 1.0) or 1.0)
         self.digital_render_s: float | None = getattr(station, "digital_render_s", None)
+        # The session makes the next layer before a layer's last photo (PerformanceOptions.render_ahead).
+        self.render_ahead = False
 
     # -- what is measured along the way ---------------------------------------------------
     def saw_photo(self, frame) -> None:
@@ -149,6 +151,11 @@ class ShotTimer:
             self.station.host_excess_per_photo = self.host_excess_per_photo
 
     # -- the model ------------------------------------------------------------------------
+    def _layer_s(self, photo: PhotoStep, host: float) -> float:
+        """A layer's host time before its first frame (real time only): the look's last shot's
+        figure for it, else the mean of this shot's layers so far."""
+        return self.layer_render_s.get(photo.layer_number, host) if self.realtime else 0.0
+
     def download_s(self) -> float:
         size = self.file_bytes
         if size is None:
@@ -165,42 +172,68 @@ class ShotTimer:
                                 poll_interval_s=getattr(self.station.focus, "_poll_interval_s", 0.0))
 
     def remaining_s(self, photos: list[PhotoStep], *, download_pending: bool, homing: bool = False,
-                    approach_steps: float = 0.0, digital_layers: int = 0) -> float:
+                    approach_steps: float = 0.0, digital_layers: int = 0,
+                    digital_numbers: tuple[int, ...] | None = None) -> float:
         """The time from now to the end of the last download, for ``photos`` still to take and
         ``digital_layers`` still to render (host time, counted on a clock that runs in real time).
-        ``download_pending``: the previous photo is still downloading (its time is counted once)."""
+        ``download_pending``: the previous photo is still downloading (its time is counted once).
+
+        With ``render_ahead`` (the session's, :class:`app.shoot.performance.PerformanceOptions`)
+        the host work of the next layer, and of the digital layers before it (``digital_numbers``:
+        their layer numbers, where known), is made before a layer's last photo: it overlaps that
+        photo's settle and the previous photo's download. Only the first layer still to render
+        (the host makes it before any photo left) and the digital layers before it are waited
+        for apart."""
         lag = self.timing.shutter_lag_s
         download = self.download_s()
         host = (sum(self.host_render_s) / len(self.host_render_s)) if (self.realtime and self.host_render_s) else 0.0
         total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
         if self.host_excess_per_photo is not None:
             total += self.host_excess_per_photo * sum(self.plain_share if photo.plain else 1.0 for photo in photos)
-        if self.realtime and digital_layers:
-            digital = self.digital_render_s if self.digital_render_s is not None else DIGITAL_RENDER_FACTOR * host
+        digital = self.digital_render_s if self.digital_render_s is not None else DIGITAL_RENDER_FACTOR * host
+        ahead = self.render_ahead and digital_numbers is not None and self.realtime
+        if self.realtime and digital_layers and not ahead:
             total += digital_layers * digital
         pending = download_pending and self.overlap
-        for photo in photos:
+        for i, photo in enumerate(photos):
             move = self.move_s(photo.move_steps) if photo.first_of_layer else 0.0
-            render = self.layer_render_s.get(photo.layer_number, host) \
-                if self.realtime and photo.first_of_layer and not photo.rendered else 0.0
+            render = self._layer_s(photo, host) if photo.first_of_layer and not photo.rendered else 0.0
+            if ahead:
+                following = photos[i + 1] if i + 1 < len(photos) else None
+                if i == 0:
+                    # The digital layers before this photo's layer are made before it.
+                    total += digital * sum(1 for n in digital_numbers if n < photo.layer_number)
+                if i > 0 and photo.first_of_layer:
+                    render = 0.0        # made before the previous layer's last photo
+                if following is None:
+                    # The last photo: the digital layers after it are made before it.
+                    render_next = digital * sum(1 for n in digital_numbers if n > photo.layer_number)
+                elif following.first_of_layer:
+                    render_next = self._layer_s(following, host) if not following.rendered else 0.0
+                    render_next += digital * sum(1 for n in digital_numbers
+                                                 if photo.layer_number < n < following.layer_number)
+                else:
+                    render_next = 0.0
+            else:
+                render_next = 0.0
             settle = 0.0 if photo.settled else self.settle_s
             exposure = lag + photo.exposure_factor * self.exposure_s
             if self.overlap and not photo.overlapped:
                 # Sequential (a highlight bracket): the previous download and the frame's settle
                 # (and a layer's focus move) first, then the exposure and its own download.
-                waits = [settle + render, move + render]
+                waits = [settle + render, move + render, render_next]
                 if pending:
                     waits.append(download)
                 total += max(waits) + exposure + download
                 pending = False
             elif self.overlap:
-                waits = [settle + render, move + render]
+                waits = [settle + render, move + render, render_next]
                 if pending:
                     waits.append(download)
                 total += exposure + max(waits)
                 pending = True
             else:
-                total += render + move + settle + exposure + download
+                total += render + render_next + move + settle + exposure + download
         if pending:
             total += download
         return total

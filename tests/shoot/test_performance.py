@@ -194,7 +194,7 @@ def test_options_are_checked_and_come_from_the_configuration(tmp_path):
     path = tmp_path / "config.toml"
     path.write_text("schema_version = 1\n[performance]\ndigital_render_bands = 1\nfree_render_targets = false\n"
                     "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n"
-                    "threaded_after_last_capture = false\nkeep_look = false\n")
+                    "threaded_after_last_capture = false\nrender_ahead = false\nkeep_look = false\n")
     assert assembly.performance_options(load_config(path)) == PerformanceOptions.off()
     request = assembly.shot_request(load_config(path), scene="room-spheres")
     assert request.performance == PerformanceOptions.off()
@@ -231,3 +231,39 @@ def test_a_shot_with_the_measures_is_the_shot_without_them(scene, gl_context):
     difference = np.abs(pictures[0] - pictures[1])
     # A flipped multisample at an in-focus edge of the banded digital layer moves a code or two.
     assert difference.max() <= 3 and np.mean(difference > 0) < 1e-3
+
+
+def test_a_layer_rendered_during_the_previous_layers_photos_makes_the_same_shot(scene, gl_context):
+    """render_ahead moves the next layer's host work (and a digital layer's) before a layer's last
+    photo: the same frames go up, so the photos, the modelled time and the picture are the same;
+    only the order of the host's steps differs."""
+    output = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
+    shots = []
+    for ahead in (False, True):
+        with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=(600, 400), seed=3) as station:
+            session = ShotSession(station, ShotRequest(scene=scene, lens=lens_for(scene), output=output,
+                                                       performance=PerformanceOptions(render_ahead=ahead)),
+                                  gl_context=gl_context)
+            shots.append((session.run(), [(t.layer, t.step) for t in session.timings]))
+    (before, steps_before), (after, steps_after) = shots
+    assert after.record["digital_layers"] and after.record["highlight_layers"]
+    np.testing.assert_array_equal(before.image, after.image)
+    assert before.record["photos"] == after.record["photos"]
+    assert before.record["device_time_s"] == pytest.approx(after.record["device_time_s"], abs=1e-9)
+
+    def renders_before_last_capture(steps):
+        """The layers whose render step comes before the previous photographed layer's last capture."""
+        early, last_capture = set(), {}
+        for position, (layer, step) in enumerate(steps):
+            if step.startswith("capture"):
+                last_capture[layer] = position
+        captured = sorted(last_capture, key=last_capture.get)
+        for previous, following in zip(captured, captured[1:]):
+            render_at = next(p for p, (layer, step) in enumerate(steps) if layer == following and step == "render")
+            if render_at < last_capture[previous]:
+                early.add(following)
+        return early
+
+    assert renders_before_last_capture(steps_before) == set()
+    assert renders_before_last_capture(steps_after) == set(sorted({layer for layer, step in steps_after
+                                                                    if step.startswith("capture")})[1:])

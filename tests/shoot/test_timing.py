@@ -121,6 +121,31 @@ def test_a_kept_look_s_layers_are_estimated_with_their_own_host_time():
         assert timer.remaining_s(steps, download_pending=False) == pytest.approx(plain - 0.8)
 
 
+def test_a_layer_made_ahead_overlaps_the_previous_layers_last_photo():
+    """render_ahead: the next layer's host time (and a digital layer's before it) is waited for
+    together with the last photo's settle and the previous download, not after the last photo; the
+    first layer still to render is made before any photo."""
+    from app.shoot.timing import PhotoStep
+
+    timing = CameraTiming(shutter_lag_s=0.12, download_overhead_s=0.35, download_bytes_per_s=12e6, buffered=True)
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, camera_timing=timing) as station:
+        timer = ShotTimer(station, overlap=True)
+        timer.file_bytes = 0.3e6
+        timer.realtime, timer.host_render_s, timer.digital_render_s = True, [0.4], 0.7
+        timer.layer_render_s = {3: 1.5}
+        lag, exposure, download, settle = 0.12, timer.exposure_s, timer.download_s(), timer.settle_s
+        shot = lag + exposure
+        steps = [PhotoStep(1, True, 0.0), PhotoStep(1, False, 0.0), PhotoStep(3, True, 0.0), PhotoStep(3, False, 0.0)]
+        # Without: layer 1 made, then its photos; the digital layer 2 and layer 3 after them.
+        assert timer.remaining_s(steps, download_pending=False, digital_layers=1, digital_numbers=(2,)) == \
+            pytest.approx(0.7 + (shot + settle + 0.4) + (shot + max(settle, download)) + (shot + max(settle + 1.5, download))
+                          + (shot + max(settle, download)) + download)
+        timer.render_ahead = True
+        assert timer.remaining_s(steps, download_pending=False, digital_layers=1, digital_numbers=(2,)) == \
+            pytest.approx((shot + settle + 0.4) + (shot + max(settle, download, 0.7 + 1.5)) + (shot + max(settle, download))
+                          + (shot + max(settle, download)) + download)
+
+
 def run_and_check_estimate(station, scene, gl_context, f_number=2.8, **request):
     events = []
     session = ShotSession(station, ShotRequest(scene=scene, lens=VirtualLens(50.0, f_number, scene.focus_m, 23.7),
