@@ -34,9 +34,11 @@ class Clock(ABC):
     def sleep(self, seconds: float) -> None:
         ...
 
-    def wait_until(self, when: float) -> None:
+    def wait_until(self, when: float, *, host_deadline: float | None = None) -> None:
         """Wait until ``now()`` reaches ``when``: the end of a device action that began earlier
-        (a download, a display's settle) and ran on while the caller did other things."""
+        (a download, a display's settle) and ran on while the caller did other things.
+        ``host_deadline`` (``time.monotonic()``): when the action ends on the host, where that is
+        known; a clock whose ``now()`` is the host's (:attr:`host_time`) has it in ``when``."""
         self.sleep(when - self.now())
 
 

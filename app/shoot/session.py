@@ -185,7 +185,6 @@ class ShotSession:
         self._timer = None
         self._photo_steps = None
         self._photos_taken = 0
-        self._render_ahead = request.performance.render_ahead
         self._last_photo: PendingFrame | None = None
         self._moved_to_layer = 0
 
@@ -567,7 +566,7 @@ class ShotSession:
                     continue
                 frames, empty, highlight, exposures = made.frames, made.empty, made.highlight, made.exposures
                 support, gain = made.support, made.gain
-                if made.stored_plates and grid is not None:
+                if made.stored_plates:
                     worker.put(layer, "stored plates", (grid.plate_at(0, steps), grid.plate_at(1, steps), grid))
                 # The first frame goes up while the motor turns (the display needs no focus).
                 settled_at = self._show(layer, frames[0])
@@ -765,8 +764,8 @@ class ShotSession:
         from app.shoot.timing import ShotTimer
 
         if self._timer is None:
-            self._timer = ShotTimer(self.station, overlap=self.request.overlap_devices)
-            self._timer.render_ahead = self._render_ahead
+            self._timer = ShotTimer(self.station, overlap=self.request.overlap_devices,
+                                    render_ahead=self.request.performance.render_ahead)
         return self._timer
 
     def _check_plates(self, grid, pixels: np.ndarray, steps: int, compositor, scale: float, *,
@@ -1135,8 +1134,7 @@ class _CompositorWorker:
                                               layer.focus.scale)
             return
         else:
-            if isinstance(pixels, PendingFrame):
-                pixels = pixels.result().pixels       # decoded here, off the capture thread
+            pixels = pixels.result().pixels       # a PendingFrame: decoded here, off the capture thread
             if layers_dir is not None:
                 write_image(Path(layers_dir) / f"layer{layer.index:+d}-{role}.png", pixels)
             highlight, support, gain = extra or (None, None, 1.0)

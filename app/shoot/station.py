@@ -145,7 +145,7 @@ def open_virtual_station(preset: str = "ideal", *, rig: Rig | None = None, realt
     # runs (VirtualCamera.capture_pending). One photo's simulation, timed now, less the download
     # of a typical file, is the remaining-time estimate's first figure for that lag
     # (app.shoot.timing; each shot then measures its own).
-    host_excess = plain_share = None
+    host_excess, plain_share = None, 1.0
     if realtime:
         from app.shoot.timing import DEFAULT_BYTES_PER_PX
 
@@ -160,7 +160,7 @@ def open_virtual_station(preset: str = "ideal", *, rig: Rig | None = None, realt
     return Station(rig=model.rig, display=virtual.display, focus=virtual.focus, camera=virtual.camera,
                    clock=virtual.clock, calibration=calibration_from_virtual_truth(virtual), kind=f"virtual ({preset})",
                    virtual=virtual, plates=PlateKeeper() if plates is None else plates, camera_timing=timing,
-                   host_excess_per_photo=host_excess, host_plain_share=plain_share or 1.0)
+                   host_excess_per_photo=host_excess, host_plain_share=plain_share)
 
 
 def open_station(config, *, virtual_preset: str = "ideal", realtime: bool = False, calibration=None,

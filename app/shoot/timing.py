@@ -84,7 +84,7 @@ class PhotoStep:
 class ShotTimer:
     """Predicts the remaining time of a shot from the photos still to take."""
 
-    def __init__(self, station, *, overlap: bool):
+    def __init__(self, station, *, overlap: bool, render_ahead: bool = False):
         self.station = station
         timing = getattr(station, "camera_timing", None)
         from app.hardware.camera.base import CameraTiming
@@ -121,7 +121,7 @@ class ShotTimer:
         self.plain_share: float = float(getattr(station, "host_plain_share", 1.0) or 1.0)
         self.digital_render_s: float | None = getattr(station, "digital_render_s", None)
         # The session makes the next layer before a layer's last photo (PerformanceOptions.render_ahead).
-        self.render_ahead = False
+        self.render_ahead = render_ahead
 
     # -- what is measured along the way ---------------------------------------------------
     def saw_photo(self, frame) -> None:

@@ -139,11 +139,7 @@ class VirtualCamera(Camera):
 
     def wait_idle(self) -> None:
         self._file_made()
-        clock = self.station.clock
-        if isinstance(clock, VirtualClock):
-            clock.wait_until(self._ready_at, host_deadline=self._ready_host)
-        else:
-            clock.wait_until(self._ready_at)
+        self.station.clock.wait_until(self._ready_at, host_deadline=self._ready_host)
 
     def _file_made(self) -> None:
         """Wait for the body to have made the last capture's file: its size says when its modelled
@@ -353,7 +349,8 @@ class VirtualStation:
         shorter shutter time); ``frame``: of this display frame instead of the one on show
         (:meth:`host_photo_s`). Any thread: one photo is made at a time."""
         model = self.model
-        seen = seen or self.what_the_sensor_sees(frame)
+        if seen is None:
+            seen = self.what_the_sensor_sees(frame)
         with self._optics_lock:      # the defocus memo is shared
             screen = self._blurred_screen(seen)
             sensor = model.sensor
@@ -390,7 +387,6 @@ class VirtualStation:
         its decoding), timed on a frame of the display's size with content, or ``plain`` (one
         colour, a clean plate's: no convolution, a small file): what the virtual rig in real time
         adds to such a photo beyond the modelled camera, known before a shot has measured it."""
-
         frame = np.zeros((self.model.display.height_px, self.model.display.width_px, 3), np.uint8)
         if plain:
             frame[:] = (4, 8, 40)
