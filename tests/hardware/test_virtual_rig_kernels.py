@@ -85,6 +85,44 @@ def test_the_defocus_by_dft_is_the_correlation_in_double_precision(radius_px, ch
         np.testing.assert_allclose(got, reference, rtol=0, atol=1e-6)
 
 
+@pytest.mark.parametrize("radius_px", [2.0, 9.0, -13.5])
+@pytest.mark.parametrize("sigma", [0.0, 0.32, 0.7])
+def test_the_sensor_footprint_blurs_the_defocused_screen_as_one_lens_would(radius_px, sigma):
+    """The sensor pixel's Gaussian footprint after the defocus (``_convolve``'s ``footprint_sigma``)
+    against scipy in double precision. Where the spectrum is used (kernels from
+    ``_DFT_KERNEL_SIDE``), the footprint is folded into the kernel: the defocus over the dark
+    bezel without cropping, then the same sampled Gaussian OpenCV's blur uses, then the frame,
+    within float32 rounding everywhere, the frame's edge included (light spread past the edge
+    comes back, as a lens brings it). Small kernels blur after the crop, as before. Inside the
+    frame, by more than both kernels' reach from its edge, the two orders agree."""
+    import cv2
+    from scipy.signal import correlate
+
+    from app.hardware.virtual.imaging import _DFT_KERNEL_SIDE, _DFT_MIN_ROWS, _convolve
+    from app.hardware.virtual.lens import LensModel, psf_kernel
+
+    rng = np.random.default_rng(5)
+    frame = rng.random((_DFT_MIN_ROWS + 21, 330), dtype=np.float32)
+    lens = LensModel(focal_mm=50.0, f_number=1.8, min_focus_m=0.45, aperture_blades=7, spherical_aberration=0.4)
+    kernel = psf_kernel(radius_px, lens).astype(np.float64)
+    side = int(round(sigma * 8.0 + 1.0)) | 1
+    taps = cv2.getGaussianKernel(side, sigma, cv2.CV_32F).astype(np.float64).ravel() if sigma > 0 else np.ones(1)
+    ry, rx, rg = kernel.shape[0] // 2, kernel.shape[1] // 2, side // 2 if sigma > 0 else 0
+    defocused = correlate(frame.astype(np.float64), kernel, mode="full")        # past the edge too
+    blurred = correlate(correlate(defocused, taps[:, None], mode="same"), taps[None, :], mode="same")
+    h, w = frame.shape
+    reference = blurred[ry:ry + h, rx:rx + w]
+    got = _convolve(frame, kernel.astype(np.float32), sigma)
+    if kernel.shape[0] >= _DFT_KERNEL_SIDE or sigma == 0:
+        np.testing.assert_allclose(got, reference, rtol=0, atol=2e-6)
+    if sigma > 0:
+        after = cv2.GaussianBlur(_convolve(frame, kernel.astype(np.float32)), (0, 0), sigma,
+                                 borderType=cv2.BORDER_CONSTANT)
+        inner = (slice(ry + rg, h - ry - rg), slice(rx + rg, w - rx - rg))
+        np.testing.assert_allclose(got[inner], after[inner], rtol=0, atol=2e-6)
+        np.testing.assert_allclose(got[inner], reference[inner], rtol=0, atol=2e-6)
+
+
 def test_an_aligned_cameras_warp_samples_where_the_perspective_warp_does():
     """With an affine screen-to-sensor map (the ideal rig's aligned camera) the sensor is sampled
     by ``warpAffine``: the perspective warp's values within its 1/32-px sampling step (a smooth

@@ -53,15 +53,36 @@ def natural_vignetting(sensor: SensorModel, image_distance_mm: float) -> np.ndar
     return (1.0 / (1.0 + tan2) ** 2).astype(np.float32)
 
 
-def _convolve(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+def _convolve(image: np.ndarray, kernel: np.ndarray, footprint_sigma: float = 0.0) -> np.ndarray:
     """``image`` (H×W or H×W×C float32) correlated with ``kernel`` as OpenCV's ``filter2D`` does
-    it, outside the frame dark (the display's bezel)."""
+    it, outside the frame dark (the display's bezel), then (``footprint_sigma`` > 0) blurred by the
+    sensor pixel's Gaussian footprint of that σ (:func:`blurred_screen`). Through the spectrum the
+    footprint is folded into the kernel: one transform, and the light the defocus spreads past the
+    frame's edge is blurred back in as a lens would (a Gaussian blur after the crop takes it dark;
+    the two differ within the Gaussian's few samples of the edge, elsewhere to float rounding)."""
+    if kernel.shape[0] >= _DFT_KERNEL_SIDE and image.shape[0] >= _DFT_MIN_ROWS:
+        return _correlate_by_dft(image, _with_footprint(kernel, footprint_sigma))
     if kernel.shape == (1, 1):
-        return image * kernel[0, 0]
-    if kernel.shape[0] < _DFT_KERNEL_SIDE or image.shape[0] < _DFT_MIN_ROWS:
+        out = image * kernel[0, 0]
+    else:
         # Small kernels OpenCV applies directly, on every core already.
-        return cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_CONSTANT)
-    return _correlate_by_dft(image, kernel)
+        out = cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_CONSTANT)
+    if footprint_sigma > 0.0:
+        out = cv2.GaussianBlur(out, (0, 0), footprint_sigma, borderType=cv2.BORDER_CONSTANT)
+    return out
+
+
+def _with_footprint(kernel: np.ndarray, sigma: float) -> np.ndarray:
+    """``kernel`` convolved with the Gaussian that ``cv2.GaussianBlur`` applies to a float32 frame
+    for ``sigma`` (its side ``round(8 σ + 1)``, made odd), grown by that Gaussian's reach."""
+    if sigma <= 0.0:
+        return kernel
+    side = int(round(sigma * 8.0 + 1.0)) | 1
+    taps = cv2.getGaussianKernel(side, sigma, cv2.CV_32F)
+    reach = side // 2
+    grown = np.pad(np.asarray(kernel, np.float32), reach)
+    # The Gaussian is symmetric: filter2D's correlation is the convolution.
+    return cv2.sepFilter2D(grown, -1, taps, taps, borderType=cv2.BORDER_CONSTANT)
 
 
 #: Kernels from this side up are applied through the frame's spectrum (:func:`_correlate_by_dft`),
@@ -71,15 +92,17 @@ _DFT_MIN_ROWS = 256
 
 
 def _correlate_by_dft(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
-    """The large-kernel correlation through one padded DFT per pair of channels.
+    """The large-kernel correlation through each channel's padded real spectrum.
 
     Why not ``filter2D``: its DFT path keeps to one core, transforms the kernel again for every
-    call and every channel, and tiles the frame. Here two real channels travel as one complex
-    frame (the kernel is real, so the real part of the result is the first channel's and the
-    imaginary part the second's), the kernel's spectrum is kept for the layer's next photo (the
-    same focus, the same kernel), and a third channel (alone in its complex frame) is transformed
-    on the second core at the same time. The same values to float32 rounding (≈ 3e-7 of the
-    frame's scale, against a float64 correlation)."""
+    call and every channel, and tiles the frame. Here each channel takes a real transform (OpenCV
+    keeps half of its conjugate-symmetric spectrum, packed: half the work of a complex one), the
+    kernel's spectrum is kept for the layer's next photo (the same focus, the same kernel), and the
+    channels are split over both cores (OpenCV's DFT lets go of the interpreter lock). Two real
+    channels packed into one complex frame cost the same transform; a third, alone in its complex
+    frame, cost a whole one, and the kernel's complex spectrum twice a real one: about a quarter
+    of the CPU time less per photo than that packing. The same values to float32 rounding (≈ 3e-7
+    of the frame's scale, against a float64 correlation)."""
     planes = [image] if image.ndim == 2 else [image[..., c] for c in range(image.shape[2])]
     h, w = planes[0].shape
     kernel = np.ascontiguousarray(kernel, np.float32)
@@ -88,24 +111,20 @@ def _correlate_by_dft(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     out = np.empty_like(image)
     result = [out] if image.ndim == 2 else [out[..., c] for c in range(image.shape[2])]
 
-    def channels(c: int) -> None:
-        """Channel ``c`` as the real part, ``c + 1`` (where there is one) as the imaginary."""
-        packed = np.zeros((*spectra.padded, 2), np.float32)
-        pair = planes[c:c + 2]
-        for part, plane in enumerate(pair):
-            packed[:h, :w, part] = plane
-        # Two padded complex frames (18 MB each at 1920 × 1080), the transforms in place between them.
-        spectrum = cv2.dft(packed, flags=cv2.DFT_COMPLEX_OUTPUT)
-        cv2.mulSpectrums(spectrum, spectra.complex, 0, spectrum)
-        cv2.idft(spectrum, dst=packed, flags=cv2.DFT_SCALE)
-        for part in range(len(pair)):
-            result[c + part][...] = packed[ry:ry + h, rx:rx + w, part]
+    def channels(first: int, last: int) -> None:
+        for c in range(first, last):
+            padded = np.zeros(spectra.padded, np.float32)
+            padded[:h, :w] = planes[c]
+            spectrum = cv2.dft(padded)                      # packed (CCS) real spectrum
+            cv2.mulSpectrums(spectrum, spectra.packed, 0, spectrum)
+            back = cv2.idft(spectrum, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
+            result[c][...] = back[ry:ry + h, rx:rx + w]
 
-    jobs = [functools.partial(channels, c) for c in range(0, len(planes), 2)]
-    if len(jobs) == 1:
-        jobs[0]()
-    else:     # OpenCV's DFT lets go of the interpreter lock: the second core takes the rest
-        both_at_once(jobs[0], lambda: [job() for job in jobs[1:]])
+    if len(planes) == 1:
+        channels(0, 1)
+    else:     # the first channel(s) here, the rest on the second core
+        cut = (len(planes) + 1) // 2
+        both_at_once(lambda: channels(0, cut), lambda: channels(cut, len(planes)))
     return out
 
 
@@ -118,10 +137,10 @@ class _KernelSpectrum:
         flipped = np.zeros(self.padded, np.float32)
         # Correlation is convolution with the kernel turned by 180° (filter2D's convention).
         flipped[:kh, :kw] = kernel[::-1, ::-1]
-        self.complex = cv2.dft(flipped, flags=cv2.DFT_COMPLEX_OUTPUT)
+        self.packed = cv2.dft(flipped)
 
 
-# One kept (18 MB at 1920 × 1080): a layer's photos share their focus, so their kernel.
+# One kept (9 MB at 1920 × 1080): a layer's photos share their focus, so their kernel.
 @functools.lru_cache(maxsize=1)
 def _kernel_spectrum(kernel_bytes: bytes, shape: tuple[int, int], frame: tuple[int, int]) -> _KernelSpectrum:
     kernel = np.frombuffer(kernel_bytes, np.float32).reshape(shape)
@@ -140,35 +159,42 @@ class DefocusMemo:
         self._ones: tuple | None = None        # (psf key, blurred screen area)
         self.reused = 0
 
-    def blur_constant(self, value, shape: tuple[int, int], radius_px: float, lens: LensModel) -> np.ndarray:
-        key = (round(float(radius_px), 9), lens, shape)
+    def blur_constant(self, value, shape: tuple[int, int], radius_px: float, lens: LensModel,
+                      footprint_sigma: float = 0.0) -> np.ndarray:
+        key = (round(float(radius_px), 9), lens, shape, footprint_sigma)
         if self._ones is None or self._ones[0] != key:
-            self._ones = (key, _convolve(np.ones(shape, np.float32), psf_kernel(radius_px, lens)))
+            self._ones = (key, _convolve(np.ones(shape, np.float32), psf_kernel(radius_px, lens), footprint_sigma))
         self.reused += 1
         return self._ones[1] * np.float32(value)
 
 
 def defocus_screen(radiance: np.ndarray, blur_px: tuple[float, float, float], lens: LensModel,
-                   memo: DefocusMemo | None = None, codes: np.ndarray | None = None) -> np.ndarray:
+                   memo: DefocusMemo | None = None, codes: np.ndarray | None = None,
+                   footprint_sigma: float = 0.0) -> np.ndarray:
     """Convolve the screen's radiance with the PSF, per channel when the radii differ
-    (longitudinal colour), and varying over the field when the lens has cat's eye. With a
-    ``memo`` and the frame's 8-bit ``codes`` (one sample per pixel), a plain frame is not
-    convolved (:class:`DefocusMemo`)."""
+    (longitudinal colour), and varying over the field when the lens has cat's eye; then (σ > 0)
+    with the sensor pixel's Gaussian footprint (:func:`_convolve`). With a ``memo`` and the
+    frame's 8-bit ``codes`` (one sample per pixel), a plain frame is not convolved
+    (:class:`DefocusMemo`)."""
     same = max(blur_px) - min(blur_px) < 1e-6
     if lens.cats_eye:
-        return _defocus_field_varying(radiance, blur_px, lens)
+        # The field's blend of PSFs does not commute with the footprint: blurred after it.
+        blurred = _defocus_field_varying(radiance, blur_px, lens)
+        if footprint_sigma > 0.0:
+            blurred = cv2.GaussianBlur(blurred, (0, 0), footprint_sigma, borderType=cv2.BORDER_CONSTANT)
+        return blurred
     plain = (memo is not None and codes is not None and codes.shape == radiance.shape
              and all(codes[..., c].min() == codes[..., c].max() for c in range(3)))
     if same and not plain:
-        return _convolve(radiance, psf_kernel(blur_px[1], lens))
+        return _convolve(radiance, psf_kernel(blur_px[1], lens), footprint_sigma)
     out = np.empty_like(radiance)
     for c in range(3):
         channel = np.ascontiguousarray(radiance[..., c])
         radius = blur_px[1] if same else blur_px[c]
         if plain:
-            out[..., c] = memo.blur_constant(channel.flat[0], channel.shape, radius, lens)
+            out[..., c] = memo.blur_constant(channel.flat[0], channel.shape, radius, lens, footprint_sigma)
         else:
-            out[..., c] = _convolve(channel, psf_kernel(radius, lens))
+            out[..., c] = _convolve(channel, psf_kernel(radius, lens), footprint_sigma)
     return out
 
 
@@ -296,14 +322,12 @@ def blurred_screen(radiance: np.ndarray, *, lens: LensModel, extension_mm: float
     h_s, w_s, _ = radiance.shape
     blur_px = tuple(lens.screen_blur_mm(extension_mm, sensor_to_screen_mm, channel_offset_mm=offset)
                     / pitch_mm * oversample for offset in lens.channel_offsets_mm())
-    blurred = defocus_screen(radiance, blur_px, lens, memo, codes)
     m = lens.magnification(extension_mm, sensor_to_screen_mm)
     # A sensor pixel integrates over its area (and the camera's anti-aliasing filter spreads it a
     # little more): in display samples its footprint is p_c / (m pitch / oversample).
     footprint = sensor.pitch_mm / (m * pitch_mm / oversample)
     sigma = 0.45 * footprint
-    if sigma > 0.3:
-        blurred = cv2.GaussianBlur(blurred, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    blurred = defocus_screen(radiance, blur_px, lens, memo, codes, footprint_sigma=sigma if sigma > 0.3 else 0.0)
     homography = camera_from_screen(screen_size=(w_s // oversample, h_s // oversample), oversample=oversample,
                                     pitch_mm=pitch_mm, magnification=m, sensor=sensor,
                                     standard_magnification=standard_magnification, misalignment=misalignment)
