@@ -254,7 +254,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
                 "more frames: the first carries its light up to this many whites over white, the next the rest (0: one frame)", 0.0, 1024.0),
         Setting("hide_interiors", bool, True, "A layer does not draw the inside of an object cut open at its front end"),
         Setting("seam_fill", bool, True, "Where a surface crosses a seam, the back layer repeats it behind the front layer's blurred edge (when surface_join is off)"),
-        Setting("surface_join", bool, False, "Where a surface crosses a seam, its slices are added in the blend instead of laid over each other; such seams are clean cuts (for layers finer than the paper's)"),
+        Setting("surface_join", bool, False, "Where a surface crosses a seam, its slices are added in the blend instead of laid over each other, at every sigma; such seams are clean cuts"),
+        Setting("surface_join_below_sigma_px", float, 2.5, "Join surfaces (as surface_join) where sigma, scaled to a picture 1203 px wide, is at most this; 0 = only with surface_join", 0.0, 50.0),
     ),
     # How a shot spends memory and time (app.shoot.performance), each off-able for comparison.
     "performance": _section(

@@ -159,7 +159,7 @@ class LayerPlan:
 def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: float, far_m: float = math.inf,
                 antimoire: bool = True, depth_mm: np.ndarray | None = None, seam_tolerance_layers: float = 0.25,
                 seam_dissolve: bool = True, seam_dissolve_wide_only: bool = True, digital_coc_px: float = 0.0,
-                content_weights: np.ndarray | None = None) -> LayerPlan:
+                content_weights: np.ndarray | None = None, joined: bool = False) -> LayerPlan:
     """Plan the layers a scene spanning ``near_m`` to ``far_m`` (``inf`` for an open background) needs.
 
     A rig with ``screen_px_per_output_px == 0`` gets it fitted to this picture; the plan's ``rig``
@@ -171,8 +171,9 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
     ``depth_mm``, the scene's pin-hole axial depth map, makes the seams scene-aware
     (:func:`app.optics.seams.choose_seams`, within ``seam_tolerance_layers``; ``seam_dissolve``:
     eq 6's dissolve where a surface crosses a seam everywhere, else a clean cut there too;
-    ``seam_dissolve_wide_only``: that dissolve only where the crossing surface is mostly wide);
-    without it the seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
+    ``seam_dissolve_wide_only``: that dissolve only where the crossing surface is mostly wide;
+    ``joined``: the slices of crossing surfaces are added in the blend, every crossed seam a clean
+    cut, and the plan says so); without it the seams are eq 6's. Layers whose centre COC radius is under ``digital_coc_px`` are marked
     ``digital`` (composited from the renderer instead of photographed).
 
     ``content_weights`` (with ``depth_mm``, the same size: the pin-hole image's light per pixel,
@@ -228,7 +229,7 @@ def plan_layers(lens: VirtualLens, output: OutputFormat, rig: Rig, *, near_m: fl
             layer_map = np.where(depth > 0, layer_of_distance(np.where(depth > 0, depth, 1.0), **optics), np.nan)
         seams = {s.index: s for s in choose_seams(layer_map, list(indices), ldot=output.ldot,
                                                   tolerance=seam_tolerance_layers, layer_of_infinity=l_inf,
-                                                  dissolve=seam_dissolve,
+                                                  dissolve=seam_dissolve, joined=joined,
                                                   wide_only_sigma_px=output.sigma_px if seam_dissolve_wide_only else None)}
     # Each layer's range in continuous layers: eq 4's boundaries, or the scene-aware seams.
     ranges = {}

@@ -178,11 +178,13 @@ def _counts_below(data: np.ndarray, thresholds: np.ndarray, *, inclusive: bool =
 
 def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: float,
                  layer_of_infinity: float | None = None, dissolve: bool = True,
-                 wide_only_sigma_px: float | None = None) -> list[Seam]:
+                 wide_only_sigma_px: float | None = None, joined: bool = False) -> list[Seam]:
     """Seams behind each of ``indices`` but the last (the farthest layer has none).
     ``dissolve``: eq 6's dissolve at seams that a surface crosses everywhere (step 4);
     ``wide_only_sigma_px`` (the plan's σ, output px = the layer map's pixels): only where the
     crossing is mostly on wide surfaces (:func:`wide_crossing_share`), a clean cut elsewhere.
+    ``joined``: the slices of a crossing surface are added in the blend (``surface_join``): every
+    crossed seam is a clean cut.
 
     ``layer_map``: the continuous layer (eq 4) of every pin-hole pixel, H×W (``inf``/NaN where
     no geometry: the background at infinity, which belongs to the farthest layer anyway).
@@ -228,10 +230,13 @@ def choose_seams(layer_map: np.ndarray, indices, *, ldot: float, tolerance: floa
                       f"moved {position - nominal:+.2f} layer into a depth gap; no surface crosses it") + ": clean cut"
         else:
             crossed = f"a surface crosses it ({cross} neighbour pairs) everywhere within ±{tolerance:g} layer: "
-            wide = None if not wide_only else wide_crossing_share(
+            wide = None if not wide_only or joined else wide_crossing_share(
                 layer_map, position, _seam_reach_px(index, wide_only_sigma_px, layer_of_infinity),
                 continuity=continuity, to_silhouette=to_silhouette)
-            if dissolve and (wide is None or wide >= WIDE_CROSSING_SHARE):
+            if joined:
+                width = 0.0
+                reason = crossed + "eq 6's boundary, a clean cut (the surface's slices are added in the blend)"
+            elif dissolve and (wide is None or wide >= WIDE_CROSSING_SHARE):
                 width = float(ldot)
                 reason = crossed + "eq 6's boundary and dissolve kept" + (
                     "" if wide is None else f" ({100 * wide:.0f} % of the crossing on wide surfaces)")

@@ -45,10 +45,14 @@
   holds its own slice only (the front slice drawn there transparent, hiding what lies behind it),
   and a seam a surface crosses is a clean cut (no eq 6 dissolve). "Over" of two blurred slices of
   one surface leaves a crack, which the fill closes with the front slice's colour: once the slices
-  are narrower than the blur (σ halved), the front slices weigh ever more. Off by default: at the
-  paper's σ it measured -0.21 / 0 / +0.21 dB (room-spheres, fence, holiday, 600 × 400), holiday's
-  in-focus pixels -1.25 dB, and it adds about 30 ms after the last capture at 1203 × 800; it is
-  for smaller σ (σ/2: room-spheres +2.15, holiday +2.94 dB on the shot at 300 × 200).
+  are narrower than the blur (σ halved), the front slices weigh ever more. ``surface_join`` uses
+  it at every σ; ``surface_join_below_sigma_px`` (2.5) uses it where the layers' σ, scaled to a
+  picture 1203 px wide (the paper's σ is 5 px there; the same layers at any size), is at most
+  that (0: only with ``surface_join``). Measured on the σ series (600 × 400, default rig, ideal,
+  overall dB, join against the fill): at the paper's σ bust -0.12, room-spheres -0.18,
+  still-life +0.25, the others 0; at σ/2 +0.30 to +3.55 (bust, fence, holiday, room-spheres,
+  still-life), night-street 0; at σ/4 +0.02 to +3.57, holiday 0. At 300 × 200 the same sign
+  pattern at the paper's σ and σ/2. It adds about 30 ms after the last capture at 1203 × 800.
 - ``highlight_brackets``: a layer whose light exceeds the display's white is shown as a base
   frame (clipped at white) and highlight frames (the excess scaled into range) photographed with
   proportionally longer exposure, merged in linear light before matting; the scene gain is then 1
@@ -82,6 +86,10 @@ import numpy as np
 from app.errors import InvalidParameterError
 from app.optics.seams import silhouette_distance
 
+#: The paper's picture width (px): ``surface_join_below_sigma_px`` is a σ at this width, so that a
+#: picture of any size with the same layers decides alike.
+PAPER_WIDTH_PX = 1203
+
 
 @dataclass(frozen=True)
 class FidelityOptions:
@@ -106,6 +114,7 @@ class FidelityOptions:
     hide_interiors: bool = True
     seam_fill: bool = True
     surface_join: bool = False
+    surface_join_below_sigma_px: float = 2.5
 
     def __post_init__(self):
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:
@@ -119,16 +128,26 @@ class FidelityOptions:
         if not (self.highlight_ladder_weight == 0.0 or 1.0 <= self.highlight_ladder_weight <= 1024.0):
             raise InvalidParameterError(
                 f"highlight_ladder_weight must be 0 (one frame) or 1..1024, got {self.highlight_ladder_weight!r}")
+        if not 0.0 <= self.surface_join_below_sigma_px <= 50.0:
+            raise InvalidParameterError(f"surface_join_below_sigma_px must be between 0 and 50 px (at 1203 px wide), "
+                                        f"got {self.surface_join_below_sigma_px!r}")
         if not 1.0 <= self.max_highlight_exposure <= 1024.0:
             raise InvalidParameterError(
                 f"max_highlight_exposure must be 1..1024 times the shot's exposure, got {self.max_highlight_exposure!r}")
+
+    def joins_surfaces(self, output) -> bool:
+        """Whether a shot of ``output`` adds the slices of the surfaces its seams cut
+        (``surface_join``, or its σ at 1203 px wide at most ``surface_join_below_sigma_px``)."""
+        at_paper_width = output.sigma_px * PAPER_WIDTH_PX / output.width_px
+        return self.surface_join or at_paper_width <= self.surface_join_below_sigma_px + 1e-9
 
     @classmethod
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, digital_texture_filter=False,
                    digital_pinhole_interior=False, content_coc=False, highlight_brackets=False, layer_support=False,
-                   seamless_preview=False, hide_interiors=False, seam_fill=False, surface_join=False)
+                   seamless_preview=False, hide_interiors=False, seam_fill=False, surface_join=False,
+                   surface_join_below_sigma_px=0.0)
 
     @classmethod
     def from_config(cls, config) -> "FidelityOptions":
@@ -186,7 +205,8 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
     from app.optics.plan import content_weights, plan_layers
     from app.render.layers import depth_range_m_of, scene_depth_map_mm, scene_pinhole
 
-    if options.surface_join:
+    joined = options.joins_surfaces(output)
+    if joined:
         # The slices of a surface are added (app.compose.surface_join), not cross-faded: a seam a
         # surface crosses is a clean cut (eq 6's dissolve would put its range in both layers).
         output = dataclasses.replace(output, ldot=0.0)
@@ -205,7 +225,7 @@ def plan_for_scene(scene, lens, output, rig, options: FidelityOptions, *, near_m
                        seam_tolerance_layers=options.seam_tolerance_layers, seam_dissolve=options.seam_dissolve,
                        seam_dissolve_wide_only=options.seam_dissolve_wide_only,
                        digital_coc_px=options.digital_coc_px if options.digital_in_focus else 0.0,
-                       content_weights=content_weights(pinhole) if content else None)
+                       content_weights=content_weights(pinhole) if content else None, joined=joined)
 
 
 def disc_kernel(radius_px: float) -> np.ndarray:

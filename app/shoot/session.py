@@ -318,7 +318,7 @@ class ShotSession:
             look = self._look
             layout = self._layout(plan)
             fidelity = self.request.fidelity
-            masks_wanted = fidelity.seam_fill or fidelity.surface_join
+            masks_wanted = fidelity.seam_fill or fidelity.joins_surfaces(self.request.output)
             missing_masks = masks_wanted and _masks_missing(look, plan, layout)
             if self.look_reused and not missing_masks:
                 return False
@@ -365,7 +365,7 @@ class ShotSession:
 
         fidelity = self.request.fidelity
         return digital_layer(renderer, plan, layer, fill=fill, hide_interiors=fidelity.hide_interiors,
-                             fill_punch=fidelity.surface_join, picture=self._picture)
+                             fill_punch=fidelity.joins_surfaces(self.request.output), picture=self._picture)
 
     def _kept_look(self):
         """The station's kept work for this shot's scene and look (:mod:`app.shoot.looks`), or None,
@@ -445,8 +445,8 @@ class ShotSession:
         dither = 1.0 if request.fidelity.dither else 0.0
         from app.shoot.fidelity import SeamFill
 
-        # With surface_join the fill's masks punch the front slice out of the back layer instead.
-        join = request.fidelity.surface_join
+        # Where surfaces are joined the fill's masks punch the front slice out of the back layer instead.
+        join = request.fidelity.joins_surfaces(request.output)
         fill = SeamFill(renderer, plan, layout.margin) if request.fidelity.seam_fill or join else None
         digital_fill = SeamFill(digital_renderer, plan) if (request.fidelity.seam_fill or join) and digital_renderer \
             else None
@@ -1028,6 +1028,7 @@ class ShotSession:
             "plates": dict(self.plates_info), "overlap_devices": self.request.overlap_devices,
             "scene_gain": self.scene_gain,
             "fidelity": dataclasses.asdict(self.request.fidelity),
+            "surfaces_joined": self.request.fidelity.joins_surfaces(self.request.output),
             "performance": dataclasses.asdict(self.request.performance),
             "look_reused": self.look_reused,
             "highlight_layers": self.highlight_layers, "layer_gains": self.layer_gains,
@@ -1072,7 +1073,8 @@ class _CompositorWorker:
             output_size=(request.output.width_px, request.output.height_px),
             output_from_display=np.linalg.inv(layout.display_from_output()), calibration=station.calibration,
             backgrounds=request.background_colours(), use_plates=request.clean_plates, camera_size=camera_size,
-            scene_gain=self.session.scene_gain, surface_join=request.fidelity.surface_join)
+            scene_gain=self.session.scene_gain,
+            surface_join=request.fidelity.joins_surfaces(request.output))
         _check_camera_sees_picture(self.compositor, request.output)
         self.thread = threading.Thread(target=self._run, name="compositor", daemon=True)
         self.thread.start()

@@ -6,9 +6,9 @@ to the size), PSNR overall / occlusion boundaries / in focus:
 
 - ``paper``: eq 6 layers as they were (``hide_interiors`` and ``seam_fill`` off);
 - ``hide``: ``hide_interiors`` on;
-- ``hide+fill``: both on (the defaults);
-- ``hide+join``: ``hide_interiors`` and ``surface_join`` (off by default: for finer layers than the
-  paper's): crossed seams clean cuts,
+- ``hide+fill``: both on (the defaults at the paper's σ);
+- ``hide+join``: ``hide_interiors`` and ``surface_join`` (by default only where σ is at most half
+  the paper's, ``surface_join_below_sigma_px``; here at every σ): crossed seams clean cuts,
   the front slice punched out of the back layer, the slices of a surface added in the blend;
 - ``planar exact``: the ``hide+fill`` layers composited per aperture ray instead of blurred and
   blended: for each of N aperture points each unblurred layer is shifted by its COC times the
@@ -103,7 +103,9 @@ def run(bench, *, scenes=("room-spheres", "fence", "holiday"), size=(300, 200)) 
         for divisor in (1, 2, 4):
             sized = dataclasses.replace(output, sigma_px=output.sigma_px / divisor)
             # The plan differs with surface_join (its crossed seams are clean cuts).
-            plans = {join: plan_for_scene(t["scene"], t["lens"], sized, Rig(), FidelityOptions(surface_join=join),
+            # The fill's rows with the join's default rule off: the fill at every σ.
+            plans = {join: plan_for_scene(t["scene"], t["lens"], sized, Rig(),
+                                          FidelityOptions(surface_join=join, surface_join_below_sigma_px=0.0),
                                           ctx=ctx) for join in (False, True)}
             row = [name, round(sized.sigma_px, 3), len(plans[False].layers)]
             for label, hide, fill, join in VARIANTS:

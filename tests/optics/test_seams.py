@@ -43,6 +43,11 @@ def test_a_floor_crossing_the_seam_keeps_the_dissolve_or_is_cut_cleanly_when_ask
         # Without the dissolve the same boundary, cut cleanly: the shot's seam fill closes the crack.
         assert clean.position == seam.position and clean.crossing_pairs == seam.crossing_pairs
         assert clean.dissolve == 0.0 and "clean cut (the seam fill closes its crack)" in clean.reason
+    # Where the shot adds the slices of crossing surfaces (surface_join), every crossed seam is a
+    # clean cut, and the plan says why, even with the dissolve asked for (ldot as eq 6's).
+    for joined in choose_seams(rows, [-1, 0, 1, 2], ldot=LDOT, tolerance=0.25, joined=True):
+        assert joined.dissolve == 0.0 and joined.crossing_pairs > 0
+        assert "slices are added in the blend" in joined.reason and "dissolve kept" not in joined.reason
 
 
 def test_a_bulb_before_a_far_wall_is_not_one_surface_with_it():

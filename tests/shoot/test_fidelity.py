@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from app.colour import linear_to_srgb8
+from app.errors import InvalidParameterError
 from app.optics import OutputFormat, Rig, VirtualLens, distance_of_layer_mm, plan_layers
 from app.render.reference import render_reference
 from app.render.scene import Material, Scene, quad_part
@@ -197,6 +198,27 @@ def test_the_configuration_s_defaults_are_the_options_defaults():
     assert FidelityOptions(**defaults()["fidelity"]) == FidelityOptions()
 
 
+def test_surfaces_are_joined_by_default_only_where_the_layers_are_finer_than_half_the_papers_sigma():
+    """``surface_join_below_sigma_px``: σ scaled to a picture 1203 px wide (the paper's σ is 5 px
+    there), so that pictures of one plan at two sizes decide alike; ``surface_join`` joins at any
+    σ, and 0 leaves the fill everywhere else."""
+    default = FidelityOptions()
+    assert not default.joins_surfaces(OutputFormat(1203, 800, sigma_px=5.0))          # the paper's σ
+    assert default.joins_surfaces(OutputFormat(1203, 800, sigma_px=2.5))              # half of it
+    assert default.joins_surfaces(OutputFormat(1203, 800, sigma_px=1.25))
+    paper_at = {width: 5.0 * width / 1203 for width in (600, 300)}                      # the bench's σ
+    assert not default.joins_surfaces(OutputFormat(600, 400, sigma_px=paper_at[600]))
+    assert default.joins_surfaces(OutputFormat(600, 400, sigma_px=paper_at[600] / 2))
+    assert not default.joins_surfaces(OutputFormat(300, 200, sigma_px=paper_at[300]))
+    assert default.joins_surfaces(OutputFormat(300, 200, sigma_px=paper_at[300] / 4))
+    assert not default.joins_surfaces(OutputFormat(600, 400, sigma_px=1.3))           # 2.6 px at 1203
+    assert FidelityOptions(surface_join=True).joins_surfaces(OutputFormat(1203, 800, sigma_px=5.0))
+    assert not FidelityOptions(surface_join_below_sigma_px=0.0).joins_surfaces(OutputFormat(1203, 800, sigma_px=0.5))
+    assert not FidelityOptions.off().joins_surfaces(OutputFormat(1203, 800, sigma_px=0.5))
+    with pytest.raises(InvalidParameterError, match="surface_join_below_sigma_px"):
+        FidelityOptions(surface_join_below_sigma_px=-1.0)
+
+
 def test_a_whole_shot_with_surface_join_joins_its_crossed_seams(gl_context):
     """``surface_join`` (off by default) through a whole shot on the virtual rig: its crossed seams
     are clean cuts, the compositor adds their slices, and the picture stays that of the shot without
@@ -216,6 +238,7 @@ def test_a_whole_shot_with_surface_join_joins_its_crossed_seams(gl_context):
                                                        fidelity=FidelityOptions(surface_join=join)), gl_context=gl_context)
             result = session.run()
         assert result.record["fidelity"]["surface_join"] is join
+        assert result.record["surfaces_joined"] is join          # σ 5 px at 1203 px wide: only on request
         pictures.append(result.image)
         plans.append(session.plan)
     crossed = [layer for layer in plans[1].layers[:-1] if layer.dissolve_layers == 0.0]

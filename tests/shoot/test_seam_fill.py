@@ -174,7 +174,10 @@ def test_a_floor_whose_slices_are_narrower_than_the_blur_joins_them(gl_context):
     far_m = metres_of_layer(14.0, sigma_mm)
     scene = striped_floor(near_m, far_m, stripes=8)
     reference = render_reference(gl_context, scene, LENS, FINE_OUTPUT, samples=128)
-    filled = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), FidelityOptions(surface_join=False), near_m=near_m * 0.98,
+    # σ 0.25 px at 200 px wide is 1.5 px at 1203: joined by default; the fill only with the rule off.
+    assert FidelityOptions().joins_surfaces(FINE_OUTPUT)
+    fill_only = FidelityOptions(surface_join=False, surface_join_below_sigma_px=0.0)
+    filled = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), fill_only, near_m=near_m * 0.98,
                             far_m=math.inf, ctx=gl_context)
     joined = plan_for_scene(scene, LENS, FINE_OUTPUT, Rig(), FidelityOptions(surface_join=True), near_m=near_m * 0.98,
                             far_m=math.inf, ctx=gl_context)
