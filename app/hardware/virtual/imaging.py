@@ -81,7 +81,7 @@ def _with_footprint(kernel: np.ndarray, sigma: float) -> np.ndarray:
     taps = cv2.getGaussianKernel(side, sigma, cv2.CV_32F)
     reach = side // 2
     grown = np.pad(np.asarray(kernel, np.float32), reach)
-    # The Gaussian is symmetric: filter2D's correlation is the convolution.
+    # sepFilter2D correlates; the Gaussian is symmetric, so this is the convolution.
     return cv2.sepFilter2D(grown, -1, taps, taps, borderType=cv2.BORDER_CONSTANT)
 
 
