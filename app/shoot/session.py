@@ -998,7 +998,8 @@ class ShotSession:
             plain = max(0, count - 2 - len(exposures))
             # A frame at the shot's own exposure (T = 1) is an ordinary photo: no setting changes.
             sequential = [exposure != 1.0 for exposure in exposures]
-            if not exposures and number in self._expected_brackets and number not in self._rendered_layers:
+            expected = not exposures and number in self._expected_brackets and number not in self._rendered_layers
+            if expected:
                 # Expected, not yet rendered: its frames more, at the exposures the look's last
                 # shot took, else at the base exposure until T is known.
                 known = (self._look.shot_brackets or {}).get(number) if self._look is not None else None
@@ -1010,7 +1011,7 @@ class ShotSession:
             steps += [PhotoStep(number, k == 0, (target - previous) if k == 0 else 0.0,
                                 exposure_factor=exposures[k - first_highlight] if k >= first_highlight else 1.0,
                                 overlapped=not (k >= first_highlight and sequential[k - first_highlight]),
-                                plain=k < plain)
+                                plain=k < plain, brackets_expected=expected and k == 0)
                       for k in range(count)]
             previous = target
         self._photo_steps = steps

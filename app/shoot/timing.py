@@ -38,7 +38,8 @@ the layers so far is not inflated by it. A shot of a look the station kept
 (:mod:`app.shoot.looks`) knows more: each layer's host time and highlight frames from the look's
 last shot, which it takes for the layers still to come instead of that mean (a far layer, which
 draws the room behind everything, takes several times a near one's) and of the pin-hole image's
-guess at the brackets.
+guess at the brackets. Without them, a layer the pin-hole image expects to take highlight frames
+counts :data:`BRACKET_HOST_FACTOR` of that mean more until it is rendered.
 """
 
 from __future__ import annotations
@@ -52,6 +53,11 @@ DEFAULT_MOVE_S = 0.25            # a focus drive without a motion model (the lib
 HOMING_ESTIMATE_S = 0.6          # homing depends on where the motor stood: a typical figure
 PRIOR_PHOTOS = 4                 # the last shot's host lag counts as this many of this shot's photos
 DIGITAL_RENDER_FACTOR = 4.0      # a digital in-focus layer's render against a photographed one's (measured 4.4x)
+#: A layer expected to take highlight frames, until it is rendered: its host time is a plain layer's
+#: and this many more, for its highlight split and frames (and bracketed layers lie far, where
+#: renders cost more). Measured against the mean of a shot's plain layers at 1203 × 800: 1.65
+#: (room-spheres), 1.8, 2.1 and 2.6 (still-life), 6.6 (night-street's ladder of frames).
+BRACKET_HOST_FACTOR = 1.7
 
 
 def trapezoid_move_s(distance_steps: float, *, max_speed_steps_s: float, max_accel_steps_s2: float,
@@ -79,6 +85,7 @@ class PhotoStep:
     rendered: bool = False        # the layer's render is done (the host's time for it is spent)
     settled: bool = False         # its frame went up during the focus move, which is done: no settle left
     plain: bool = False           # a plain frame (a clean plate, a check photo): its host lag is plain_share's
+    brackets_expected: bool = False  # (first of a layer) expected to take highlight frames, not yet rendered
 
 
 class ShotTimer:
@@ -153,8 +160,14 @@ class ShotTimer:
     # -- the model ------------------------------------------------------------------------
     def _layer_s(self, photo: PhotoStep, host: float) -> float:
         """A layer's host time before its first frame (real time only): the look's last shot's
-        figure for it, else the mean of this shot's layers so far."""
-        return self.layer_render_s.get(photo.layer_number, host) if self.realtime else 0.0
+        figure for it, else the mean of this shot's layers so far (:data:`BRACKET_HOST_FACTOR` more
+        for a layer expected to take highlight frames)."""
+        if not self.realtime:
+            return 0.0
+        known = self.layer_render_s.get(photo.layer_number)
+        if known is not None:
+            return known
+        return host * (1.0 + BRACKET_HOST_FACTOR) if photo.brackets_expected else host
 
     def download_s(self) -> float:
         size = self.file_bytes

@@ -121,6 +121,26 @@ def test_a_kept_look_s_layers_are_estimated_with_their_own_host_time():
         assert timer.remaining_s(steps, download_pending=False) == pytest.approx(plain - 0.8)
 
 
+def test_a_layer_expected_to_bracket_is_estimated_with_its_split_until_rendered():
+    """A layer the pin-hole image expects to take highlight frames (``brackets_expected``) costs
+    the mean host time and BRACKET_HOST_FACTOR of it more (its split and frames); a layer the
+    look's last shot measured keeps its own figure; off the real-time clock the host costs nothing."""
+    from app.shoot.timing import BRACKET_HOST_FACTOR, PhotoStep
+
+    timing = CameraTiming(shutter_lag_s=0.12, download_overhead_s=0.35, download_bytes_per_s=12e6, buffered=True)
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, camera_timing=timing) as station:
+        timer = ShotTimer(station, overlap=False)
+        timer.file_bytes = 0.3e6
+        timer.realtime, timer.host_render_s = True, [0.4]
+        plain = timer.remaining_s([PhotoStep(1, True, 0.0), PhotoStep(2, True, 0.0)], download_pending=False)
+        flagged = [PhotoStep(1, True, 0.0), PhotoStep(2, True, 0.0, brackets_expected=True)]
+        assert timer.remaining_s(flagged, download_pending=False) == pytest.approx(plain + BRACKET_HOST_FACTOR * 0.4)
+        timer.layer_render_s = {2: 1.5}
+        assert timer.remaining_s(flagged, download_pending=False) == pytest.approx(plain - 0.4 + 1.5)
+        timer.realtime = False
+        assert timer.remaining_s(flagged, download_pending=False) == pytest.approx(plain - 0.8)
+
+
 def test_a_layer_made_ahead_overlaps_the_previous_layers_last_photo():
     """render_ahead: the next layer's host time (and a digital layer's before it) is waited for
     together with the last photo's settle and the previous download, not after the last photo; the
