@@ -69,6 +69,11 @@ class ShotRequest:
     fidelity: FidelityOptions = field(default_factory=FidelityOptions)   # issue 12's measures (app.shoot.fidelity)
     performance: PerformanceOptions = field(default_factory=PerformanceOptions)   # memory and time (issue 13)
 
+    @property
+    def joins_surfaces(self) -> bool:
+        """Whether this shot adds the slices of surfaces its seams cut (:meth:`FidelityOptions.joins_surfaces`)."""
+        return self.fidelity.joins_surfaces(self.output)
+
     def background_colours(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         try:
             return BACKGROUNDS[self.backgrounds[0]], BACKGROUNDS[self.backgrounds[1]]
@@ -318,7 +323,7 @@ class ShotSession:
             look = self._look
             layout = self._layout(plan)
             fidelity = self.request.fidelity
-            masks_wanted = fidelity.seam_fill or fidelity.joins_surfaces(self.request.output)
+            masks_wanted = fidelity.seam_fill or self.request.joins_surfaces
             missing_masks = masks_wanted and _masks_missing(look, plan, layout)
             if self.look_reused and not missing_masks:
                 return False
@@ -365,7 +370,7 @@ class ShotSession:
 
         fidelity = self.request.fidelity
         return digital_layer(renderer, plan, layer, fill=fill, hide_interiors=fidelity.hide_interiors,
-                             fill_punch=fidelity.joins_surfaces(self.request.output), picture=self._picture)
+                             fill_punch=self.request.joins_surfaces, picture=self._picture)
 
     def _kept_look(self):
         """The station's kept work for this shot's scene and look (:mod:`app.shoot.looks`), or None,
@@ -446,7 +451,7 @@ class ShotSession:
         from app.shoot.fidelity import SeamFill
 
         # Where surfaces are joined the fill's masks punch the front slice out of the back layer instead.
-        join = request.fidelity.joins_surfaces(request.output)
+        join = request.joins_surfaces
         fill = SeamFill(renderer, plan, layout.margin) if request.fidelity.seam_fill or join else None
         digital_fill = SeamFill(digital_renderer, plan) if (request.fidelity.seam_fill or join) and digital_renderer \
             else None
@@ -1029,7 +1034,7 @@ class ShotSession:
             "plates": dict(self.plates_info), "overlap_devices": self.request.overlap_devices,
             "scene_gain": self.scene_gain,
             "fidelity": dataclasses.asdict(self.request.fidelity),
-            "surfaces_joined": self.request.fidelity.joins_surfaces(self.request.output),
+            "surfaces_joined": self.request.joins_surfaces,
             "performance": dataclasses.asdict(self.request.performance),
             "look_reused": self.look_reused,
             "highlight_layers": self.highlight_layers, "layer_gains": self.layer_gains,
@@ -1074,8 +1079,7 @@ class _CompositorWorker:
             output_size=(request.output.width_px, request.output.height_px),
             output_from_display=np.linalg.inv(layout.display_from_output()), calibration=station.calibration,
             backgrounds=request.background_colours(), use_plates=request.clean_plates, camera_size=camera_size,
-            scene_gain=self.session.scene_gain,
-            surface_join=request.fidelity.joins_surfaces(request.output))
+            scene_gain=self.session.scene_gain, surface_join=request.joins_surfaces)
         _check_camera_sees_picture(self.compositor, request.output)
         self.thread = threading.Thread(target=self._run, name="compositor", daemon=True)
         self.thread.start()

@@ -102,8 +102,8 @@ def run(bench, *, scenes=("room-spheres", "fence", "holiday"), size=(300, 200)) 
         series = {label: [] for label, *_ in VARIANTS}
         for divisor in (1, 2, 4):
             sized = dataclasses.replace(output, sigma_px=output.sigma_px / divisor)
-            # The plan differs with surface_join (its crossed seams are clean cuts).
-            # The fill's rows with the join's default rule off: the fill at every σ.
+            # The plan differs with surface_join (its crossed seams are clean cuts); the fill's rows
+            # have the join's default rule off, so they are the fill at every σ.
             plans = {join: plan_for_scene(t["scene"], t["lens"], sized, Rig(),
                                           FidelityOptions(surface_join=join, surface_join_below_sigma_px=0.0),
                                           ctx=ctx) for join in (False, True)}

@@ -67,9 +67,13 @@ def _convolve(image: np.ndarray, kernel: np.ndarray, footprint_sigma: float = 0.
     else:
         # Small kernels OpenCV applies directly, on every core already.
         out = cv2.filter2D(image, -1, kernel, borderType=cv2.BORDER_CONSTANT)
-    if footprint_sigma > 0.0:
-        out = cv2.GaussianBlur(out, (0, 0), footprint_sigma, borderType=cv2.BORDER_CONSTANT)
-    return out
+    return _footprint_blur(out, footprint_sigma)
+
+
+def _footprint_blur(image: np.ndarray, sigma: float) -> np.ndarray:
+    """``image`` blurred by the sensor pixel's Gaussian footprint (σ in screen samples; 0: as it is),
+    outside the frame dark."""
+    return cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT) if sigma > 0.0 else image
 
 
 def _with_footprint(kernel: np.ndarray, sigma: float) -> np.ndarray:
@@ -179,10 +183,7 @@ def defocus_screen(radiance: np.ndarray, blur_px: tuple[float, float, float], le
     same = max(blur_px) - min(blur_px) < 1e-6
     if lens.cats_eye:
         # The field's blend of PSFs does not commute with the footprint: blurred after it.
-        blurred = _defocus_field_varying(radiance, blur_px, lens)
-        if footprint_sigma > 0.0:
-            blurred = cv2.GaussianBlur(blurred, (0, 0), footprint_sigma, borderType=cv2.BORDER_CONSTANT)
-        return blurred
+        return _footprint_blur(_defocus_field_varying(radiance, blur_px, lens), footprint_sigma)
     plain = (memo is not None and codes is not None and codes.shape == radiance.shape
              and all(codes[..., c].min() == codes[..., c].max() for c in range(3)))
     if same and not plain:
