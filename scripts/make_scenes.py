@@ -643,7 +643,7 @@ def night_street() -> GltfBuilder:
             height = 7.0 + 3.0 * ((k * 7 + (side > 0) * 3) % 4)
             _add(b, box(1.0, height, 8.6), facade, name="house", translation=(side * 5.0, height / 2, z - 4.3))
     steel = b.material(base=(0.25, 0.26, 0.28, 1), metallic=1.0, roughness=0.45, name="lamp post")
-    glow = b.material(base=(0, 0, 0, 1), emissive=(1.0, 0.78, 0.45), emissive_strength=25.0, name="lamp")
+    glow = b.material(base=(0, 0, 0, 1), emissive=(1.0, 0.78, 0.45), emissive_strength=25.0, unlit=True, name="lamp")
     post = lathe([(0.0, 0.0), (0.07, 0.0), (0.06, 0.3), (0.045, 0.35), (0.04, 3.5), (0.0, 3.5)], 16)
     bulb = uv_sphere(1.0, 16, 8)
     for side in (-1, 1):
@@ -651,8 +651,12 @@ def night_street() -> GltfBuilder:
             x = side * 3.8
             _add(b, post, steel, name="lamp post", translation=(x, 0.0, z))
             _add(b, bulb, glow, name="lamp", translation=(x, 3.6, z), scale=(0.13, 0.13, 0.13))
+            # The lamp's light is in its bulb, and the bulb is unlit (its glow is its emission). The
+            # renderer casts no shadows: a light just under the bulb (inside the post, where it
+            # was) lit the surfaces around it from centimetres, slivers under a pixel at hundreds
+            # of times white that the reference's aperture views caught here and there.
             light = b.light("point", colour=(1.0, 0.8, 0.55), intensity=25.0, range_m=25.0)
-            b.node(light=light, translation=(x, 3.4, z), name="street lamp")
+            b.node(light=light, translation=(x, 3.6, z), name="street lamp")
     sign_mr = packed_metallic_roughness(0.3 + 0.2 * smooth_noise((128, 128), seed=91), 0.0)
     sign_paint = b.material(texture=b.image_png(poster_texture()), metallic=0.0, roughness=1.0,
                             metallic_roughness=b.image_png(sign_mr), name="sign")

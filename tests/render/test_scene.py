@@ -290,6 +290,25 @@ def test_the_scenes_worth_a_photo_use_pbr_textures_and_deep_focus_ranges(gl_cont
         assert near < 0.8 * scene.focus_m and far > 2.5 * scene.focus_m, (name, near, scene.focus_m, far)
 
 
+def test_night_streets_lamps_shine_from_inside_their_unlit_bulbs(bundled):
+    """Each street lamp's point light sits inside its glowing bulb, and the bulb is unlit. The
+    renderer casts no shadows: a light just under the bulb (inside the post, where it was) lit the
+    surfaces around it from centimetres, slivers under a pixel at hundreds of times white that the
+    reference's aperture views caught here and there (128 against 256 samples: 39.4 dB, against
+    46.5 dB now)."""
+    scene = load_scene(bundled["night-street"])
+    bulbs = [p for p in scene.parts if p.material.name == "lamp"]
+    lamps = [light for light in scene.lights if light.kind == "point"]
+    assert len(bulbs) == len(lamps) == 12
+    for light in lamps:
+        position = np.asarray(light.position)
+        # A bulb is a sphere: the light is inside it within its radius of its centre.
+        inside = [b for b in bulbs if np.linalg.norm(position - (b.positions.min(0) + b.positions.max(0)) / 2)
+                  < np.ptp(b.positions[:, 0]) / 2]
+        assert len(inside) == 1, light.position
+        assert inside[0].material.unlit and max(inside[0].material.emissive) > 1.0
+
+
 def test_blender_style_export_carries_every_material_feature(tmp_path):
     from tests.render.blender_style import blender_style_glb
 
