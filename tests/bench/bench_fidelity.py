@@ -106,6 +106,14 @@ class Fidelity:
                 for peer_name, peer in (("gather", gather_bokeh), ("scatter", scatter_bokeh))}
 
 
+def _reference_note(reference) -> str:
+    """The reference's samples R and how far R/2 agrees with it: a PSNR against a reference that
+    has not converged measures the reference's own noise as well (night-street's lamps did so
+    until their lights were moved into the bulbs)."""
+    verdict = "" if reference.converged else f", NOT converged (< {CONVERGED_DB:g} dB)"
+    return f"{reference.samples} ({reference.check_db:.1f} dB{verdict})"
+
+
 def quality_table(bench, fid: Fidelity, scenes, looks, rigs) -> list[dict]:
     rows, results = [], []
     for name in scenes:
@@ -121,13 +129,15 @@ def quality_table(bench, fid: Fidelity, scenes, looks, rigs) -> list[dict]:
                              *(_fmt(v) for v in s), *(_fmt(v) for v in peers["gather"]),
                              *(_fmt(v) for v in peers["scatter"]), f"{s[0] - best:+.2f}", f"{s[1] - best_b:+.2f}",
                              f"{s[2] - gather_f:+.2f}" if not math.isnan(gather_f) else "–",
-                             round(shot.record["device_time_s"], 1), round(wall, 1)])
+                             round(shot.record["device_time_s"], 1), round(wall, 1),
+                             _reference_note(fid.truth(name, look)["reference"])])
                 print(f"  {name} {look[0]} {preset}: shot {_fmt(s[0])}/{_fmt(s[1])}/{_fmt(s[2])} dB", flush=True)
     bench.text("PSNR dB (sRGB 8-bit) against the converged reference: overall / occlusion boundaries / in focus "
-               f"(reference |COC| < {IN_FOCUS_COC_PX:g} px); Δ = shot − best peer (in focus: − gather):")
+               f"(reference |COC| < {IN_FOCUS_COC_PX:g} px); Δ = shot − best peer (in focus: − gather); reference: its "
+               f"samples R (PSNR of R/2 against R; converged above {CONVERGED_DB:g} dB):")
     bench.table(["scene", "look", "rig", "M", "photos", "shot", "shot bnd", "shot focus", "gather", "gather bnd",
                  "gather focus", "scatter", "scatter bnd", "scatter focus", "Δ overall", "Δ bnd", "Δ focus vs gather",
-                 "device s", "wall s"], rows)
+                 "device s", "wall s", "reference"], rows)
     if results:
         n = len(results)
         over = [r["shot"][0] - max(r["peers"]["gather"][0], r["peers"]["scatter"][0]) for r in results]
