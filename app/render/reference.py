@@ -13,7 +13,9 @@ evaluated from each aperture point, as a real lens sees it.
 Aperture samples: a Vogel (golden-angle) spiral, point ``i`` at radius ``A sqrt((i + 0.5)/N)`` and
 angle ``i · 137.5° + θ₀`` — equal-area stratified over the disc, deterministic; ``seed`` picks the
 rotation ``θ₀`` (seed 0: ``θ₀ = 0``). Antialiasing is the :class:`LayerRenderer`'s ``msaa`` (the same
-setting as the layers it is compared with); there is no sub-pixel jitter.
+setting as the layers it is compared with); there is no sub-pixel jitter. ``supersample`` renders
+the views at a multiple of the output's pixels and averages them down (pixel sampling converged
+too; see :func:`render_reference`).
 
 Default N: :data:`DEFAULT_SAMPLES` = 256, from a convergence measurement at 1203 × 800 with
 50 mm f/1.8, MSAA 4 (PSNR of the N-sample image against the 2N-sample one, linear light clipped
@@ -23,6 +25,7 @@ holiday 63.3, 68.1, 72.1 dB. 256 keeps ~10 dB above the 45 dB aim on the harder 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -34,6 +37,7 @@ from app.render.scene import Scene
 
 DEFAULT_SAMPLES = 256
 MAX_SAMPLES = 65536
+MAX_SUPERSAMPLE = 8
 _GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
 
 
@@ -53,12 +57,30 @@ def aperture_samples_mm(aperture_mm: float, samples: int, *, seed: int = 0) -> n
 
 def render_reference(ctx, scene: Scene, lens: VirtualLens, output: OutputFormat, *, samples: int = DEFAULT_SAMPLES,
                      seed: int = 0, progress=None, msaa: int = DEFAULT_MSAA, margin: float = 0.0,
-                     renderer: LayerRenderer | None = None) -> np.ndarray:
+                     renderer: LayerRenderer | None = None, supersample: int = 1) -> np.ndarray:
     """The thin-lens image of ``scene`` (``float32`` linear H×W×3, top row first).
 
     ``progress(done, total)`` is called after each aperture sample. ``renderer`` reuses an existing
     :class:`LayerRenderer` for this scene, lens and output (its ``msaa`` then applies).
+
+    ``supersample`` S > 1 renders every view at S × the output's pixels (its textures filtered for
+    those pixels) and averages each S × S block: the image converged in pixel sampling as well
+    as in aperture sampling. One view shades each pixel once (MSAA samples coverage, not
+    shading), with textures filtered over the pixel's footprint, so where the shading varies
+    within a pixel (a roughness map's puddles beside dry asphalt) the plain reference depends on
+    its own resolution: night-street's at 600 × 400 moved by 34.9 dB PSNR from S = 1 to S = 2.
+    It costs S² as much.
     """
+    if isinstance(supersample, bool) or not isinstance(supersample, int) or not 1 <= supersample <= MAX_SUPERSAMPLE:
+        raise InvalidParameterError(f"supersample must be a whole number from 1 to {MAX_SUPERSAMPLE}, got {supersample!r}")
+    if supersample > 1:
+        if renderer is not None or margin:
+            raise InvalidParameterError("a supersampled reference makes its own renderer and has no margin")
+        fine = dataclasses.replace(output, width_px=output.width_px * supersample,
+                                   height_px=output.height_px * supersample)
+        image = render_reference(ctx, scene, lens, fine, samples=samples, seed=seed, progress=progress, msaa=msaa)
+        return image.reshape(output.height_px, supersample, output.width_px, supersample, 3).mean(axis=(1, 3),
+                                                                                                   dtype=np.float32)
     points_m = aperture_samples_mm(lens.aperture_mm, samples, seed=seed) / 1000.0
     own = renderer is None
     if own:

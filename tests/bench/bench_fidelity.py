@@ -251,7 +251,7 @@ def _settings(quick: bool):
 
 
 def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=None, cap=None, first=None,
-        fidelity=None, parts=("quality", "sigma", "highlights", "banding"), sensor_px=None) -> None:
+        fidelity=None, parts=("quality", "sigma", "highlights", "banding"), sensor_px=None, supersample: int = 1) -> None:
     from app.render.gl import create_headless_context
 
     settings = _settings(bench.quick)
@@ -262,7 +262,8 @@ def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=Non
     if sensor_px is not None:
         settings["sensor_px"] = sensor_px
     ctx = create_headless_context()
-    cache = ReferenceCache(ctx, Path(os.environ.get("BENCH_REFERENCE_CACHE", bench.out_dir / "cache")))
+    cache = ReferenceCache(ctx, Path(os.environ.get("BENCH_REFERENCE_CACHE", bench.out_dir / "cache")),
+                           supersample=supersample)
     # References depend on the reference renderer and the scenes, not on the layer shaders this
     # issue changes: keyed on those two only, so before/after runs share them.
     cache.code = _reference_code_hash()
@@ -275,7 +276,7 @@ def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=Non
     bench.section(f"Fidelity (issue 12): {out.width_px} × {out.height_px}, σ {out.sigma_px:g} px, rig "
                   f"{'small' if settings['rig'] is not None else 'default'}, camera "
                   f"{'x'.join(map(str, settings['sensor_px'])) if settings['sensor_px'] else '3008x2000'}, reference cap "
-                  f"{fid.cap}; options "
+                  f"{fid.cap}{f', views at {supersample} x the pixels' if supersample > 1 else ''}; options "
                   f"{fidelity or 'defaults'}; load {os.getloadavg()[0]:.1f}")
     if "quality" in parts:
         quality_table(bench, fid, scenes, looks, rigs or settings["rigs"])
@@ -301,6 +302,8 @@ def main() -> int:
     parser.add_argument("--look", action="append", type=int)
     parser.add_argument("--rig", action="append")
     parser.add_argument("--cap", type=int, default=256)
+    parser.add_argument("--supersample", type=int, default=1,
+                        help="render each reference view at S x the output's pixels and average them down (S² the cost)")
     parser.add_argument("--paper-sigma", action="store_true",
                         help="σ 5 px of the paper's 1203 px width, scaled to --size (the same layers as full size)")
     parser.add_argument("--first", type=int, default=32)
@@ -315,7 +318,8 @@ def main() -> int:
     run(bench, scenes=args.scene, looks=[LOOKS[i] for i in args.look] if args.look else LOOKS[:1], rigs=args.rig,
         output=OutputFormat(w, h, sigma_px=sigma), small_rig=args.small_rig, cap=args.cap, first=args.first, fidelity=options,
         parts=tuple(args.part) if args.part else ("quality", "sigma", "highlights", "banding"),
-        sensor_px=tuple(int(v) for v in args.sensor_px.lower().split("x")) if args.sensor_px else None)
+        sensor_px=tuple(int(v) for v in args.sensor_px.lower().split("x")) if args.sensor_px else None,
+        supersample=args.supersample)
     print(f"report: {bench.write('fidelity.md')}")
     return 0
 

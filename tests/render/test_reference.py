@@ -105,6 +105,34 @@ def test_in_focus_plane_stays_sharp(gl_context):
     assert psnr(image, sharp) > 50.0
 
 
+def test_a_supersampled_reference_integrates_detail_finer_than_a_pixel(gl_context):
+    """Unlit stripes one texel wide (nearest filtering: no mip level averages them), 1.37 texels
+    to an output pixel, on the in-focus plane (every aperture view sees them alike). A pixel's
+    light is the mean over its area: between 0.27 and 0.73 of white here, 0.5 on average. One
+    shading sample per pixel gives only black or white; 4 × 4 per pixel gives the area means."""
+    stripes = np.zeros((4, 256, 4), np.uint8)
+    stripes[:, 1::2, :3] = 255
+    stripes[..., 3] = 255
+    output = OutputFormat(64, 48)
+    lens = VirtualLens(50.0, 1.8, PLANE_M, 23.7)
+    focal_px = 64 * 50.0 / 23.7 * PLANE_M / (PLANE_M - 0.05)          # the image distance v_f, eq 1
+    half_width_m = 256 / 1.37 / focal_px * PLANE_M / 2
+    plane = quad_part((0.0, 0.0, -PLANE_M), half_width_m, half_width_m,
+                      material=Material(unlit=True, base_texture=Texture(stripes, "clamp", "clamp", nearest=True)))
+    scene = Scene.from_meshes([plane], name="stripes")
+    one = render_reference(gl_context, scene, lens, output, samples=4)[8:40, 8:56, 1]
+    fine = render_reference(gl_context, scene, lens, output, samples=4, supersample=4)
+    assert fine.shape == (48, 64, 3) and fine.dtype == np.float32
+    fine = fine[8:40, 8:56, 1]
+    assert np.mean(np.abs(one - 0.5) > 0.45) > 0.9                  # black or white
+    assert np.abs(fine - 0.5).max() < 0.3                            # measured 0.25
+    assert abs(float(fine.mean()) - 0.5) < 0.02
+    with pytest.raises(InvalidParameterError):
+        render_reference(gl_context, scene, lens, output, samples=4, supersample=0)
+    with pytest.raises(InvalidParameterError):
+        render_reference(gl_context, scene, lens, output, samples=4, supersample=2, margin=0.1)
+
+
 def test_aperture_samples_are_deterministic_and_fill_the_disc():
     a = aperture_samples_mm(13.9, 512)
     np.testing.assert_array_equal(a, aperture_samples_mm(13.9, 512))
