@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import cv2
 import numpy as np
 
 from app.errors import InvalidParameterError
@@ -79,8 +80,8 @@ def render_reference(ctx, scene: Scene, lens: VirtualLens, output: OutputFormat,
         fine = dataclasses.replace(output, width_px=output.width_px * supersample,
                                    height_px=output.height_px * supersample)
         image = render_reference(ctx, scene, lens, fine, samples=samples, seed=seed, progress=progress, msaa=msaa)
-        return image.reshape(output.height_px, supersample, output.width_px, supersample, 3).mean(axis=(1, 3),
-                                                                                                   dtype=np.float32)
+        # A whole-number reduction by area is the S × S block mean (as the digital layers average down).
+        return cv2.resize(image, (output.width_px, output.height_px), interpolation=cv2.INTER_AREA)
     points_m = aperture_samples_mm(lens.aperture_mm, samples, seed=seed) / 1000.0
     own = renderer is None
     if own:

@@ -15,7 +15,7 @@ from scipy.optimize import least_squares
 from app.errors import InvalidParameterError
 from app.optics import OutputFormat, VirtualLens, coc_radius_mm
 from app.optics.units import output_px_from_virtual_mm
-from app.render.layers import LayerRenderer
+from app.render.layers import LayerRenderer, pixel_focal_length_px
 from app.render.reference import aperture_samples_mm, render_reference
 from app.render.scene import Material, Scene, Texture, quad_part
 from scripts.make_scenes import smooth_noise
@@ -115,8 +115,7 @@ def test_a_supersampled_reference_integrates_detail_finer_than_a_pixel(gl_contex
     stripes[..., 3] = 255
     output = OutputFormat(64, 48)
     lens = VirtualLens(50.0, 1.8, PLANE_M, 23.7)
-    focal_px = 64 * 50.0 / 23.7 * PLANE_M / (PLANE_M - 0.05)          # the image distance v_f, eq 1
-    half_width_m = 256 / 1.37 / focal_px * PLANE_M / 2
+    half_width_m = 256 / 1.37 / pixel_focal_length_px(lens, output) * PLANE_M / 2
     plane = quad_part((0.0, 0.0, -PLANE_M), half_width_m, half_width_m,
                       material=Material(unlit=True, base_texture=Texture(stripes, "clamp", "clamp", nearest=True)))
     scene = Scene.from_meshes([plane], name="stripes")

@@ -293,7 +293,7 @@ def test_the_scenes_worth_a_photo_use_pbr_textures_and_deep_focus_ranges(gl_cont
 def test_night_streets_lamps_shine_from_inside_their_unlit_bulbs(bundled):
     """Each street lamp's point light sits inside its glowing bulb, and the bulb is unlit. The
     renderer casts no shadows: a light just under the bulb (inside the post, where it was) lit the
-    surfaces around it from centimetres, slivers under a pixel at hundreds of times white that the
+    surfaces around it from centimetres, small slivers at hundreds of times white that the
     reference's aperture views caught here and there (128 against 256 samples: 39.4 dB, against
     46.5 dB now)."""
     scene = load_scene(bundled["night-street"])
