@@ -393,11 +393,16 @@ class LayerRenderer:
     filtered (their mip level chosen) for a pixel this many of this image's pixels across; a render
     at ``n``× a picture's pixels, box-averaged down to it, passes ``n`` so that its textures come
     out as the picture's own render shows them (only the coverage of edges gains from the
-    supersampling). Use as a context manager or call :meth:`release`.
+    supersampling); a jittered reference passes a fraction (its views sample finer mip levels at
+    points spread over each pixel). ``anisotropic`` (default on): mipmapped textures are filtered
+    with 8× anisotropy; llvmpipe (Mesa 22.3) then ignores the mip bias that ``texture_footprint``
+    sets (measured: footprints 1/16 to 1 render bit-identical), so a fraction needs it off. Use
+    as a context manager or call :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
-                 transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True, texture_footprint: float = 1.0):
+                 transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True, texture_footprint: float = 1.0,
+                 anisotropic: bool = True):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -408,9 +413,10 @@ class LayerRenderer:
             raise SceneError(f"scene {scene.name}: {len(scene.lights)} lights, the renderer takes at most {MAX_LIGHTS}")
         if isinstance(bands, bool) or not isinstance(bands, int) or not 1 <= bands <= 64:
             raise InvalidParameterError(f"bands must be an integer from 1 to 64, got {bands!r}")
-        if not (isinstance(texture_footprint, (int, float)) and 1.0 <= texture_footprint <= 16.0):
-            raise InvalidParameterError(f"texture_footprint must be a number from 1 to 16, got {texture_footprint!r}")
+        if not (isinstance(texture_footprint, (int, float)) and 1.0 / 64.0 <= texture_footprint <= 16.0):
+            raise InvalidParameterError(f"texture_footprint must be a number from 1/64 to 16, got {texture_footprint!r}")
         self.texture_footprint = float(texture_footprint)
+        self.anisotropic = bool(anisotropic)
         self.ctx, self.scene, self.output, self.lens, self.msaa = ctx, scene, output, lens, msaa
         # Render targets one horizontal band of the image tall, the bands drawn one after another
         # through a viewport shifted by whole pixels (the same rasterisation, the same pixels):
@@ -531,7 +537,7 @@ class LayerRenderer:
             else:
                 tex.build_mipmaps()
                 tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-                tex.anisotropy = 8.0
+                tex.anisotropy = 8.0 if self.anisotropic else 1.0
             self._gpu_textures[key] = tex
             self._objects.append(tex)
         return self._gpu_textures[key]
@@ -631,13 +637,15 @@ class LayerRenderer:
         return self.output.width_px + 2 * px, self.output.height_px + 2 * py
 
     def projection(self, near_m: float, *, margin: float = 0.0, lens_offset_m=(0.0, 0.0),
-                   far_m: float | None = None) -> np.ndarray:
+                   far_m: float | None = None, pixel_offset=(0.0, 0.0)) -> np.ndarray:
         """The off-axis projection (row-major 4×4) for a near plane at ``near_m`` (and a far plane
         at ``far_m``, by default beyond all geometry).
 
         ``lens_offset_m`` shifts the eye in the lens plane (camera x, y, metres); the window is
         sheared so that the focus plane ``z = −u_f`` projects where it does from the lens centre
-        (the accumulation reference; Haeberli & Akeley 1990).
+        (the accumulation reference; Haeberli & Akeley 1990). ``pixel_offset`` (x right, y up, in
+        this image's pixels) moves the point each pixel samples away from its centre (a jittered
+        reference integrates the pixel's area over its views).
         """
         w, h = self.image_size(margin)
         n, far = float(near_m), self.far_m if far_m is None else float(far_m)
@@ -645,7 +653,8 @@ class LayerRenderer:
             raise InvalidParameterError(f"near plane {n:g} m must lie between 0 and the far plane {far:g} m")
         half_w, half_h = w / 2.0 / self.focal_px * n, h / 2.0 / self.focal_px * n
         focus_m = self.lens.focus_m
-        cx, cy = -n * lens_offset_m[0] / focus_m, -n * lens_offset_m[1] / focus_m
+        cx = -n * lens_offset_m[0] / focus_m + n * float(pixel_offset[0]) / self.focal_px
+        cy = -n * lens_offset_m[1] / focus_m + n * float(pixel_offset[1]) / self.focal_px
         left, right, bottom, top = cx - half_w, cx + half_w, cy - half_h, cy + half_h
         return np.array([
             [2 * n / (right - left), 0, (right + left) / (right - left), 0],
@@ -654,7 +663,7 @@ class LayerRenderer:
             [0, 0, -1, 0]])
 
     def _draw(self, *, mode: int, near_mm: float, margin: float, fbo, clear, lens_offset_m=(0.0, 0.0),
-              layer_uniforms=None, fill=None, band_y0: int = 0) -> None:
+              layer_uniforms=None, fill=None, band_y0: int = 0, pixel_offset=(0.0, 0.0)) -> None:
         """``fill``: ``(fill_front_mm, mask_texture, punch)`` of a seam fill (:meth:`render_layer`), or None;
         ``band_y0``: the band's first row (from the bottom) in a banded renderer."""
         if self._released:
@@ -684,7 +693,7 @@ class LayerRenderer:
             far_m = min(self.far_m, max(u["u_transitive_end_mm"] * (1.0 + 1e-4) / 1000.0, near_m * (1.0 + 1e-4)))
         p["u_view"].write(_matrix_bytes(view))
         p["u_proj"].write(_matrix_bytes(self.projection(near_m, margin=margin, lens_offset_m=lens_offset_m,
-                                                        far_m=far_m)))
+                                                        far_m=far_m, pixel_offset=pixel_offset)))
         p["u_eye"].value = tuple(float(v) for v in eye)
         p["u_mode"].value = mode
         p["u_front_mm"].value = float(near_mm)

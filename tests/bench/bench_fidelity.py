@@ -251,7 +251,8 @@ def _settings(quick: bool):
 
 
 def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=None, cap=None, first=None,
-        fidelity=None, parts=("quality", "sigma", "highlights", "banding"), sensor_px=None, supersample: int = 1) -> None:
+        fidelity=None, parts=("quality", "sigma", "highlights", "banding"), sensor_px=None, supersample: int = 1,
+        jitter: bool = False) -> None:
     from app.render.gl import create_headless_context
 
     settings = _settings(bench.quick)
@@ -263,7 +264,7 @@ def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=Non
         settings["sensor_px"] = sensor_px
     ctx = create_headless_context()
     cache = ReferenceCache(ctx, Path(os.environ.get("BENCH_REFERENCE_CACHE", bench.out_dir / "cache")),
-                           supersample=supersample)
+                           supersample=supersample, jitter=jitter)
     # References depend on the reference renderer and the scenes, not on the layer shaders this
     # issue changes: keyed on those two only, so before/after runs share them.
     cache.code = _reference_code_hash()
@@ -276,7 +277,8 @@ def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=Non
     bench.section(f"Fidelity (issue 12): {out.width_px} × {out.height_px}, σ {out.sigma_px:g} px, rig "
                   f"{'small' if settings['rig'] is not None else 'default'}, camera "
                   f"{'x'.join(map(str, settings['sensor_px'])) if settings['sensor_px'] else '3008x2000'}, reference cap "
-                  f"{fid.cap}{f', views at {supersample} x the pixels' if supersample > 1 else ''}; options "
+                  f"{fid.cap}{f', views at {supersample} x the pixels' if supersample > 1 else ''}"
+                  f"{', views jittered over the pixel' if jitter else ''}; options "
                   f"{fidelity or 'defaults'}; load {os.getloadavg()[0]:.1f}")
     if "quality" in parts:
         quality_table(bench, fid, scenes, looks, rigs or settings["rigs"])
@@ -304,6 +306,8 @@ def main() -> int:
     parser.add_argument("--cap", type=int, default=256)
     parser.add_argument("--supersample", type=int, default=1,
                         help="render each reference view at S x the output's pixels and average them down (S² the cost)")
+    parser.add_argument("--jitter", action="store_true",
+                        help="jitter each reference view over the pixel, textures filtered finer (pixel area integrated)")
     parser.add_argument("--paper-sigma", action="store_true",
                         help="σ 5 px of the paper's 1203 px width, scaled to --size (the same layers as full size)")
     parser.add_argument("--first", type=int, default=32)
@@ -319,7 +323,7 @@ def main() -> int:
         output=OutputFormat(w, h, sigma_px=sigma), small_rig=args.small_rig, cap=args.cap, first=args.first, fidelity=options,
         parts=tuple(args.part) if args.part else ("quality", "sigma", "highlights", "banding"),
         sensor_px=tuple(int(v) for v in args.sensor_px.lower().split("x")) if args.sensor_px else None,
-        supersample=args.supersample)
+        supersample=args.supersample, jitter=args.jitter)
     print(f"report: {bench.write('fidelity.md')}")
     return 0
 

@@ -158,9 +158,10 @@ class ReferenceCache:
     samples and the renderer's source hash. ``render_s`` adds up the seconds spent rendering in
     this run; ``per_sample_s`` is the last measured cost of one sample."""
 
-    def __init__(self, ctx, directory: Path, *, supersample: int = 1):
+    def __init__(self, ctx, directory: Path, *, supersample: int = 1, jitter: bool = False):
         self.ctx = ctx
         self.supersample = supersample      # render_reference's: views at S × the output's pixels
+        self.jitter = jitter                # render_reference's: views jittered over the pixel
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
         self.code = _code_hash()
@@ -177,7 +178,8 @@ class ReferenceCache:
     def path(self, name: str, lens: VirtualLens, output: OutputFormat, samples: int) -> Path:
         look = f"{lens.focal_mm:g}mm-f{lens.f_number:g}-u{lens.focus_m:g}m-s{lens.sensor_width_mm:g}"
         return self.directory / (f"ref-{name}-{self._scene_hash(name)}-{look}-{output.width_px}x{output.height_px}"
-                                 f"-n{samples}{f'-ss{self.supersample}' if self.supersample > 1 else ''}-{self.code}.npy")
+                                 f"-n{samples}{f'-ss{self.supersample}' if self.supersample > 1 else ''}"
+                                 f"{'-jit' if self.jitter else ''}-{self.code}.npy")
 
     def get(self, name: str, scene, lens: VirtualLens, output: OutputFormat, samples: int) -> np.ndarray:
         path = self.path(name, lens, output, samples)
@@ -185,7 +187,8 @@ class ReferenceCache:
             self.loaded += 1
             return np.load(path)
         started = time.perf_counter()
-        image = render_reference(self.ctx, scene, lens, output, samples=samples, supersample=self.supersample)
+        image = render_reference(self.ctx, scene, lens, output, samples=samples, supersample=self.supersample,
+                                 jitter=self.jitter)
         self.render_s += time.perf_counter() - started
         self.rendered += samples
         _save_npy_atomic(path, image)

@@ -16,8 +16,8 @@ from app.errors import InvalidParameterError
 from app.optics import OutputFormat, VirtualLens, coc_radius_mm
 from app.optics.units import output_px_from_virtual_mm
 from app.render.layers import LayerRenderer, pixel_focal_length_px
-from app.render.reference import aperture_samples_mm, render_reference
-from app.render.scene import Material, Scene, Texture, quad_part
+from app.render.reference import aperture_samples_mm, pixel_jitter, render_reference
+from app.render.scene import Light, Material, Scene, Texture, quad_part
 from scripts.make_scenes import smooth_noise
 
 LENS = VirtualLens(50.0, 1.8, 0.8, 23.7)       # focused near, the plane far behind
@@ -130,6 +130,81 @@ def test_a_supersampled_reference_integrates_detail_finer_than_a_pixel(gl_contex
         render_reference(gl_context, scene, lens, output, samples=4, supersample=0)
     with pytest.raises(InvalidParameterError):
         render_reference(gl_context, scene, lens, output, samples=4, supersample=2, margin=0.1)
+
+
+def rough_stripes_scene(lens: VirtualLens, output: OutputFormat) -> Scene:
+    """A metal plane in focus whose roughness alternates 0.3 / 0.9 in stripes one texel wide,
+    1.37 texels to an output pixel, lit by a point light at the lens: its highlight is the mean of
+    a narrow and a wide lobe over each pixel, which no single lobe of a mip level's averaged
+    roughness gives (the nonlinearity that made night-street's reference depend on its
+    resolution)."""
+    mr = np.zeros((64, 256, 4), np.uint8)
+    mr[..., 1] = round(0.3 * 255)
+    mr[:, 1::2, 1] = round(0.9 * 255)
+    mr[..., 2:] = 255                                   # metallic, opaque
+    half_width_m = 256 / 1.37 / pixel_focal_length_px(lens, output) * PLANE_M / 2
+    plane = quad_part((0.0, 0.0, -PLANE_M), half_width_m, half_width_m,
+                      material=Material(metallic=1.0, roughness=1.0, metallic_roughness_texture=Texture(mr, "clamp", "clamp")))
+    return Scene.from_meshes([plane], lights=[Light("point", intensity=20.0)], ambient_linear=(0, 0, 0),
+                             environment="uniform", name="rough stripes")
+
+
+def test_a_jittered_reference_averages_shading_over_each_pixel(gl_context):
+    """Against the same plane rendered at 32 × the pixels (isotropic filtering, one view: f/22
+    makes the aperture irrelevant) and area-averaged down, computed independently of the jitter:
+    256 jittered views agree within 1 % RMS of the highlight's mean (measured 0.4 %), where one
+    sample per pixel, shaded from the mip level's averaged roughness, is off by half (measured
+    56 %). The plain render does not gain from more views (they sample the same point)."""
+    lens, output = VirtualLens(50.0, 22.0, PLANE_M, 23.7), OutputFormat(64, 48)
+    scene = rough_stripes_scene(lens, output)
+    fine = OutputFormat(64 * 32, 48 * 32)
+    with LayerRenderer(gl_context, scene, fine, lens, anisotropic=False) as renderer:
+        truth = render_reference(gl_context, scene, lens, fine, samples=1, renderer=renderer)
+    truth = cv2.resize(truth, (64, 48), interpolation=cv2.INTER_AREA)[4:44, 4:60]
+    jittered = render_reference(gl_context, scene, lens, output, samples=256, jitter=True)
+    assert jittered.shape == (48, 64, 3) and jittered.dtype == np.float32
+    plain = render_reference(gl_context, scene, lens, output, samples=4)
+
+    def rms_relative(image):
+        return float(np.sqrt(np.mean((image[4:44, 4:60] - truth) ** 2)) / truth.mean())
+
+    assert truth.max() > 10.0                                       # a highlight well above white
+    assert rms_relative(jittered) < 0.01
+    assert rms_relative(plain) > 0.3
+    with pytest.raises(InvalidParameterError):
+        with LayerRenderer(gl_context, scene, output, lens) as renderer:
+            render_reference(gl_context, scene, lens, output, samples=4, jitter=True, renderer=renderer)
+    with pytest.raises(InvalidParameterError):
+        render_reference(gl_context, scene, lens, output, samples=4, jitter=True, supersample=2)
+
+
+def test_a_finer_texture_footprint_needs_isotropic_filtering(gl_context):
+    """The mip bias that ``texture_footprint`` sets shows only without anisotropic filtering
+    (llvmpipe ignores it there: the jittered reference turns anisotropy off for that reason)."""
+    lens, output = VirtualLens(50.0, 22.0, PLANE_M, 23.7), OutputFormat(64, 48)
+    scene = rough_stripes_scene(lens, output)
+
+    def render(**kwargs):
+        with LayerRenderer(gl_context, scene, output, lens, **kwargs) as renderer:
+            return render_reference(gl_context, scene, lens, output, samples=1, renderer=renderer)
+
+    coarse, fine = render(anisotropic=False), render(anisotropic=False, texture_footprint=1 / 8)
+    assert abs(float(fine.mean()) / float(coarse.mean()) - 1.0) > 0.05          # measured 11.6 %
+    with pytest.raises(InvalidParameterError):
+        render(texture_footprint=1 / 128)
+
+
+def test_pixel_jitter_is_deterministic_and_spread_over_the_pixel():
+    offsets = pixel_jitter(256)
+    np.testing.assert_array_equal(offsets, pixel_jitter(256))
+    assert offsets.shape == (256, 2) and offsets.min() >= -0.5 and offsets.max() < 0.5
+    # Low discrepancy: every cell of an 8 × 8 grid over the pixel holds 4 ± 1 of the 256 points.
+    counts = np.histogram2d(offsets[:, 0], offsets[:, 1], bins=8, range=[[-0.5, 0.5], [-0.5, 0.5]])[0]
+    assert counts.min() >= 3 and counts.max() <= 5
+    assert np.abs(offsets.mean(axis=0)).max() < 0.01
+    assert not np.array_equal(pixel_jitter(64, seed=3), pixel_jitter(64))
+    with pytest.raises(InvalidParameterError):
+        pixel_jitter(0)
 
 
 def test_aperture_samples_are_deterministic_and_fill_the_disc():

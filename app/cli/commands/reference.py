@@ -14,6 +14,9 @@ def add_arguments(parser):
     add_output_arguments(parser)
     parser.add_argument("--samples", type=int, default=None, help="aperture samples (default: converged)")
     parser.add_argument("--seed", type=seed, default=0)
+    parser.add_argument("--jitter", action="store_true",
+                        help="move each view's sampling point over the pixel, textures read finer: the pixels' "
+                             "areas integrated too (detail finer than a pixel; needs more --samples)")
 
 
 def run(args) -> int:
@@ -28,7 +31,8 @@ def run(args) -> int:
         raise InvalidParameterError(f"--samples must be positive, got {samples}")
     ctx = create_headless_context()
     try:
-        linear = reference.render_reference(ctx, scene, lens, output, samples=samples, seed=args.seed)
+        linear = reference.render_reference(ctx, scene, lens, output, samples=samples, seed=args.seed,
+                                             jitter=args.jitter)
     finally:
         ctx.release()
     write_outputs(outputs, args, linear_to_srgb8(linear), linear, None)
