@@ -4,6 +4,12 @@ the occlusion-boundary mask and over the in-focus pixels (reference COC radius u
 ideal and the realistic rig; the σ-halving series (5 → 2.5 → 1.25 px) on every scene; the
 holiday scene's light energies; a banding count.
 
+The references are jittered (:func:`app.render.reference.render_reference`'s ``jitter``): each
+aperture view samples the pixels at another point of their area, textures read for 1/32 of a
+pixel, so a reference converges in pixel sampling as well as in aperture sampling (a plain one,
+``--plain-reference``, shades each pixel once from mip-averaged textures: night-street's moved by
+up to 35 dB with its own resolution).
+
 ``make bench`` runs it at full size (1203 × 800, default rig, ~1 h on a shared 2-core machine).
 A reduced run for measuring one change at a time::
 
@@ -252,7 +258,7 @@ def _settings(quick: bool):
 
 def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=None, cap=None, first=None,
         fidelity=None, parts=("quality", "sigma", "highlights", "banding"), sensor_px=None, supersample: int = 1,
-        jitter: bool = False) -> None:
+        jitter: bool = True) -> None:
     from app.render.gl import create_headless_context
 
     settings = _settings(bench.quick)
@@ -278,7 +284,7 @@ def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=Non
                   f"{'small' if settings['rig'] is not None else 'default'}, camera "
                   f"{'x'.join(map(str, settings['sensor_px'])) if settings['sensor_px'] else '3008x2000'}, reference cap "
                   f"{fid.cap}{f', views at {supersample} x the pixels' if supersample > 1 else ''}"
-                  f"{', views jittered over the pixel' if jitter else ''}; options "
+                  f"{', views jittered over the pixel' if jitter else ', views sampling pixel centres'}; options "
                   f"{fidelity or 'defaults'}; load {os.getloadavg()[0]:.1f}")
     if "quality" in parts:
         quality_table(bench, fid, scenes, looks, rigs or settings["rigs"])
@@ -306,8 +312,9 @@ def main() -> int:
     parser.add_argument("--cap", type=int, default=256)
     parser.add_argument("--supersample", type=int, default=1,
                         help="render each reference view at S x the output's pixels and average them down (S² the cost)")
-    parser.add_argument("--jitter", action="store_true",
-                        help="jitter each reference view over the pixel, textures filtered finer (pixel area integrated)")
+    parser.add_argument("--plain-reference", action="store_true",
+                        help="references sample each pixel at its centre (default: each view jittered over the "
+                             "pixel with textures read finer, the pixel's area integrated)")
     parser.add_argument("--paper-sigma", action="store_true",
                         help="σ 5 px of the paper's 1203 px width, scaled to --size (the same layers as full size)")
     parser.add_argument("--first", type=int, default=32)
@@ -323,7 +330,8 @@ def main() -> int:
         output=OutputFormat(w, h, sigma_px=sigma), small_rig=args.small_rig, cap=args.cap, first=args.first, fidelity=options,
         parts=tuple(args.part) if args.part else ("quality", "sigma", "highlights", "banding"),
         sensor_px=tuple(int(v) for v in args.sensor_px.lower().split("x")) if args.sensor_px else None,
-        supersample=args.supersample, jitter=args.jitter)
+        supersample=args.supersample,
+        jitter=not args.plain_reference and args.supersample == 1)
     print(f"report: {bench.write('fidelity.md')}")
     return 0
 
