@@ -15,13 +15,21 @@
   the output's pixel (the mip level the pin-hole render and the reference at the output's size
   use); without it, texture detail finer than an output pixel came out with more contrast than
   the renderer gives it (fence's crate, 300 × 200: in-focus pixels 28.6 → 37.2 dB, the gather 36.0).
-  It cannot always: llvmpipe (Mesa 22.3) ignores the bias where the finer render magnifies the
-  texture, and a box average of finer samples is a little softer than one sample of the right
-  level. ``digital_pinhole_interior``: so inside the layer's surfaces (the pixel wholly the layer's,
+  It cannot always: llvmpipe (Mesa 22.3) ignores a mip bias on an anisotropically filtered
+  texture (the layer renderers' default), so there the option reaches only mirrored-repeat
+  textures, whose gradients are scaled instead (checked at 1200 × 800: fence's pin-hole render
+  bit-identical with and without it, still-life's differs in 0.2 % of its pixels: fence's gain
+  above came with ``digital_pinhole_interior``, landed together with it); and a box average of
+  finer samples is a little softer than one sample of the right level.
+  ``digital_pinhole_interior``: so inside the layer's surfaces (the pixel wholly the layer's,
   no other layer's surface beside it in the pin-hole view) its colour is the pin-hole render's at
   the output's size (made for planning anyway) where its COC is well under a pixel, the
   supersampled render's where it nears half a pixel (:data:`PINHOLE_UNTIL_COC_PX`); the
-  supersampled render gives the edges' coverage.
+  supersampled render gives the edges' coverage. Off by default since references integrate each
+  pixel's area (jittered views): the pin-hole render's one shading sample per pixel matched the
+  old centre-sampled reference by construction, and against the pixels' true means it loses
+  (600 × 400, ideal rig, in-focus pixels: fence 35.12 → 40.33 dB off, bust 35.52 → 37.39,
+  overall fence 40.34 → 42.09; the other four scenes within ±0.1 dB overall).
 - ``layer_support``: where the renderer drew nothing of a layer (beyond its blur's reach), its
   matte is zero instead of the matting's error (camera quantisation and noise over two dark
   backgrounds, ~1 % of alpha): with M layers that leak adds up M times, and it is what made more
@@ -101,7 +109,7 @@ class FidelityOptions:
     digital_in_focus: bool = True
     digital_coc_px: float = 1.0
     digital_texture_filter: bool = True
-    digital_pinhole_interior: bool = True
+    digital_pinhole_interior: bool = False
     content_coc: bool = True
     highlight_brackets: bool = True
     max_highlight_exposure: float = 64.0
