@@ -396,8 +396,10 @@ class LayerRenderer:
     supersampling); a jittered reference passes a fraction (its views sample finer mip levels at
     points spread over each pixel). ``anisotropic`` (default on): mipmapped textures are filtered
     with 8× anisotropy; llvmpipe (Mesa 22.3) then ignores the mip bias that ``texture_footprint``
-    sets (measured: footprints 1/16 to 1 render bit-identical), so a fraction needs it off. Use
-    as a context manager or call :meth:`release`.
+    sets wherever a pixel's footprint on the texture is longer one way than the other (measured:
+    a plane whose texels map 4:1 gives the same mean light to 4 digits at footprints 1/16 to 4;
+    a square footprint takes the bias), so a fraction needs it off. Use as a context manager or
+    call :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
@@ -801,7 +803,8 @@ class LayerRenderer:
     def render_layer(self, plan: LayerPlan, layer: Layer, backgrounds=((0.0, 0.0, 0.05), (0.0, 0.05, 0.0)), *,
                      margin: float = 0.0, encode: bool = True, gain: float = 1.0,
                      dither: float = 0.0, fill_mask: np.ndarray | None = None,
-                     hide_interiors: bool = False, fill_punch: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                     hide_interiors: bool = False, fill_punch: bool = False,
+                     pixel_offset=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
         """Eq 6 for ``layer`` against ``backgrounds`` (two linear RGB triples), from one geometry pass.
 
         Returns two H×W×3 images (``uint8`` encoded, or ``float32`` linear when ``encode=False``),
@@ -830,9 +833,13 @@ class LayerRenderer:
         floor's front slice, the background at infinity), and adds nothing. For slices that are
         joined additively (:mod:`app.compose.surface_join`), where this layer must hold its own
         slice only.
+
+        ``pixel_offset`` moves each pixel's sampling point by that much (:meth:`projection`): views
+        averaged over offsets spread across the pixel integrate its area (a jittered digital layer).
         """
         return self._render_layer(plan, layer, backgrounds, margin=margin, encode=encode, gain=gain, dither=dither,
-                                  fill_mask=fill_mask, hide_interiors=hide_interiors, fill_punch=fill_punch)[0]
+                                  fill_mask=fill_mask, hide_interiors=hide_interiors, fill_punch=fill_punch,
+                                  pixel_offset=pixel_offset)[0]
 
     def render_layer_for_display(self, plan: LayerPlan, layer: Layer, backgrounds, *, over_white: float,
                                  margin: float = 0.0, dither: float = 0.0, fill_mask: np.ndarray | None = None,
@@ -869,7 +876,7 @@ class LayerRenderer:
         return frames
 
     def _render_layer(self, plan, layer, backgrounds, *, margin, encode, gain, dither, fill_mask, hide_interiors,
-                      fill_punch, over_white: float | None = None):
+                      fill_punch, over_white: float | None = None, pixel_offset=(0.0, 0.0)):
         _check_gain_and_dither(gain, dither)
         uniforms = self.layer_uniforms(plan, layer)
         bgs = (_background(backgrounds[0], "backgrounds[0]"), _background(backgrounds[1], "backgrounds[1]")) \
@@ -909,7 +916,8 @@ class LayerRenderer:
         flagged = False
         for y0, rows in bands:
             self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
-                                     clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0)
+                                     clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0,
+                                     pixel_offset=pixel_offset)
             self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0,
                             flag_over=over_white or 0.0)
             for k, image in enumerate(images):
@@ -928,7 +936,7 @@ class LayerRenderer:
         elif flagged:
             linear = self._render_layer(plan, layer, backgrounds, margin=margin, encode=False, gain=gain,
                                         dither=0.0, fill_mask=fill_mask, hide_interiors=hide_interiors,
-                                        fill_punch=fill_punch)[0]
+                                        fill_punch=fill_punch, pixel_offset=pixel_offset)[0]
         self.restore_framebuffer()
         return images, linear
 

@@ -15,12 +15,12 @@
   the output's pixel (the mip level the pin-hole render and the reference at the output's size
   use); without it, texture detail finer than an output pixel came out with more contrast than
   the renderer gives it (fence's crate, 300 × 200: in-focus pixels 28.6 → 37.2 dB, the gather 36.0).
-  It cannot always: llvmpipe (Mesa 22.3) ignores a mip bias on an anisotropically filtered
-  texture (the layer renderers' default), so there the option reaches only mirrored-repeat
-  textures, whose gradients are scaled instead (checked at 1200 × 800: fence's pin-hole render
-  bit-identical with and without it, still-life's differs in 0.2 % of its pixels: fence's gain
-  above came with ``digital_pinhole_interior``, landed together with it); and a box average of
-  finer samples is a little softer than one sample of the right level.
+  It cannot always: llvmpipe (Mesa 22.3) ignores a mip bias where it filters anisotropically (the
+  layer renderers' default, wherever a pixel's footprint on the texture is elongated), and there
+  the option reaches only mirrored-repeat textures, whose gradients are scaled instead (checked
+  at 1200 × 800: fence's pin-hole render bit-identical with and without it, still-life's differs
+  in 0.2 % of its pixels); and a box average of finer samples is a little softer than one sample
+  of the right level.
   ``digital_pinhole_interior``: so inside the layer's surfaces (the pixel wholly the layer's,
   no other layer's surface beside it in the pin-hole view) its colour is the pin-hole render's at
   the output's size (made for planning anyway) where its COC is well under a pixel, the
@@ -30,6 +30,10 @@
   old centre-sampled reference by construction, and against the pixels' true means it loses
   (600 × 400, ideal rig, in-focus pixels: fence 35.12 → 40.33 dB off, bust 35.52 → 37.39,
   overall fence 40.34 → 42.09; the other four scenes within ±0.1 dB overall).
+  ``digital_jitter_views``: a digital layer is the mean of that many renders, each pixel sampled
+  at another point of its area and textures read finer (:func:`digital_layer`), as the jittered
+  reference integrates a pixel: shading detail under a pixel (bust's normal-mapped stone, fence's
+  crate) comes out as its area mean instead of a mip level's.
 - ``layer_support``: where the renderer drew nothing of a layer (beyond its blur's reach), its
   matte is zero instead of the matting's error (camera quantisation and noise over two dark
   backgrounds, ~1 % of alpha): with M layers that leak adds up M times, and it is what made more
@@ -94,6 +98,9 @@ import numpy as np
 from app.errors import InvalidParameterError
 from app.optics.seams import silhouette_distance
 
+#: The most views a jittered digital layer takes (``digital_jitter_views``).
+MAX_DIGITAL_JITTER_VIEWS = 64
+
 #: The paper's picture width (px): ``surface_join_below_sigma_px`` is a σ at this width, so that a
 #: picture of any size with the same layers decides alike.
 PAPER_WIDTH_PX = 1203
@@ -110,6 +117,7 @@ class FidelityOptions:
     digital_coc_px: float = 1.0
     digital_texture_filter: bool = True
     digital_pinhole_interior: bool = False
+    digital_jitter_views: int = 8
     content_coc: bool = True
     highlight_brackets: bool = True
     max_highlight_exposure: float = 64.0
@@ -128,6 +136,10 @@ class FidelityOptions:
         if not 0.0 <= self.seam_tolerance_layers <= 0.5:
             raise InvalidParameterError(
                 f"seam_tolerance_layers must be between 0 and 0.5 layers, got {self.seam_tolerance_layers!r}")
+        if isinstance(self.digital_jitter_views, bool) or not isinstance(self.digital_jitter_views, int) \
+                or not 0 <= self.digital_jitter_views <= MAX_DIGITAL_JITTER_VIEWS:
+            raise InvalidParameterError(f"digital_jitter_views must be a whole number from 0 to "
+                                        f"{MAX_DIGITAL_JITTER_VIEWS}, got {self.digital_jitter_views!r}")
         if not 0.0 <= self.digital_coc_px <= 5.0:
             raise InvalidParameterError(f"digital_coc_px must be between 0 and 5 px, got {self.digital_coc_px!r}")
         if not 0.0 <= self.highlight_gain_max_excess <= 64.0:
@@ -153,7 +165,7 @@ class FidelityOptions:
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, digital_texture_filter=False,
-                   digital_pinhole_interior=False, content_coc=False, highlight_brackets=False, layer_support=False,
+                   digital_pinhole_interior=False, digital_jitter_views=0, content_coc=False, highlight_brackets=False, layer_support=False,
                    seamless_preview=False, hide_interiors=False, seam_fill=False, surface_join=False,
                    surface_join_below_sigma_px=0.0)
 
@@ -257,34 +269,60 @@ def disc_kernel(radius_px: float) -> np.ndarray:
 DIGITAL_SUPERSAMPLE = 2
 
 
-def digital_renderer(ctx, scene, output, lens, *, bands: int = 1, output_texture_filter: bool = True):
+def digital_renderer(ctx, scene, output, lens, *, bands: int = 1, output_texture_filter: bool = True,
+                     jittered: bool = False):
     """The renderer for a shot's digital layers (at :data:`DIGITAL_SUPERSAMPLE` × the output;
     ``bands``: :class:`app.render.layers.LayerRenderer`'s, to bound its targets' memory).
     ``output_texture_filter``: textures filtered for the output's pixel, not the render's
-    (``texture_footprint``; the ``digital_texture_filter`` option, see the module doc)."""
+    (``texture_footprint``; the ``digital_texture_filter`` option, see the module doc).
+    ``jittered``: for :func:`digital_layer`'s jittered views instead, textures read as the
+    jittered reference reads them (isotropic, for :data:`app.render.reference.JITTER_TEXTURE_FOOTPRINT`
+    of an output pixel; ``output_texture_filter`` then does not apply)."""
     from app.optics.lens import OutputFormat
     from app.render.layers import LayerRenderer
+    from app.render.reference import JITTER_TEXTURE_FOOTPRINT
 
-    texture_footprint = float(DIGITAL_SUPERSAMPLE) if output_texture_filter else 1.0
     big = OutputFormat(width_px=output.width_px * DIGITAL_SUPERSAMPLE, height_px=output.height_px * DIGITAL_SUPERSAMPLE,
                        sigma_px=output.sigma_px * DIGITAL_SUPERSAMPLE, ldot=output.ldot)
+    if jittered:
+        return LayerRenderer(ctx, scene, big, lens, bands=bands, anisotropic=False,
+                             texture_footprint=DIGITAL_SUPERSAMPLE * JITTER_TEXTURE_FOOTPRINT)
+    texture_footprint = float(DIGITAL_SUPERSAMPLE) if output_texture_filter else 1.0
     return LayerRenderer(ctx, scene, big, lens, bands=bands, texture_footprint=texture_footprint)
 
 
 def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide_interiors: bool = False,
-                  fill_punch: bool = False, picture=None) -> tuple[np.ndarray, np.ndarray]:
+                  fill_punch: bool = False, picture=None, views: int = 1) -> tuple[np.ndarray, np.ndarray]:
     """A layer composited from the renderer (``digital``): its premultiplied scene-linear colour
     and coverage at output resolution, from eq 6 over black and over white (``c_k = 0`` gives
     ``α c_s``, the difference of the two gives ``1 − α``), each pixel blurred by its own COC radius
     (eq 3 from the depth of what the layer shows there): the thin lens's own blur of the layer,
     where a photographed layer gets its centre's blur everywhere. ``picture``: the pin-hole colour
     and depth (mm) at the output's size, whose colour the layer takes inside its surfaces
-    (:func:`pinhole_interior`) where its COC is small (:data:`PINHOLE_UNTIL_COC_PX`)."""
+    (:func:`pinhole_interior`) where its COC is small (:data:`PINHOLE_UNTIL_COC_PX`).
+
+    ``views`` > 1 (the ``digital_jitter_views`` option; a renderer from :func:`digital_renderer`
+    with ``jittered``): the pair is the mean of that many renders, each pixel sampled at another
+    point of its area (:func:`app.render.reference.pixel_jitter`, in the render's pixels) with
+    textures read finer, as the jittered reference integrates the pixel: shading detail under a
+    pixel (a roughness or normal map) comes out as its area mean, which no mip level gives."""
     import cv2
 
-    over_black, over_white = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
-                                                   fill_mask=None if fill is None else fill.mask_for(layer),
-                                                   hide_interiors=hide_interiors, fill_punch=fill_punch)
+    from app.render.reference import pixel_jitter
+
+    offsets = pixel_jitter(views) if views > 1 else np.zeros((1, 2))
+    over_black = over_white = None
+    for offset in offsets:
+        pair = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
+                                     fill_mask=None if fill is None else fill.mask_for(layer),
+                                     hide_interiors=hide_interiors, fill_punch=fill_punch, pixel_offset=offset)
+        if over_black is None:
+            over_black, over_white = pair
+        else:
+            over_black += pair[0]
+            over_white += pair[1]
+    if len(offsets) > 1:
+        over_black, over_white = (image / np.float32(len(offsets)) for image in (over_black, over_white))
     depth = renderer.render_depth(near_mm=layer.front_mm)
     factor = over_black.shape[1] // plan.output.width_px
     if factor > 1:

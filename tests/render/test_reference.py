@@ -180,7 +180,8 @@ def test_a_jittered_reference_averages_shading_over_each_pixel(gl_context):
 
 def test_a_finer_texture_footprint_needs_isotropic_filtering(gl_context):
     """The mip bias that ``texture_footprint`` sets shows only without anisotropic filtering
-    (llvmpipe ignores it there: the jittered reference turns anisotropy off for that reason)."""
+    (llvmpipe ignores it where it filters this elongated footprint anisotropically: the jittered
+    reference turns anisotropy off for that reason)."""
     lens, output = VirtualLens(50.0, 22.0, PLANE_M, 23.7), OutputFormat(64, 48)
     scene = rough_stripes_scene(lens, output)
 

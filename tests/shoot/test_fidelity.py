@@ -139,6 +139,45 @@ def test_a_digital_layer_shows_textures_as_the_renderer_does_at_the_picture_s_si
     assert errors[True] < 1e-4 < 5e-3 < errors[False]
 
 
+def test_a_jittered_digital_layer_shows_shading_detail_under_a_pixel_as_its_area_mean(gl_context):
+    """``digital_jitter_views``: an in-focus metal plane whose roughness alternates 0.3 / 0.9 in
+    stripes under a pixel wide, lit from the lens. Against the plane rendered at 32 × the pixels
+    (isotropic filtering) and area-averaged, computed apart from the digital path: the mean of 32
+    jittered views has the highlight's light to 1 % (measured 0.04 %) and its pixels within 6 %
+    RMS (measured 4.0 %, the layer's own-COC blur included), where the single supersampled render
+    is 14 % too dark and 33 % RMS off: its mip levels average the roughness, then shade."""
+    from app.render.layers import LayerRenderer
+    from tests.render.test_reference import rough_stripes_scene
+
+    lens, output = VirtualLens(50.0, 1.8, 3.0, 23.7), OutputFormat(64, 48, sigma_px=2.0, ldot=0.25)
+    plan = plan_layers(lens, output, Rig(), near_m=2.5, far_m=4.0, digital_coc_px=1.0)
+    layer = next(layer for layer in plan.layers if layer.index == 0)
+    assert layer.digital
+    scene = rough_stripes_scene(lens, output)
+    fine = OutputFormat(64 * 32, 48 * 32)
+    with LayerRenderer(gl_context, scene, fine, lens, anisotropic=False) as renderer:
+        truth = renderer.render_pinhole(depth=False)[0]
+    truth = cv2.resize(truth, (64, 48), interpolation=cv2.INTER_AREA)[4:44, 4:60]
+    colours = {}
+    for views in (1, 32):
+        with digital_renderer(gl_context, scene, output, lens, jittered=views > 1) as renderer:
+            colour, alpha = digital_layer(renderer, plan, layer, views=views)
+        assert np.allclose(alpha[4:44, 4:60], 1.0, atol=1e-4)
+        colours[views] = colour[4:44, 4:60]
+
+    def rms_relative(image):
+        return float(np.sqrt(np.mean((image - truth) ** 2)) / truth.mean())
+
+    assert truth.max() > 10.0
+    assert rms_relative(colours[32]) < 0.06
+    assert rms_relative(colours[1]) > 0.2
+    assert abs(float(colours[32].mean() / truth.mean()) - 1.0) < 0.01
+    assert float(colours[1].mean() / truth.mean()) < 0.9
+    with pytest.raises(InvalidParameterError):
+        FidelityOptions(digital_jitter_views=65)
+    assert FidelityOptions.from_overrides(["digital_jitter_views=0"]).digital_jitter_views == 0
+
+
 def test_a_digital_layer_takes_the_pin_hole_colour_inside_its_surfaces(gl_context):
     """``digital_pinhole_interior``: where the texture filter cannot match the picture's own
     render (stripes of 64 texels over ~48 px: minified at the output's size, magnified at twice
