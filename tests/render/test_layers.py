@@ -236,7 +236,7 @@ def test_a_supersampled_render_filters_textures_for_the_picture_s_pixel(gl_conte
     assert np.abs(averaged[2.0] - picture)[inside].max() < 1e-4
     assert np.abs(averaged[1.0] - picture)[inside].mean() > 5e-3      # the finer level's stripes
     with pytest.raises(InvalidParameterError, match="texture_footprint"):
-        LayerRenderer(gl_context, scene, OUTPUT, LENS, texture_footprint=0.5)
+        LayerRenderer(gl_context, scene, OUTPUT, LENS, texture_footprint=1 / 128)
 
 
 def test_margin_widens_the_view_at_the_same_pixel_size(gl_context, plan):

@@ -135,9 +135,11 @@ def test_everything_sharp_look_composited_digitally_beats_the_photographed_one(s
     assert digital.record["photos"] == 0 and digital.record["digital_layers"] == [session.plan.layers[0].index]
     _, photographed = shoot(station, scene, gl_context, lens=lens, output=output,
                             fidelity=FidelityOptions(digital_in_focus=False))
-    reference = render_reference(gl_context, scene, lens, output, samples=32)
-    # Measured 33.6 vs 27.7 dB.
-    assert psnr(digital.linear, reference) > psnr(photographed.linear, reference) + 4.0
+    # Against a reference that integrates each pixel's area (jittered views), as the digital
+    # layer's jittered renders do: measured 40.1 vs 25.1 dB (against a centre-sampled reference,
+    # which the single-render digital layer matched better, 31.3 vs 28.1).
+    reference = render_reference(gl_context, scene, lens, output, samples=64, jitter=True)
+    assert psnr(digital.linear, reference) > psnr(photographed.linear, reference) + 8.0
 
 
 def test_same_seed_same_image_and_noise_differs_by_seed(scene, gl_context):
