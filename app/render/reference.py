@@ -95,11 +95,13 @@ def render_reference(ctx, scene: Scene, lens: VirtualLens, output: OutputFormat,
     It costs S² as much.
 
     ``jitter`` integrates the pixel's area at no extra cost instead: view ``i`` samples every
-    pixel at the offset :func:`pixel_jitter` gives it (R2 points, independent of the aperture
-    spiral), with textures filtered isotropically for a pixel :data:`JITTER_TEXTURE_FOOTPRINT`
-    across (see :class:`LayerRenderer`'s ``anisotropic``), so the
+    pixel at the offset :func:`pixel_jitter` gives it (R2 points, a sequence of their own beside
+    the aperture spiral), with textures filtered isotropically for a pixel
+    :data:`JITTER_TEXTURE_FOOTPRINT` across (see :class:`LayerRenderer`'s ``anisotropic``), so the
     views' average is the pixel's area mean of the shading as well as the aperture's mean (as a
     distributed ray tracer samples pixel and lens together; Cook, Porter & Carpenter 1984).
+    Night-street needs many views that way (its asphalt sparkles under the lamps): 1024 against
+    2048 agree to 39.0 dB only.
     """
     if isinstance(supersample, bool) or not isinstance(supersample, int) or not 1 <= supersample <= MAX_SUPERSAMPLE:
         raise InvalidParameterError(f"supersample must be a whole number from 1 to {MAX_SUPERSAMPLE}, got {supersample!r}")

@@ -32,8 +32,8 @@
   overall fence 40.34 → 42.09; the other four scenes within ±0.1 dB overall).
   ``digital_jitter_views``: a digital layer is the mean of that many renders, each pixel sampled
   at another point of its area and textures read finer (:func:`digital_layer`), as the jittered
-  reference integrates a pixel: shading detail under a pixel (bust's normal-mapped stone, fence's
-  crate) comes out as its area mean instead of a mip level's.
+  reference integrates a pixel: shading detail under a pixel (bust's normal- and roughness-mapped
+  marble, fence's crate) comes out as its area mean instead of a mip level's.
 - ``layer_support``: where the renderer drew nothing of a layer (beyond its blur's reach), its
   matte is zero instead of the matting's error (camera quantisation and noise over two dark
   backgrounds, ~1 % of alpha): with M layers that leak adds up M times, and it is what made more
