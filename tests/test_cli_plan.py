@@ -66,4 +66,3 @@ def test_incomplete_look():
 def test_version():
     result = run_app("--version")
     assert result.returncode == 0 and "bokeh-booth" in result.stdout
-

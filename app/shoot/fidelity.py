@@ -155,6 +155,12 @@ class FidelityOptions:
             raise InvalidParameterError(
                 f"max_highlight_exposure must be 1..1024 times the shot's exposure, got {self.max_highlight_exposure!r}")
 
+    @property
+    def digital_views(self) -> int:
+        """The renders a digital layer is the mean of (``digital_jitter_views``; 0 and 1: one,
+        unjittered): :func:`digital_renderer`'s ``jittered`` is ``digital_views > 1``."""
+        return max(1, self.digital_jitter_views)
+
     def joins_surfaces(self, output) -> bool:
         """Whether a shot of ``output`` adds the slices of the surfaces its seams cut
         (``surface_join``, or its σ at 1203 px wide at most ``surface_join_below_sigma_px``)."""
@@ -165,9 +171,9 @@ class FidelityOptions:
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, digital_texture_filter=False,
-                   digital_pinhole_interior=False, digital_jitter_views=0, content_coc=False, highlight_brackets=False, layer_support=False,
-                   seamless_preview=False, hide_interiors=False, seam_fill=False, surface_join=False,
-                   surface_join_below_sigma_px=0.0)
+                   digital_pinhole_interior=False, digital_jitter_views=0, content_coc=False,
+                   highlight_brackets=False, layer_support=False, seamless_preview=False, hide_interiors=False,
+                   seam_fill=False, surface_join=False, surface_join_below_sigma_px=0.0)
 
     @classmethod
     def from_config(cls, config) -> "FidelityOptions":
@@ -310,19 +316,21 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide
 
     from app.render.reference import pixel_jitter
 
-    offsets = pixel_jitter(views) if views > 1 else np.zeros((1, 2))
-    over_black = over_white = None
-    for offset in offsets:
-        pair = renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
+    def render(offset):
+        return renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
                                      fill_mask=None if fill is None else fill.mask_for(layer),
                                      hide_interiors=hide_interiors, fill_punch=fill_punch, pixel_offset=offset)
-        if over_black is None:
-            over_black, over_white = pair
-        else:
-            over_black += pair[0]
-            over_white += pair[1]
-    if len(offsets) > 1:
-        over_black, over_white = (image / np.float32(len(offsets)) for image in (over_black, over_white))
+
+    if views > 1:
+        offsets = pixel_jitter(views)
+        over_black, over_white = render(offsets[0])        # fresh arrays: summed into in place
+        for offset in offsets[1:]:
+            black, white = render(offset)
+            over_black += black
+            over_white += white
+        over_black, over_white = over_black / np.float32(views), over_white / np.float32(views)
+    else:
+        over_black, over_white = render((0.0, 0.0))
     depth = renderer.render_depth(near_mm=layer.front_mm)
     factor = over_black.shape[1] // plan.output.width_px
     if factor > 1:

@@ -362,7 +362,7 @@ class ShotSession:
         return digital_renderer(ctx, scene, self.request.output, plan.lens,
                                 bands=self.request.performance.digital_render_bands,
                                 output_texture_filter=self.request.fidelity.digital_texture_filter,
-                                jittered=self.request.fidelity.digital_jitter_views > 1)
+                                jittered=self.request.fidelity.digital_views > 1)
 
     def _digital_layer(self, renderer, fill, plan: LayerPlan, layer) -> tuple[np.ndarray, np.ndarray]:
         """A digital layer's colour and coverage (:func:`app.shoot.fidelity.digital_layer`), with the
@@ -372,7 +372,7 @@ class ShotSession:
         fidelity = self.request.fidelity
         return digital_layer(renderer, plan, layer, fill=fill, hide_interiors=fidelity.hide_interiors,
                              fill_punch=self.request.joins_surfaces, picture=self._picture,
-                             views=max(1, fidelity.digital_jitter_views))
+                             views=fidelity.digital_views)
 
     def _kept_look(self):
         """The station's kept work for this shot's scene and look (:mod:`app.shoot.looks`), or None,

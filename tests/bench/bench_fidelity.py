@@ -270,7 +270,7 @@ def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=Non
         settings["sensor_px"] = sensor_px
     ctx = create_headless_context()
     cache = ReferenceCache(ctx, Path(os.environ.get("BENCH_REFERENCE_CACHE", bench.out_dir / "cache")),
-                           supersample=supersample, jitter=jitter)
+                           supersample=supersample, jitter=jitter and supersample == 1)
     # References depend on the reference renderer and the scenes, not on the layer shaders this
     # issue changes: keyed on those two only, so before/after runs share them.
     cache.code = _reference_code_hash()
@@ -284,7 +284,7 @@ def run(bench, *, scenes=None, looks=None, rigs=None, output=None, small_rig=Non
                   f"{'small' if settings['rig'] is not None else 'default'}, camera "
                   f"{'x'.join(map(str, settings['sensor_px'])) if settings['sensor_px'] else '3008x2000'}, reference cap "
                   f"{fid.cap}{f', views at {supersample} x the pixels' if supersample > 1 else ''}"
-                  f"{', views jittered over the pixel' if jitter else ', views sampling pixel centres'}; options "
+                  f"{', views jittered over the pixel' if cache.jitter else ', views sampling pixel centres'}; options "
                   f"{fidelity or 'defaults'}; load {os.getloadavg()[0]:.1f}")
     if "quality" in parts:
         quality_table(bench, fid, scenes, looks, rigs or settings["rigs"])
@@ -311,7 +311,8 @@ def main() -> int:
     parser.add_argument("--rig", action="append")
     parser.add_argument("--cap", type=int, default=256)
     parser.add_argument("--supersample", type=int, default=1,
-                        help="render each reference view at S x the output's pixels and average them down (S² the cost)")
+                        help="render each reference view at S x the output's pixels and average them down (S² the "
+                             "cost; views sample pixel centres, not jittered)")
     parser.add_argument("--plain-reference", action="store_true",
                         help="references sample each pixel at its centre (default: each view jittered over the "
                              "pixel with textures read finer, the pixel's area integrated)")
@@ -331,7 +332,7 @@ def main() -> int:
         parts=tuple(args.part) if args.part else ("quality", "sigma", "highlights", "banding"),
         sensor_px=tuple(int(v) for v in args.sensor_px.lower().split("x")) if args.sensor_px else None,
         supersample=args.supersample,
-        jitter=not args.plain_reference and args.supersample == 1)
+        jitter=not args.plain_reference)
     print(f"report: {bench.write('fidelity.md')}")
     return 0
 
