@@ -839,7 +839,27 @@ class LayerRenderer:
         """
         return self._render_layer(plan, layer, backgrounds, margin=margin, encode=encode, gain=gain, dither=dither,
                                   fill_mask=fill_mask, hide_interiors=hide_interiors, fill_punch=fill_punch,
-                                  pixel_offset=pixel_offset)[0]
+                                  pixel_offsets=(pixel_offset,))[0]
+
+    def render_layer_mean(self, plan: LayerPlan, layer: Layer, backgrounds, pixel_offsets, *, margin: float = 0.0,
+                          gain: float = 1.0, fill_mask: np.ndarray | None = None, hide_interiors: bool = False,
+                          fill_punch: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The mean of :meth:`render_layer`'s linear pair (``encode=False``) over ``pixel_offsets``
+        (a sequence of ``(x, y)``; a jittered digital layer's views), summed on the GPU: each
+        view's composite is added into one float target and the pair is read back once (a
+        2406 × 1600 pair is 92 MB; read per view, the read-backs and the sums on the CPU took a
+        third of an 8-view layer's time on llvmpipe). The fill mask is uploaded once."""
+        offsets = [tuple(float(v) for v in o) for o in pixel_offsets]
+        if not offsets or any(len(o) != 2 for o in offsets):
+            raise InvalidParameterError(f"pixel_offsets must be one or more (x, y) pairs, got {pixel_offsets!r}")
+        over_black, over_white = self._render_layer(plan, layer, backgrounds, margin=margin, encode=False, gain=gain,
+                                                    dither=0.0, fill_mask=fill_mask, hide_interiors=hide_interiors,
+                                                    fill_punch=fill_punch, pixel_offsets=offsets)[0]
+        if len(offsets) > 1:
+            scale = np.float32(1.0 / len(offsets))
+            over_black *= scale
+            over_white *= scale
+        return over_black, over_white
 
     def render_layer_for_display(self, plan: LayerPlan, layer: Layer, backgrounds, *, over_white: float,
                                  margin: float = 0.0, dither: float = 0.0, fill_mask: np.ndarray | None = None,
@@ -876,8 +896,12 @@ class LayerRenderer:
         return frames
 
     def _render_layer(self, plan, layer, backgrounds, *, margin, encode, gain, dither, fill_mask, hide_interiors,
-                      fill_punch, over_white: float | None = None, pixel_offset=(0.0, 0.0)):
+                      fill_punch, over_white: float | None = None, pixel_offsets=((0.0, 0.0),)):
+        """``pixel_offsets``: one render per offset, their composites summed in the target (linear
+        only: a sum of 8-bit codes would overflow them)."""
         _check_gain_and_dither(gain, dither)
+        if len(pixel_offsets) > 1 and (encode or over_white is not None):
+            raise InvalidParameterError("several pixel offsets are summed in linear light only (encode=False)")
         uniforms = self.layer_uniforms(plan, layer)
         bgs = (_background(backgrounds[0], "backgrounds[0]"), _background(backgrounds[1], "backgrounds[1]")) \
             if len(backgrounds) == 2 else None
@@ -915,11 +939,13 @@ class LayerRenderer:
         bands = self._bands(size)
         flagged = False
         for y0, rows in bands:
-            self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
-                                     clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0,
-                                     pixel_offset=pixel_offset)
-            self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0,
-                            flag_over=over_white or 0.0)
+            for n, offset in enumerate(pixel_offsets):
+                self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
+                                         clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0,
+                                         pixel_offset=offset)
+                # The first view writes the composite, later ones add to it.
+                self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0,
+                                flag_over=over_white or 0.0, blend_add=n > 0)
             for k, image in enumerate(images):
                 if k == 0 and over_white is not None:
                     rgba = self._read(fbo, 0, 4, dtype, rows)
@@ -936,7 +962,7 @@ class LayerRenderer:
         elif flagged:
             linear = self._render_layer(plan, layer, backgrounds, margin=margin, encode=False, gain=gain,
                                         dither=0.0, fill_mask=fill_mask, hide_interiors=hide_interiors,
-                                        fill_punch=fill_punch, pixel_offset=pixel_offset)[0]
+                                        fill_punch=fill_punch, pixel_offsets=pixel_offsets)[0]
         self.restore_framebuffer()
         return images, linear
 

@@ -316,21 +316,11 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide
 
     from app.render.reference import pixel_jitter
 
-    def render(offset):
-        return renderer.render_layer(plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), encode=False,
-                                     fill_mask=None if fill is None else fill.mask_for(layer),
-                                     hide_interiors=hide_interiors, fill_punch=fill_punch, pixel_offset=offset)
-
-    if views > 1:
-        offsets = pixel_jitter(views)
-        over_black, over_white = render(offsets[0])        # fresh arrays: summed into in place
-        for offset in offsets[1:]:
-            black, white = render(offset)
-            over_black += black
-            over_white += white
-        over_black, over_white = over_black / np.float32(views), over_white / np.float32(views)
-    else:
-        over_black, over_white = render((0.0, 0.0))
+    offsets = pixel_jitter(views) if views > 1 else ((0.0, 0.0),)
+    over_black, over_white = renderer.render_layer_mean(
+        plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), offsets,
+        fill_mask=None if fill is None else fill.mask_for(layer), hide_interiors=hide_interiors,
+        fill_punch=fill_punch)
     depth = renderer.render_depth(near_mm=layer.front_mm)
     factor = over_black.shape[1] // plan.output.width_px
     if factor > 1:

@@ -336,6 +336,32 @@ def test_frames_again_at_a_gain_are_the_layer_rendered_at_that_gain(gl_context, 
     assert max(int(f.max()) for f in again) < 255      # 1.6 × 0.6 < 1: within white now
 
 
+@pytest.mark.parametrize("msaa, bands", [(0, 1), (4, 3)])
+def test_a_layer_s_mean_over_pixel_offsets_is_summed_on_the_gpu_as_the_cpu_would(gl_context, plan, msaa, bands):
+    """``render_layer_mean`` (a jittered digital layer's views, summed in the render target) is
+    the mean of ``render_layer``'s linear pairs at each offset, with a fill mask and bands: a
+    textured plane's edge, whose pixels differ from offset to offset."""
+    layer = plan.layers[len(plan.layers) // 2]
+    depth = layer_depth_m(plan, layer.index)
+    checker = (np.indices((16, 16)).sum(axis=0) % 2 * 255).astype(np.uint8)
+    texture = Texture(np.dstack([checker, checker, checker, np.full_like(checker, 255)]))
+    scene = planes(unlit_plane(depth, SURFACE, half_size_m=0.03, x_m=0.004, texture=texture),
+                   unlit_plane(layer_depth_m(plan, layer.index - 0.7), (0.2, 0.6, 0.9), half_size_m=0.02))
+    offsets = [(0.3, -0.2), (-0.4, 0.1), (0.05, 0.45)]
+    fill = np.zeros((OUTPUT.height_px, OUTPUT.width_px), bool)
+    fill[30:70, 40:100] = True
+    with LayerRenderer(gl_context, scene, OUTPUT, LENS, msaa=msaa, bands=bands) as r:
+        kwargs = dict(fill_mask=fill, gain=0.7)
+        views = [r.render_layer(plan, layer, BACKGROUNDS, encode=False, pixel_offset=o, **kwargs) for o in offsets]
+        mean = r.render_layer_mean(plan, layer, BACKGROUNDS, offsets, **kwargs)
+        with pytest.raises(InvalidParameterError, match="pixel_offsets"):
+            r.render_layer_mean(plan, layer, BACKGROUNDS, [])
+    for k in range(2):
+        want = sum(v[k] for v in views) / len(views)
+        assert float(np.abs(views[0][k] - views[1][k]).max()) > 0.1      # the offsets move the edge
+        np.testing.assert_allclose(mean[k], want, rtol=0, atol=1e-5)
+
+
 def test_clipping_a_layer_at_its_transitive_end_changes_nothing_but_rounding(gl_context):
     """Eq 6 gives everything beyond a layer's transitive end α = 0 and it can hide only what lies
     still farther, so clipping it away (the renderer's default, to spare the shading) leaves the
