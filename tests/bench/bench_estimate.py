@@ -45,6 +45,7 @@ def _realtime_shot(ctx, station, scene, lens, output):
     worst = max(errors, key=abs)
     return {"photos": result.record["photos"], "plates": result.record["plates"]["source"],
             "wall": duration, "modelled": result.record["device_time_s"],
+            "after_last": session.composite_after_last_capture_s,
             "at_first": errors[0], "worst": worst, "events": len(errors)}
 
 
@@ -70,11 +71,15 @@ def run(bench) -> None:
     bench.text("Error = (host time of a progress event + its remaining_s − the shot's real end) / the shot's real "
                "duration, from the first capture on; + means the screen promised too late an end.")
     bench.table(["shot", "load", "photos", "plates", "wall s", "modelled s", "events", "error at first capture",
-                 "worst error", "target ≤ 10 %"], rows)
+                 "worst error", "target ≤ 10 %", "after last capture s (target ≤ 0.1 s)"], rows)
+    bench.text("After last capture here: the compositor's work from the last photo's download to the picture with "
+               "the host paced by the devices, as on a real station (the shot bench's figure is taken with the "
+               "camera simulation competing for the same two cores).")
     ctx.release()
 
 
 def _cells(shot: dict) -> list:
     verdict = "met" if abs(shot["worst"]) <= TARGET_ERROR else f"MISSED by {100 * (abs(shot['worst']) - TARGET_ERROR):.1f} points"
     return [shot["photos"], shot["plates"], shot["wall"], shot["modelled"], shot["events"],
-            f"{100 * shot['at_first']:+.1f} %", f"{100 * shot['worst']:+.1f} %", verdict]
+            f"{100 * shot['at_first']:+.1f} %", f"{100 * shot['worst']:+.1f} %", verdict,
+            f"{shot['after_last']:.3f} ({'met' if shot['after_last'] <= 0.1 else 'MISSED'})"]

@@ -131,3 +131,19 @@ def test_in_real_time_a_download_runs_on_while_the_host_computes():
         camera.wait_idle()
         assert time.monotonic() - wall < 0.1 < download
         assert clock.now() == pytest.approx(exposed + download)
+
+
+def test_in_real_time_the_pixels_reach_the_host_at_the_end_of_the_download():
+    """Real time: the host cannot have a photo's pixels before its modelled download ends (the
+    simulation makes the file sooner on a fast host): the compositor waits for them as a real
+    station's does, so the work after the last capture is measured from there."""
+    import time
+
+    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR, realtime=True) as station:
+        clock, camera = station.clock, station.camera
+        clock.wait_until(station.display.show_nowait(_frame(2)))
+        pending = camera.capture_pending()
+        exposed = time.monotonic()
+        download = station.virtual.model.sensor.download_s(pending.metadata["file_bytes"])
+        assert pending.result().pixels.shape == (SENSOR[1], SENSOR[0], 3)
+        assert time.monotonic() - exposed >= download - 0.02

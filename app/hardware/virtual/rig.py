@@ -208,6 +208,12 @@ class VirtualCamera(Camera):
 
         def delivered() -> CameraFrame:
             jpeg, metadata = future.result()
+            if clock.realtime:
+                # The file reaches the host at the end of its modelled download, not when the
+                # simulation has made it: the compositor waits for it as a real station's would.
+                delay = exposed_host + model.sensor.download_s(len(jpeg)) - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
             return CameraFrame(pixels=decode_jpeg(jpeg), linear=False, metadata=dict(metadata))
 
         return PendingFrame(delivered, metadata=lambda: dict(future.result()[1]))
