@@ -772,7 +772,8 @@ class ShotSession:
 
         if self._timer is None:
             self._timer = ShotTimer(self.station, overlap=self.request.overlap_devices,
-                                    render_ahead=self.request.performance.render_ahead)
+                                    render_ahead=self.request.performance.render_ahead,
+                                    digital_views=self.request.fidelity.digital_views)
         return self._timer
 
     def _check_plates(self, grid, pixels: np.ndarray, steps: int, compositor, scale: float, *,

@@ -27,9 +27,9 @@ machine). The session then measures, from the photos taken so far, how much long
 each photo took on the host beyond its layer's rendering (:meth:`ShotTimer.saw_host_excess`: the
 camera simulation, compositing beside it) and the estimate adds that to every photo still to take,
 the rendering per layer as before, and the render of each digital in-focus layer still to come
-(issue 12: at twice the output's size, several times a photographed layer's render: 8.8 s against
-2.0 s measured at 1203 × 800 under load; :data:`DIGITAL_RENDER_FACTOR` until one is measured); the
-next shot starts from the last one's figures.
+(issue 12: at twice the output's size and the mean of several jittered views, several times a
+photographed layer's render; :data:`DIGITAL_RENDER_FACTOR` and :data:`DIGITAL_VIEW_FACTOR` until
+one is measured); the next shot starts from the last one's figures.
 
 A layer's host time is its render and the frames made from it before its first frame goes up
 (the highlight split, the support mask, the canvases); the first photographed layer's one-time
@@ -52,7 +52,13 @@ DEFAULT_SETTLE_S = 0.117         # a frame at 60 Hz and 0.1 s of panel response
 DEFAULT_MOVE_S = 0.25            # a focus drive without a motion model (the libcamera lens)
 HOMING_ESTIMATE_S = 0.6          # homing depends on where the motor stood: a typical figure
 PRIOR_PHOTOS = 4                 # the last shot's host lag counts as this many of this shot's photos
-DIGITAL_RENDER_FACTOR = 4.0      # a digital in-focus layer's render against a photographed one's (measured 4.4x)
+#: A digital in-focus layer's render against a photographed layer's host time, until one is
+#: measured: DIGITAL_RENDER_FACTOR for its first view and DIGITAL_VIEW_FACTOR for each further
+#: jittered view (``digital_jitter_views``; the views are summed on the GPU, the depth, blur and
+#: set-up are paid once). Measured on a fresh station's first shot in real time, room-spheres at
+#: 1203 × 800, two shots each: 3.2 and 3.4 at 1 view, 7.2 and 8.1 at 8 views.
+DIGITAL_RENDER_FACTOR = 3.3
+DIGITAL_VIEW_FACTOR = 0.6
 #: A layer expected to take highlight frames, until it is rendered: its host time is a plain layer's
 #: and this many more, for its highlight split and frames (and bracketed layers lie far, where
 #: renders cost more). Measured against the mean of a shot's plain layers at 1203 × 800: 1.65
@@ -91,8 +97,9 @@ class PhotoStep:
 class ShotTimer:
     """Predicts the remaining time of a shot from the photos still to take."""
 
-    def __init__(self, station, *, overlap: bool, render_ahead: bool = False):
+    def __init__(self, station, *, overlap: bool, render_ahead: bool = False, digital_views: int = 1):
         self.station = station
+        self.digital_factor = DIGITAL_RENDER_FACTOR + DIGITAL_VIEW_FACTOR * max(0, int(digital_views) - 1)
         timing = getattr(station, "camera_timing", None)
         from app.hardware.camera.base import CameraTiming
 
@@ -203,7 +210,7 @@ class ShotTimer:
         total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
         if self.host_excess_per_photo is not None:
             total += self.host_excess_per_photo * sum(self.plain_share if photo.plain else 1.0 for photo in photos)
-        digital = self.digital_render_s if self.digital_render_s is not None else DIGITAL_RENDER_FACTOR * host
+        digital = self.digital_render_s if self.digital_render_s is not None else self.digital_factor * host
         ahead = self.render_ahead and digital_numbers is not None and self.realtime
         if self.realtime and digital_layers and not ahead:
             total += digital_layers * digital

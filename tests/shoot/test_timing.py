@@ -293,10 +293,17 @@ def test_a_host_slower_than_the_model_is_added_to_every_photo_left():
         timer.saw_host_excess(host_s=3.0, modelled_s=4.0, photos=4)       # a host faster than the model adds nothing
         assert timer.remaining_s(photos, download_pending=False) == pytest.approx(with_render)
         # A digital in-focus layer still to render: several layer renders until one is measured.
-        from app.shoot.timing import DIGITAL_RENDER_FACTOR
+        from app.shoot.timing import DIGITAL_RENDER_FACTOR, DIGITAL_VIEW_FACTOR
 
         assert timer.remaining_s(photos, download_pending=False, digital_layers=1) == pytest.approx(
             with_render + DIGITAL_RENDER_FACTOR * 0.8)
+        # ... and each further jittered view (digital_jitter_views) a share of one more.
+        jittered = ShotTimer(station, overlap=True, digital_views=8)
+        jittered.realtime = True
+        jittered.saw_render(0.8)
+        jittered.host_excess_per_photo = None
+        assert jittered.remaining_s(photos, download_pending=False, digital_layers=1) == pytest.approx(
+            jittered.remaining_s(photos, download_pending=False) + (DIGITAL_RENDER_FACTOR + 7 * DIGITAL_VIEW_FACTOR) * 0.8)
         timer.saw_digital_render(2.5)
         assert timer.remaining_s(photos, download_pending=False, digital_layers=1) == pytest.approx(with_render + 2.5)
 
