@@ -90,6 +90,9 @@ class ShotCompositor:
         self._gain_cache: dict[float, np.ndarray | float] = {}
         self.last_alpha: np.ndarray | None = None
         self._picture: tuple[np.ndarray, np.ndarray] | None = None
+        # reserve_layer: the layers before the reserved one, while the layers after it are
+        # blended into ``blend`` (a segment of their own).
+        self._before_reserved: IncrementalCompositor | None = None
 
     # -- geometry ------------------------------------------------------------------------
     def output_from_camera(self, scale: float) -> np.ndarray:
@@ -252,6 +255,38 @@ class ShotCompositor:
         self.last_alpha = alpha
         return premultiplied, alpha
 
+    @property
+    def can_reserve(self) -> bool:
+        """Whether :meth:`reserve_layer` may be called now."""
+        return self.join is None and self._before_reserved is None
+
+    @property
+    def reserved(self) -> bool:
+        return self._before_reserved is not None
+
+    def reserve_layer(self) -> None:
+        """The next layer in front-to-back order comes later (a digital layer made on a thread of
+        its own): the layers after it are blended into an accumulator of their own, which
+        :meth:`add_reserved_layer` puts behind it. Eq 22's *under* is associative
+        (``(A under D) under S = A under (D under S)``), so the picture is the in-order one to float
+        rounding. One at a time, and not with surface joins (they read the layers before each
+        join in order). The picture so far (:meth:`picture`) stays at the layers before it."""
+        if not self.can_reserve:
+            raise InvalidParameterError("a layer can be reserved only one at a time and without surface joins")
+        self._before_reserved, self.blend = self.blend, IncrementalCompositor(self.height, self.width)
+
+    def add_reserved_layer(self, premultiplied: np.ndarray, alpha: np.ndarray):
+        """The layer :meth:`reserve_layer` held a place for (as :meth:`add_layer`), then the layers
+        blended after it."""
+        if self._before_reserved is None:
+            raise InvalidParameterError("no layer is reserved")
+        segment, self.blend, self._before_reserved = self.blend, self._before_reserved, None
+        made = self.add_layer(premultiplied, alpha)
+        if segment.layers_added:
+            kernels.accumulate_under(self.blend.colour, self.blend.alpha, segment.colour, segment.alpha)
+            self.blend.layers_added += segment.layers_added
+        return made
+
     def _join_before(self, join) -> None:
         if self.join is not None:
             self.join.before(self.blend.colour, self.blend.alpha, *(join if join is not None else (None,)))
@@ -265,8 +300,9 @@ class ShotCompositor:
         """The picture so far (eq 23, uncovered pixels black, clipped at 0) and its 8-bit sRGB
         encoding, from one pass; computed once per layer added. Do not modify them."""
         if self._picture is None:
-            colour, alpha = (self.blend.colour, self.blend.alpha) if self.join is None else \
-                self.join.closed(self.blend.colour, self.blend.alpha)
+            blend = self._before_reserved or self.blend
+            colour, alpha = (blend.colour, blend.alpha) if self.join is None else \
+                self.join.closed(blend.colour, blend.alpha)
             self._picture = kernels.picture(colour, alpha, srgb8_boundaries())
         return self._picture
 

@@ -27,6 +27,10 @@ changes the picture beyond float rounding.
   used to follow. The photos, and the picture, are the same.
 - ``keep_look``: the station keeps the last look's scene-only work (the plan, the digital layers,
   the seam-fill masks: :mod:`app.shoot.looks`) and the next shot of the same look reuses it.
+- ``digital_on_own_thread``: a shot's digital layers still to make are made on a thread of their
+  own with a GL context of its own, beside the photos (:mod:`app.shoot.digital_thread`), instead
+  of between two layers' photos, where the camera waited for them. The compositor holds their
+  place and blends the layers after them meanwhile; the picture is the same to float rounding.
 
 Defaults are what measured best (see the issue-13 note in the shot benchmark).
 """
@@ -55,6 +59,7 @@ class PerformanceOptions:
     threaded_after_last_capture: bool = True
     render_ahead: bool = True
     keep_look: bool = True
+    digital_on_own_thread: bool = True
 
     def __post_init__(self):
         bands = self.digital_render_bands
@@ -69,7 +74,7 @@ class PerformanceOptions:
         """As before issue 13's memory work (for comparison)."""
         return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0,
                    parallel_kernels=True, threaded_after_last_capture=False, render_ahead=False,
-                   keep_look=False)
+                   keep_look=False, digital_on_own_thread=False)
 
     @classmethod
     def from_config(cls, config) -> "PerformanceOptions":

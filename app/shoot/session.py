@@ -192,6 +192,8 @@ class ShotSession:
         self._photos_taken = 0
         self._last_photo: PendingFrame | None = None
         self._moved_to_layer = 0
+        # PerformanceOptions.digital_on_own_thread: the digital layers made beside the photos.
+        self._digital_thread = None
 
     # -- the state machine ------------------------------------------------------------------
     def run(self) -> ShotFinished:
@@ -446,17 +448,27 @@ class ShotSession:
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens)
         lean = request.performance
         kept_digital = self._look.digital if self._look is not None else {}
-        digital_renderer = self._digital_renderer(ctx, scene, plan) \
-            if any(layer.digital and layer.index not in kept_digital for layer in plan.layers) else None
-        last_digital = max((n for n, layer in enumerate(plan.layers, start=1) if layer.digital), default=0)
+        digital_to_make = [layer for layer in plan.layers if layer.digital and layer.index not in kept_digital]
         dither = 1.0 if request.fidelity.dither else 0.0
         from app.shoot.fidelity import SeamFill
 
         # Where surfaces are joined the fill's masks punch the front slice out of the back layer instead.
         join = request.joins_surfaces
-        fill = SeamFill(renderer, plan, layout.margin) if request.fidelity.seam_fill or join else None
-        digital_fill = SeamFill(digital_renderer, plan) if (request.fidelity.seam_fill or join) and digital_renderer \
-            else None
+        masks_wanted = request.fidelity.seam_fill or join
+        if digital_to_make and lean.digital_on_own_thread:
+            from app.shoot.digital_thread import DigitalLayerThread
+
+            # Beside the photos, on a GL context of its own (app.shoot.digital_thread).
+            self._digital_thread = DigitalLayerThread(
+                digital_to_make, make_renderer=lambda own_ctx: self._digital_renderer(own_ctx, scene, plan),
+                make_fill=lambda own: SeamFill(own, plan) if masks_wanted else None,
+                make_layer=lambda own, own_fill, layer: self._digital_layer(own, own_fill, plan, layer),
+                on_made=lambda layer, made: self._timer_for().saw_digital_render(made.wall_s)).start()
+            digital_to_make = []
+        digital_renderer = self._digital_renderer(ctx, scene, plan) if digital_to_make else None
+        last_digital = max((n for n, layer in enumerate(plan.layers, start=1) if layer.digital), default=0)
+        fill = SeamFill(renderer, plan, layout.margin) if masks_wanted else None
+        digital_fill = SeamFill(digital_renderer, plan) if masks_wanted and digital_renderer else None
         self._layer_extras = lambda layer: dict(fill_mask=self._fill_mask(fill, layer, layout),
                                                 hide_interiors=request.fidelity.hide_interiors, fill_punch=join)
         if join:
@@ -469,6 +481,9 @@ class ShotSession:
                 # Made by a shot of the same look before (app.shoot.looks).
                 made = self._timed(layer.index, "digital layer kept", lambda: kept_digital[layer.index],
                                    phase="rendering")
+            elif self._digital_thread is not None and layer.index in self._digital_thread.made:
+                # Being made on its own thread: the compositor holds its place until it comes.
+                made = self._digital_thread.made[layer.index]
             else:
                 made = self._timed(layer.index, "render digital", lambda: self._digital_layer(
                     digital_renderer, digital_fill, plan, layer), phase="rendering")
@@ -477,7 +492,7 @@ class ShotSession:
                     made = self._look.keep_digital(layer, *made)
                     self._keep_look_if_whole()
             self._rendered_layers.add(number)
-            if number == last_digital:
+            if number == last_digital and self._digital_thread is None:
                 self._picture = None
                 if lean.free_render_targets and digital_renderer is not None:
                     digital_renderer.release()
@@ -632,6 +647,10 @@ class ShotSession:
                                    final=number == len(plan.layers) and index == len(frames) - 1)
                     worker.raise_if_failed()
                     index += 1
+        except BaseException:
+            if self._digital_thread is not None:
+                self._digital_thread.stop()       # a failed or cancelled shot: no more of them
+            raise
         finally:
             renderer.release()
             if digital_renderer is not None:
@@ -648,9 +667,25 @@ class ShotSession:
         worker.finish()
         self.composite_after_last_capture_s = time.perf_counter() - wall
         self.timings.append(StepTiming(None, "composite after last capture", 0.0, self.composite_after_last_capture_s))
+        self._digital_thread_made()
         linear, image = worker.compositor.picture()      # already made for the last partial result
         record = self._record(plan, layout)
         return ShotFinished(image=image, linear=linear, record=record)
+
+    def _digital_thread_made(self) -> None:
+        """After the compositor has blended every layer: the digital layers made on their own
+        thread, timed (beside the photos: not a step of the photos' sequence) and kept with the look."""
+        thread, self._digital_thread = self._digital_thread, None
+        if thread is None:
+            return
+        thread.join()
+        self._picture = None
+        for layer in thread.layers:
+            made = thread.made[layer.index]
+            self.timings.append(StepTiming(layer.index, "render digital (own thread)", 0.0, made.wall_s or 0.0))
+            if self._look is not None:
+                self._look.keep_digital(layer, *made.result())
+        self._keep_look_if_whole()
 
     def _render_set_up(self, renderer, fill, layout: DisplayLayout) -> None:
         """Before the first photographed layer's render: the renderer's targets and its pin-hole
@@ -967,8 +1002,10 @@ class ShotSession:
 
         timer = self._timer_for()
         kept = self._look.digital if self._look is not None else {}
+        thread = self._digital_thread
         digital_numbers = tuple(number for number, layer in enumerate(plan.layers, start=1)
-                                if layer.digital and number not in self._rendered_layers and layer.index not in kept)
+                                if layer.digital and number not in self._rendered_layers and layer.index not in kept
+                                and (thread is None or layer.index not in thread.made))
         digital_left = len(digital_numbers)
         if self._photo_steps is None:
             per_layer = 4 if self.request.clean_plates else 2
@@ -976,7 +1013,7 @@ class ShotSession:
                 [PhotoStep(i, k == 0, 0.0) for i, layer in enumerate(plan.layers) if not layer.digital
                  for k in range(per_layer)],
                 download_pending=False, homing=not getattr(self.station, "_homed", True),
-                digital_layers=digital_left)
+                digital_layers=digital_left, digital_thread=thread)
         # A layer rendered already (the next one, made during this layer's photos) costs no more.
         steps = [dataclasses.replace(step, rendered=True) if step.first_of_layer and step.layer_number
                  in self._rendered_layers else step for step in self._photo_steps[self._photos_taken:]]
@@ -990,7 +1027,7 @@ class ShotSession:
         taken = self._photo_steps[self._photos_taken - 1] if 0 < self._photos_taken <= len(self._photo_steps) else None
         pending = self._photos_taken > 0 and (taken is None or taken.overlapped)
         return timer.remaining_s(steps, download_pending=pending, homing=not getattr(self.station, "_homed", True),
-                                 digital_layers=digital_left, digital_numbers=digital_numbers)
+                                 digital_layers=digital_left, digital_numbers=digital_numbers, digital_thread=thread)
 
     def _schedule(self, targets: list[int], start_steps: float, photos_per_layer: list[int]) -> None:
         from app.shoot.timing import PhotoStep
@@ -1073,6 +1110,7 @@ class _CompositorWorker:
         # layer's masks, made on this thread when the layer's first photo comes.
         self.joins = None
         self._join_of: dict[int, object] = {}
+        self._reserved = None      # (layer, MadeLater): a digital layer whose place the compositor holds
 
     def start(self, layout: DisplayLayout):
         station = self.session.station
@@ -1122,7 +1160,10 @@ class _CompositorWorker:
             while True:
                 item = self.queue.get()
                 if item is self._DONE:
+                    with kernels.threaded(self.session.request.performance.threaded_after_last_capture):
+                        self._fill_reserved(wait=True)
                     return
+                self._fill_reserved(wait=False)
                 layer, role, pixels, extra, final = item
                 # After the last capture nothing else of the shot runs: its work may take both cores.
                 with kernels.threaded(final and self.session.request.performance.threaded_after_last_capture):
@@ -1130,10 +1171,31 @@ class _CompositorWorker:
         except BaseException as error:   # handed to the capture thread, which fails the shot with it
             self.error = error
 
+    def _fill_reserved(self, *, wait: bool) -> None:
+        """The digital layer whose place the compositor holds, blended in once it is made (or
+        waited for: ``wait``), with the picture so far shown."""
+        if self._reserved is None or not (wait or self._reserved[1].done()):
+            return
+        layer, made = self._reserved
+        self._reserved = None
+        self.compositor.add_reserved_layer(*made.result())
+        self._layers_done += 1
+        self.session.on_event(PartialResult(layers_done=self._layers_done, layer_count=len(self.plan.layers),
+                                            image=self.compositor.srgb_image()))
+
     def _take(self, layer, role, pixels, extra, layers_dir):
         """One item: a photo, a digital layer or a layer's stored plates; a completed layer is
         blended and its partial result emitted."""
         if role == "digital":
+            if hasattr(pixels, "done"):
+                # Made on its own thread (app.shoot.digital_thread): where it is not ready, the
+                # compositor holds its place and blends the layers after it meanwhile.
+                self._fill_reserved(wait=True)          # one place held at a time
+                if not pixels.done() and self.compositor.can_reserve:
+                    self.compositor.reserve_layer()
+                    self._reserved = (layer, pixels)
+                    return
+                pixels = pixels.result()
             done = self.compositor.add_layer(*pixels, join=self._join_for(layer))
         elif role == "stored plates":
             from app.shoot.plates import camera_from_stored

@@ -193,7 +193,7 @@ class ShotTimer:
 
     def remaining_s(self, photos: list[PhotoStep], *, download_pending: bool, homing: bool = False,
                     approach_steps: float = 0.0, digital_layers: int = 0,
-                    digital_numbers: tuple[int, ...] | None = None) -> float:
+                    digital_numbers: tuple[int, ...] | None = None, digital_thread=None) -> float:
         """The time from now to the end of the last download, for ``photos`` still to take and
         ``digital_layers`` still to render (host time, counted on a clock that runs in real time).
         ``download_pending``: the previous photo is still downloading (its time is counted once).
@@ -203,14 +203,16 @@ class ShotTimer:
         their layer numbers, where known), is made before a layer's last photo: it overlaps that
         photo's settle and the previous photo's download. Only the first layer still to render
         (the host makes it before any photo left) and the digital layers before it are waited
-        for apart."""
+        for apart. ``digital_thread``: the :class:`app.shoot.digital_thread.DigitalLayerThread`
+        making this shot's other digital layers beside the photos (not counted in
+        ``digital_layers``): the shot ends no earlier than it does."""
         lag = self.timing.shutter_lag_s
         download = self.download_s()
         host = (sum(self.host_render_s) / len(self.host_render_s)) if (self.realtime and self.host_render_s) else 0.0
         total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
         if self.host_excess_per_photo is not None:
             total += self.host_excess_per_photo * sum(self.plain_share if photo.plain else 1.0 for photo in photos)
-        digital = self.digital_render_s if self.digital_render_s is not None else self.digital_factor * host
+        digital = self.digital_s(host)
         ahead = self.render_ahead and digital_numbers is not None and self.realtime
         if self.realtime and digital_layers and not ahead:
             total += digital_layers * digital
@@ -256,7 +258,14 @@ class ShotTimer:
                 total += render + render_next + move + settle + exposure + download
         if pending:
             total += download
+        if self.realtime and digital_thread is not None:
+            total = max(total, digital_thread.left_s(digital))
         return total
+
+    def digital_s(self, host: float) -> float:
+        """A digital layer's render: the last one measured, else the prior from ``host`` (a
+        photographed layer's host time)."""
+        return self.digital_render_s if self.digital_render_s is not None else self.digital_factor * host
 
 
 __all__ = ["ShotTimer", "PhotoStep", "trapezoid_move_s"]

@@ -201,3 +201,47 @@ def test_a_highlight_photo_s_black_is_taken_from_the_photo_so_its_rounding_adds_
     added = merged[0] - plain[0]
     assert np.abs(added[annulus]).max() < 5e-5           # nothing where the frame was black
     assert added[(np.hypot(uo - 62.0, vo - 32.0) < 2.0)].min() > 1.0     # the light itself is merged
+
+
+def test_a_reserved_layer_blends_in_later_as_in_its_turn():
+    """A digital layer made on another thread: its place held (``reserve_layer``), the photographed
+    layer behind it blended meanwhile, the layer added when it comes. Eq 22's *under* is
+    associative, so the picture is the one blended in order, to float rounding; the picture so
+    far stays at the layers before the reserved one meanwhile. Not with surface joins."""
+    from app.errors import InvalidParameterError
+
+    response = CameraResponse.gamma(2.2)
+    gain = vignetting(CAM_W, CAM_H)
+    rng = np.random.default_rng(3)
+    front = (rng.uniform(0, 0.4, (OUT_H, OUT_W, 3)).astype(np.float32), rng.uniform(0, 0.5, (OUT_H, OUT_W)).astype(np.float32))
+    digital = (rng.uniform(0, 0.3, (OUT_H, OUT_W, 3)).astype(np.float32), rng.uniform(0, 0.6, (OUT_H, OUT_W)).astype(np.float32))
+    digital = (digital[0] * digital[1][..., None], digital[1])
+    shots = photos(response, gain)
+
+    def compositor(join=False):
+        return ShotCompositor(output_size=(OUT_W, OUT_H), output_from_display=np.eye(3),
+                              calibration=calibration(response, gain), backgrounds=(BACKGROUND_1, BACKGROUND_2),
+                              use_plates=True, camera_size=(CAM_W, CAM_H), surface_join=join)
+
+    in_order, later = compositor(), compositor()
+    for c in (in_order, later):
+        c.add_layer(*front)
+    in_order.add_layer(*digital)
+    before = later.srgb_image().copy()
+    later.reserve_layer()
+    assert later.reserved and not later.can_reserve
+    for c in (in_order, later):
+        for role in ("shot_1", "shot_2", "plate_1", "plate_2"):
+            c.add_photo(1, role, shots[role], 1.0)
+    np.testing.assert_array_equal(later.srgb_image(), before)       # the layers before it, so far
+    later.add_reserved_layer(*digital)
+    assert not later.reserved and later.blend.layers_added == in_order.blend.layers_added == 3
+    np.testing.assert_allclose(later.blend.colour, in_order.blend.colour, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(later.blend.alpha, in_order.blend.alpha, rtol=0, atol=2e-6)
+    assert float(np.abs(later.srgb_image().astype(int) - before).max()) > 10        # the layers after it show now
+    with pytest.raises(InvalidParameterError, match="no layer is reserved"):
+        later.add_reserved_layer(*digital)
+    joined = compositor(join=True)
+    assert not joined.can_reserve
+    with pytest.raises(InvalidParameterError, match="surface joins"):
+        joined.reserve_layer()

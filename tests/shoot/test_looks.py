@@ -53,14 +53,14 @@ def test_the_next_shot_of_a_look_reuses_its_work_and_makes_the_same_picture(stat
     second_session, second = shoot(station, gl_context, scene)
     assert second.record["look_reused"] and station.looks.hits == 1
     steps = [t.step for t in second_session.timings]
-    assert "digital layer kept" in steps and "render digital" not in steps
+    assert "digital layer kept" in steps and not any(step.startswith("render digital") for step in steps)
     assert second_session.plan is first_session.plan
     # Bit for bit: the kept work is exactly what the shot would have made.
     assert np.array_equal(second.image, first.image)
     assert np.array_equal(second.linear, first.linear)
     # Switched off, a shot makes its own, the same again.
     third_session, third = shoot(station, gl_context, scene, keep_look=False)
-    assert not third.record["look_reused"] and "render digital" in [t.step for t in third_session.timings]
+    assert not third.record["look_reused"] and "render digital (own thread)" in [t.step for t in third_session.timings]
     assert np.array_equal(third.linear, first.linear)
 
 
@@ -171,7 +171,7 @@ def test_a_look_prepared_ahead_costs_its_shot_nothing_of_it_and_makes_the_same_p
     session, prepared = shoot(station, gl_context, scene, lens=lens)
     assert prepared.record["look_reused"]
     steps = [t.step for t in session.timings]
-    assert "digital layer kept" in steps and "render digital" not in steps
+    assert "digital layer kept" in steps and not any(step.startswith("render digital") for step in steps)
     assert np.array_equal(prepared.linear, cold.linear)
 
 

@@ -194,7 +194,8 @@ def test_options_are_checked_and_come_from_the_configuration(tmp_path):
     path = tmp_path / "config.toml"
     path.write_text("schema_version = 1\n[performance]\ndigital_render_bands = 1\nfree_render_targets = false\n"
                     "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n"
-                    "threaded_after_last_capture = false\nrender_ahead = false\nkeep_look = false\n")
+                    "threaded_after_last_capture = false\nrender_ahead = false\nkeep_look = false\n"
+                    "digital_on_own_thread = false\n")
     assert assembly.performance_options(load_config(path)) == PerformanceOptions.off()
     request = assembly.shot_request(load_config(path), scene="room-spheres")
     assert request.performance == PerformanceOptions.off()
