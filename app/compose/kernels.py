@@ -172,6 +172,79 @@ def linearise(pixels: np.ndarray, lut: np.ndarray) -> np.ndarray:
     return out
 
 
+def area_weights(source: int, target: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The area reduction of ``source`` samples to ``target`` (``target`` ≤ ``source``), as
+    OpenCV's ``INTER_AREA`` does it: output sample ``k`` is the mean of the input over
+    ``[k s, (k + 1) s)`` (``s = source / target``), each input sample weighted by its overlap.
+    Returns ``(first, count, weights)``: output ``k`` reads inputs ``first[k] .. first[k] +
+    count[k] - 1`` with ``weights[k, :count[k]]`` (they sum to 1)."""
+    if not 0 < target <= source:
+        raise ValueError(f"an area reduction needs 0 < target <= source, got {target} and {source}")
+    scale = source / target
+    starts = np.arange(target, dtype=np.float64) * scale
+    ends = starts + scale
+    first = np.floor(starts).astype(np.int64)
+    last = np.minimum(np.ceil(ends).astype(np.int64), source) - 1
+    count = last - first + 1
+    weights = np.zeros((target, int(count.max())), np.float32)
+    for k in range(target):
+        j = np.arange(first[k], last[k] + 1)
+        overlap = np.minimum(j + 1, ends[k]) - np.maximum(j, starts[k])
+        weights[k, :count[k]] = overlap / scale
+    return first, count, weights
+
+
+@_kernel(fastmath=True)
+def _linearise_reduced(pixels, lut, x_first, x_count, x_weights, y_first, y_count, y_weights, out):
+    height, width, _ = out.shape
+    source_width = pixels.shape[1]
+    for y in numba.prange(height):
+        linear = np.empty((source_width, 3), np.float32)   # one input row, linearised
+        acc = np.zeros((width, 3), np.float32)
+        for i in range(y_count[y]):
+            source = pixels[y_first[y] + i]
+            for j in range(source_width):
+                linear[j, 0] = lut[0, source[j, 0]]
+                linear[j, 1] = lut[1, source[j, 1]]
+                linear[j, 2] = lut[2, source[j, 2]]
+            wy = y_weights[y, i]
+            for x in range(width):
+                j0 = x_first[x]
+                r = np.float32(0.0)
+                g = np.float32(0.0)
+                b = np.float32(0.0)
+                for j in range(x_count[x]):
+                    w = x_weights[x, j]
+                    r += w * linear[j0 + j, 0]
+                    g += w * linear[j0 + j, 1]
+                    b += w * linear[j0 + j, 2]
+                acc[x, 0] += wy * r
+                acc[x, 1] += wy * g
+                acc[x, 2] += wy * b
+        for x in range(width):
+            out[y, x, 0] = acc[x, 0]
+            out[y, x, 1] = acc[x, 1]
+            out[y, x, 2] = acc[x, 2]
+
+
+_AREA_WEIGHTS: dict = {}
+
+
+def linearise_reduced(pixels: np.ndarray, lut: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """:func:`linearise` followed by an area reduction to ``size`` = (width, height) (OpenCV's
+    ``INTER_AREA``, :func:`area_weights`) in one pass: the camera-sized float image (72 MB at
+    3008 × 2000) is never made. Each input row is linearised and reduced across once per output
+    row it falls in (about 1.4 times at a 2.5× reduction)."""
+    height, width = pixels.shape[:2]
+    key = (width, height, *size)
+    if key not in _AREA_WEIGHTS:
+        _AREA_WEIGHTS.clear()       # one camera and output size at a time, in practice
+        _AREA_WEIGHTS[key] = (*area_weights(width, size[0]), *area_weights(height, size[1]))
+    out = np.empty((size[1], size[0], 3), np.float32)
+    _linearise_reduced(pixels, lut, *_AREA_WEIGHTS[key], out)
+    return out
+
+
 @_kernel(fastmath=True)
 def _matte_scene_under(c1, c2, k1, k2, gain, support, black, inverse_white, min_separation,
                        acc_colour, acc_alpha, colour_out, alpha_out):

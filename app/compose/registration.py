@@ -50,23 +50,45 @@ def local_scale(homography: np.ndarray, point: tuple[float, float]) -> float:
     return math.sqrt(abs(np.linalg.det(jac)))
 
 
+def area_reduction(output_from_camera: np.ndarray, photo_size: tuple[int, int]):
+    """Where a photo of ``photo_size`` = (width, height) has well over one pixel per output pixel
+    (under 0.8 output px per camera px), the size to area-reduce it to first (about the output's
+    sampling: anti-aliasing) and the homography from that reduced image to the output; else None
+    (the photo is warped as it is)."""
+    h = np.asarray(output_from_camera, np.float64)
+    width, height = photo_size
+    scale = local_scale(h, (width / 2.0, height / 2.0))
+    if scale >= 0.8:
+        return None
+    reduced_w = max(1, round(width * scale))
+    reduced_h = max(1, round(height * scale))
+    sx, sy = reduced_w / width, reduced_h / height
+    # Pixel centres: x_reduced = (x + 0.5) * sx - 0.5.
+    reduced_from_camera = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
+    return (reduced_w, reduced_h), h @ np.linalg.inv(reduced_from_camera)
+
+
+def check_homography(output_from_camera: np.ndarray) -> np.ndarray:
+    h = np.asarray(output_from_camera, np.float64)
+    if h.shape != (3, 3) or not np.isfinite(h).all() or abs(np.linalg.det(h)) < 1e-12:
+        raise InvalidParameterError(f"output_from_camera must be an invertible finite 3×3 homography, got {h!r}")
+    return h
+
+
+def warp_reduced(reduced: np.ndarray, output_from_reduced: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """The bilinear warp of an image already reduced to about the output's sampling."""
+    return cv2.warpPerspective(reduced, output_from_reduced, size, flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)
+
+
 def warp_to_output(photo: np.ndarray, output_from_camera: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """Resample ``photo`` (H×W×C float32) into an output frame of ``size`` = (width, height)."""
     photo = np.ascontiguousarray(photo, dtype=np.float32)
     if photo.ndim not in (2, 3):
         raise InvalidParameterError(f"a photo must be H×W or H×W×C, got shape {photo.shape}")
-    h = np.asarray(output_from_camera, np.float64)
-    if h.shape != (3, 3) or not np.isfinite(h).all() or abs(np.linalg.det(h)) < 1e-12:
-        raise InvalidParameterError(f"output_from_camera must be an invertible finite 3×3 homography, got {h!r}")
-    height, width = photo.shape[:2]
-    scale = local_scale(h, (width / 2.0, height / 2.0))
-    if scale < 0.8:
-        # Area-reduce to roughly the output's sampling first (anti-aliasing), then warp the rest.
-        reduced_w = max(1, round(width * scale))
-        reduced_h = max(1, round(height * scale))
+    h = check_homography(output_from_camera)
+    reduction = area_reduction(h, (photo.shape[1], photo.shape[0]))
+    if reduction is not None:
+        (reduced_w, reduced_h), h = reduction
         photo = cv2.resize(photo, (reduced_w, reduced_h), interpolation=cv2.INTER_AREA)
-        sx, sy = reduced_w / width, reduced_h / height
-        # Pixel centres: x_reduced = (x + 0.5) * sx - 0.5.
-        reduced_from_camera = np.array([[sx, 0, 0.5 * sx - 0.5], [0, sy, 0.5 * sy - 0.5], [0, 0, 1.0]])
-        h = h @ np.linalg.inv(reduced_from_camera)
-    return cv2.warpPerspective(photo, h, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return warp_reduced(photo, h, size)

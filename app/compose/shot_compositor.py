@@ -32,7 +32,7 @@ from app.compose.blending import IncrementalCompositor
 from app.colour import srgb8_boundaries
 from app.compose.brackets import HighlightMerge, merge_highlight
 from app.compose.photometry import camera_from_display_value
-from app.compose.registration import scale_about, warp_to_output
+from app.compose.registration import area_reduction, check_homography, scale_about, warp_reduced, warp_to_output
 from app.compose.surface_join import SurfaceJoin
 from app.errors import CameraError, InvalidParameterError
 
@@ -124,8 +124,16 @@ class ShotCompositor:
         # One fused pass (numpy's per-channel lookup makes three). The whole frame is linearised:
         # cropping it to the picture's footprint would move the area reduction's sampling grid,
         # which measurably changes the sharpest layers (35.5 -> 32.9 dB in the all-sharp test).
-        linear = kernels.linearise(pixels, self.calibration.response.lut)
-        return warp_to_output(linear, self.output_from_camera(scale), (self.width, self.height))
+        output_from_camera = check_homography(self.output_from_camera(scale))
+        reduction = area_reduction(output_from_camera, (self.camera_width, self.camera_height))
+        if reduction is None:
+            linear = kernels.linearise(pixels, self.calibration.response.lut)
+            return warp_to_output(linear, output_from_camera, (self.width, self.height))
+        # Linearised and area-reduced in one pass (the camera-sized float image is never made:
+        # measured 29 against 50 ms for the two apart, at 3008 × 2000 to 1203 × 800), then warped.
+        size, output_from_reduced = reduction
+        reduced = kernels.linearise_reduced(pixels, self.calibration.response.lut, size)
+        return warp_reduced(reduced, output_from_reduced, (self.width, self.height))
 
     def add_photo(self, layer_key: int, role: str, pixels: np.ndarray, scale: float, *, highlight=None,
                   support=None, layer_gain: float = 1.0, join=None):

@@ -1,5 +1,6 @@
 """The fused kernels (issue 13) against the numpy steps they replace, value for value."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -85,6 +86,40 @@ def test_linearise_is_the_response_table():
     # A view (a crop) works as well.
     np.testing.assert_array_equal(kernels.linearise(pixels[5:50, 7:80], response.lut),
                                   response.linearise(np.ascontiguousarray(pixels[5:50, 7:80])))
+
+
+def test_area_weights_are_each_output_sample_s_overlap_with_the_input():
+    # An integer ratio is a box of that many samples.
+    first, count, weights = kernels.area_weights(12, 4)
+    assert first.tolist() == [0, 3, 6, 9] and count.tolist() == [3, 3, 3, 3]
+    np.testing.assert_allclose(weights, 1 / 3)
+    # 5 to 2: [0, 2.5) and [2.5, 5): the middle sample split in halves.
+    first, count, weights = kernels.area_weights(5, 2)
+    assert first.tolist() == [0, 2] and count.tolist() == [3, 3]
+    np.testing.assert_allclose(weights, [[0.4, 0.4, 0.2], [0.2, 0.4, 0.4]])
+    first, count, weights = kernels.area_weights(3008, 1203)
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0, rtol=1e-6)
+    assert first[-1] + count[-1] == 3008
+    with pytest.raises(ValueError):
+        kernels.area_weights(10, 11)
+
+
+@pytest.mark.parametrize("size", [(1203, 800), (1180, 785), (752, 500), (3008, 2000)])
+def test_linearise_reduced_is_the_linearised_photo_area_reduced(size):
+    """The fused pass against linearise then OpenCV's INTER_AREA: the same to float rounding, but
+    where OpenCV leaves out a sample's overlap under 1/1000 of a pixel (3008 to 1203: a ratio of
+    2.5004, whose cells' ends drift across the samples; on noise, 3.3e-4 of the brightest value at most)."""
+    rng = np.random.default_rng(5)
+    pixels = rng.integers(0, 256, (2000, 3008, 3), dtype=np.uint8)
+    lut = np.stack([((np.arange(256) / 255.0) ** g).astype(np.float32) for g in (2.2, 2.0, 2.4)])
+    want = cv2.resize(kernels.linearise(pixels, lut), size, interpolation=cv2.INTER_AREA)
+    for threaded in (False, True):
+        with kernels.threaded(threaded):
+            got = kernels.linearise_reduced(pixels, lut, size)
+        assert got.shape == (size[1], size[0], 3)
+        np.testing.assert_allclose(got, want, rtol=0, atol=5e-4 * float(want.max()))
+    if size != (1203, 800):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
 
 
 def test_matte_still_refuses_nan_and_infinity():
