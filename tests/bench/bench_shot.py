@@ -88,6 +88,8 @@ REPORTED_TIMINGS = [
 
 
 def _step_group(step: str) -> str:
+    if step.endswith("(own thread)"):
+        return "render digital, on its own thread beside the photos (not in the wall time's sum)"
     for prefix, group in (("render", "render"), ("focus", "focus"), ("approach", "focus"), ("homing", "homing"),
                           ("show", "show"), ("capture", "capture (camera simulation; device: waits + exposure)"),
                           ("download", "last download"), ("composite", "composite after last capture")):
@@ -212,7 +214,7 @@ def run(bench) -> None:
             entry[1] += timing["wall_s"]
             entry[2] += timing["device_s"]
         table = [[group, count, wall_s, device_s] for group, (count, wall_s, device_s) in groups.items()]
-        accounted = sum(r[2] for r in table)
+        accounted = sum(r[2] for r in table if "own thread" not in r[0])
         table.append(["planning, scene gain, set-up (the rest)", 1, result.record["wall_time_s"] - accounted, 0.0])
         table.append(["whole shot", "", result.record["wall_time_s"], result.record["device_time_s"]])
         bench.text(f"Breakdown, {labels[key]}:")
