@@ -90,9 +90,10 @@ class ShotCompositor:
         self._gain_cache: dict[float, np.ndarray | float] = {}
         self.last_alpha: np.ndarray | None = None
         self._picture: tuple[np.ndarray, np.ndarray] | None = None
-        # reserve_layer: the layers before the reserved one, while the layers after it are
-        # blended into ``blend`` (a segment of their own).
-        self._before_reserved: IncrementalCompositor | None = None
+        # reserve_layer: the layers up to the reserved one, while the layers after it are blended
+        # into ``blend`` (a segment of their own).
+        self._front: IncrementalCompositor | None = None
+        self._reserved_came = False
 
     # -- geometry ------------------------------------------------------------------------
     def output_from_camera(self, scale: float) -> np.ndarray:
@@ -250,12 +251,7 @@ class ShotCompositor:
     def add_layer(self, premultiplied: np.ndarray, alpha: np.ndarray, join=None):
         """A layer that was not photographed (composited from the renderer: scene-linear
         premultiplied colour and coverage in the output frame), blended in its turn (eq 22)."""
-        premultiplied = np.asarray(premultiplied, np.float32)
-        alpha = np.asarray(alpha, np.float32)
-        if premultiplied.shape != (self.height, self.width, 3) or alpha.shape != (self.height, self.width):
-            raise InvalidParameterError(
-                f"a digital layer must be {self.height}x{self.width} (colour and alpha), got {premultiplied.shape} "
-                f"and {alpha.shape}")
+        premultiplied, alpha = self._check_digital(premultiplied, alpha)
         self._join_before(join)
         self.blend.add(premultiplied, alpha)
         self._join_after(premultiplied, alpha)
@@ -263,37 +259,66 @@ class ShotCompositor:
         self.last_alpha = alpha
         return premultiplied, alpha
 
+    def _check_digital(self, premultiplied, alpha):
+        premultiplied = np.asarray(premultiplied, np.float32)
+        alpha = np.asarray(alpha, np.float32)
+        if premultiplied.shape != (self.height, self.width, 3) or alpha.shape != (self.height, self.width):
+            raise InvalidParameterError(
+                f"a digital layer must be {self.height}x{self.width} (colour and alpha), got {premultiplied.shape} "
+                f"and {alpha.shape}")
+        return premultiplied, alpha
+
     @property
     def can_reserve(self) -> bool:
         """Whether :meth:`reserve_layer` may be called now."""
-        return self.join is None and self._before_reserved is None
+        return self.join is None and self._front is None
 
     @property
     def reserved(self) -> bool:
-        return self._before_reserved is not None
+        """A layer's place is held and the layer has not come yet."""
+        return self._front is not None and not self._reserved_came
+
+    @property
+    def layers_added(self) -> int:
+        return self.blend.layers_added + (self._front.layers_added if self._front is not None else 0)
 
     def reserve_layer(self) -> None:
         """The next layer in front-to-back order comes later (a digital layer made on a thread of
-        its own): the layers after it are blended into an accumulator of their own, which
-        :meth:`add_reserved_layer` puts behind it. Eq 22's *under* is associative
-        (``(A under D) under S = A under (D under S)``), so the picture is the in-order one to float
-        rounding. One at a time, and not with surface joins (they read the layers before each
-        join in order). The picture so far (:meth:`picture`) stays at the layers before it."""
+        its own): the layers after it are blended into an accumulator of their own (a segment),
+        :meth:`add_reserved_layer` puts the layer behind the layers before it whenever it comes,
+        and the picture is the front part *under* the segment. Eq 22's *under* is associative
+        (``(A under D) under S = A under (D under S)``): the in-order picture to float rounding,
+        and always the same grouping, however late the layer comes (the same shot gives the same
+        picture bit for bit). Once a shot, and not with surface joins (they read the layers
+        before each join in order). Until the layer comes, the picture so far (:meth:`picture`)
+        is the layers before it."""
         if not self.can_reserve:
-            raise InvalidParameterError("a layer can be reserved only one at a time and without surface joins")
-        self._before_reserved, self.blend = self.blend, IncrementalCompositor(self.height, self.width)
+            raise InvalidParameterError("a layer can be reserved once a shot and without surface joins")
+        self._front, self.blend = self.blend, IncrementalCompositor(self.height, self.width)
+        self._reserved_came = False
+        self._picture = None
 
     def add_reserved_layer(self, premultiplied: np.ndarray, alpha: np.ndarray):
-        """The layer :meth:`reserve_layer` held a place for (as :meth:`add_layer`), then the layers
-        blended after it."""
-        if self._before_reserved is None:
+        """The layer :meth:`reserve_layer` held a place for (as :meth:`add_layer`)."""
+        if not self.reserved:
             raise InvalidParameterError("no layer is reserved")
-        segment, self.blend, self._before_reserved = self.blend, self._before_reserved, None
-        made = self.add_layer(premultiplied, alpha)
-        if segment.layers_added:
-            kernels.accumulate_under(self.blend.colour, self.blend.alpha, segment.colour, segment.alpha)
-            self.blend.layers_added += segment.layers_added
-        return made
+        premultiplied, alpha = self._check_digital(premultiplied, alpha)
+        self._front.add(premultiplied, alpha)
+        self._reserved_came = True
+        self._picture = None
+        self.last_alpha = alpha
+        return premultiplied, alpha
+
+    def _accumulated(self) -> tuple[np.ndarray, np.ndarray]:
+        """All layers blended so far: the front part under the segment where a layer was
+        reserved (the front alone until it came)."""
+        if self._front is None:
+            return self.blend.colour, self.blend.alpha
+        if not self._reserved_came:
+            return self._front.colour, self._front.alpha
+        colour, alpha = self._front.colour.copy(), self._front.alpha.copy()
+        kernels.accumulate_under(colour, alpha, self.blend.colour, self.blend.alpha)
+        return colour, alpha
 
     def _join_before(self, join) -> None:
         if self.join is not None:
@@ -308,9 +333,9 @@ class ShotCompositor:
         """The picture so far (eq 23, uncovered pixels black, clipped at 0) and its 8-bit sRGB
         encoding, from one pass; computed once per layer added. Do not modify them."""
         if self._picture is None:
-            blend = self._before_reserved or self.blend
-            colour, alpha = (blend.colour, blend.alpha) if self.join is None else \
-                self.join.closed(blend.colour, blend.alpha)
+            colour, alpha = self._accumulated()
+            if self.join is not None:
+                colour, alpha = self.join.closed(colour, alpha)
             self._picture = kernels.picture(colour, alpha, srgb8_boundaries())
         return self._picture
 

@@ -38,6 +38,7 @@ from app.errors import BokehBoothError, CancelledError, InfeasibleError, Invalid
 from app.optics.lens import OutputFormat, VirtualLens
 from app.io.images import write_image
 from app.optics.plan import LayerPlan, margin_output_px
+from app.shoot.digital_thread import DigitalLayerThread, MadeLater
 from app.shoot.plates import plain_frame
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 from app.shoot.fidelity import FidelityOptions
@@ -456,8 +457,6 @@ class ShotSession:
         join = request.joins_surfaces
         masks_wanted = request.fidelity.seam_fill or join
         if digital_to_make and lean.digital_on_own_thread:
-            from app.shoot.digital_thread import DigitalLayerThread
-
             # Beside the photos, on a GL context of its own (app.shoot.digital_thread).
             self._digital_thread = DigitalLayerThread(
                 digital_to_make, make_renderer=lambda own_ctx: self._digital_renderer(own_ctx, scene, plan),
@@ -1178,23 +1177,23 @@ class _CompositorWorker:
             return
         layer, made = self._reserved
         self._reserved = None
-        self.compositor.add_reserved_layer(*made.result())
-        self._layers_done += 1
-        self.session.on_event(PartialResult(layers_done=self._layers_done, layer_count=len(self.plan.layers),
-                                            image=self.compositor.srgb_image()))
+        self._layer_done(layer, self.compositor.add_reserved_layer(*made.result()),
+                         self.session.request.layers_dir)
 
     def _take(self, layer, role, pixels, extra, layers_dir):
         """One item: a photo, a digital layer or a layer's stored plates; a completed layer is
         blended and its partial result emitted."""
         if role == "digital":
-            if hasattr(pixels, "done"):
-                # Made on its own thread (app.shoot.digital_thread): where it is not ready, the
-                # compositor holds its place and blends the layers after it meanwhile.
-                self._fill_reserved(wait=True)          # one place held at a time
-                if not pixels.done() and self.compositor.can_reserve:
+            if isinstance(pixels, MadeLater):
+                # Made on its own thread (app.shoot.digital_thread): the compositor holds its place
+                # and blends the layers after it meanwhile, whether it is made yet or not (the
+                # same grouping of eq 22 either way: the same picture bit for bit).
+                if self.compositor.can_reserve:
                     self.compositor.reserve_layer()
                     self._reserved = (layer, pixels)
+                    self._fill_reserved(wait=False)
                     return
+                self._fill_reserved(wait=True)          # one place held a shot: this one in its turn
                 pixels = pixels.result()
             done = self.compositor.add_layer(*pixels, join=self._join_for(layer))
         elif role == "stored plates":
@@ -1212,8 +1211,11 @@ class _CompositorWorker:
             highlight, support, gain = extra or (None, None, 1.0)
             done = self.compositor.add_photo(layer.index, role, pixels, layer.focus.scale, highlight=highlight,
                                              support=support, layer_gain=gain, join=self._join_for(layer))
-        if done is None:
-            return
+        if done is not None:
+            self._layer_done(layer, done, layers_dir)
+
+    def _layer_done(self, layer, done, layers_dir) -> None:
+        """A layer blended: its partial picture shown (and its files written where asked)."""
         self._join_of.pop(layer.index, None)      # two output-sized maps a layer: not kept
         self._layers_done += 1
         image = self.compositor.srgb_image()

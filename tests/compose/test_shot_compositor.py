@@ -235,13 +235,15 @@ def test_a_reserved_layer_blends_in_later_as_in_its_turn():
             c.add_photo(1, role, shots[role], 1.0)
     np.testing.assert_array_equal(later.srgb_image(), before)       # the layers before it, so far
     later.add_reserved_layer(*digital)
-    assert not later.reserved and later.blend.layers_added == in_order.blend.layers_added == 3
-    np.testing.assert_allclose(later.blend.colour, in_order.blend.colour, rtol=0, atol=2e-6)
-    np.testing.assert_allclose(later.blend.alpha, in_order.blend.alpha, rtol=0, atol=2e-6)
+    assert not later.reserved and later.layers_added == in_order.layers_added == 3
+    np.testing.assert_allclose(later.linear_image(), in_order.linear_image(), rtol=0, atol=2e-6)
+    assert int(np.abs(later.srgb_image().astype(int) - in_order.srgb_image()).max()) <= 1
     assert float(np.abs(later.srgb_image().astype(int) - before).max()) > 10        # the layers after it show now
     with pytest.raises(InvalidParameterError, match="no layer is reserved"):
         later.add_reserved_layer(*digital)
     joined = compositor(join=True)
     assert not joined.can_reserve
-    with pytest.raises(InvalidParameterError, match="surface joins"):
+    with pytest.raises(InvalidParameterError, match="without surface joins"):
         joined.reserve_layer()
+    with pytest.raises(InvalidParameterError, match="once a shot"):
+        later.reserve_layer()

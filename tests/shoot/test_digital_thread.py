@@ -31,10 +31,10 @@ def station():
         yield s
 
 
-def session_for(station, scene, gl_context, *, own_thread=True, events=None, cancel=None):
+def session_for(station, scene, gl_context, *, own_thread=True, events=None, cancel=None, keep_look=False):
     request = ShotRequest(scene=scene, lens=VirtualLens(50.0, 1.8, scene.focus_m, 23.7), output=OUTPUT,
                           reuse_plates=False,
-                          performance=PerformanceOptions(keep_look=False, digital_on_own_thread=own_thread))
+                          performance=PerformanceOptions(keep_look=keep_look, digital_on_own_thread=own_thread))
     return ShotSession(station, request, on_event=events.append if events is not None else None, cancel=cancel,
                        gl_context=gl_context)
 
@@ -82,6 +82,10 @@ def test_a_digital_layer_made_on_its_own_thread_gives_the_picture_made_in_line(s
     np.testing.assert_array_equal(partials[True][-1].image, results[True].image)
     assert results[True].record["photos"] == results[False].record["photos"]
     assert len(reserved) == 1       # its place was held while the layers behind it were blended
+    # Made late or not, the same grouping: the same picture bit for bit.
+    monkeypatch.setattr(fidelity, "digital_layer", made_in_line)
+    again = session_for(station, scene, gl_context).run()
+    np.testing.assert_array_equal(again.linear, results[True].linear)
 
 
 def test_a_digital_layer_failing_on_its_thread_fails_the_shot_and_the_station_goes_on(station, scene, gl_context,
@@ -123,3 +127,16 @@ def test_a_cancelled_shot_stops_its_digital_thread(station, scene, gl_context):
     assert isinstance(events[-1], ShotFailed) and events[-1].cancelled
     result = session_for(station, scene, gl_context).run()
     assert result.image.shape == (160, 240, 3)
+
+
+def test_a_digital_layer_made_on_its_own_thread_is_kept_with_the_look(station, scene, gl_context):
+    first_session = session_for(station, scene, gl_context, keep_look=True)
+    first = first_session.run()
+    assert "render digital (own thread)" in [t.step for t in first_session.timings]
+    second_session = session_for(station, scene, gl_context, keep_look=True)
+    second = second_session.run()
+    steps = [t.step for t in second_session.timings]
+    assert second.record["look_reused"] and "digital layer kept" in steps
+    assert not any(step.startswith("render digital") for step in steps)
+    # The same layer; blended in its turn now, in another grouping before (float rounding).
+    np.testing.assert_allclose(second.linear, first.linear, rtol=1e-5, atol=1e-6)

@@ -40,8 +40,11 @@ def shoot(station, gl_context, scene, *, keep_look=True, **request):
     request.setdefault("lens", lens_for(load_scene(scene) if isinstance(scene, str) else scene))
     # Plates photographed every shot: two shots then do the same things, photo for photo.
     request.setdefault("reuse_plates", False)
-    session = ShotSession(station, ShotRequest(scene=scene, output=OUTPUT,
-                                               performance=PerformanceOptions(keep_look=keep_look), **request),
+    # The digital layer made in line: blended in its turn whatever the machine's load, so that
+    # pictures compare bit for bit (made on its own thread, a late one is blended in another
+    # grouping: tests/shoot/test_digital_thread.py).
+    performance = PerformanceOptions(keep_look=keep_look, digital_on_own_thread=False)
+    session = ShotSession(station, ShotRequest(scene=scene, output=OUTPUT, performance=performance, **request),
                           gl_context=gl_context)
     return session, session.run()
 
@@ -60,7 +63,7 @@ def test_the_next_shot_of_a_look_reuses_its_work_and_makes_the_same_picture(stat
     assert np.array_equal(second.linear, first.linear)
     # Switched off, a shot makes its own, the same again.
     third_session, third = shoot(station, gl_context, scene, keep_look=False)
-    assert not third.record["look_reused"] and "render digital (own thread)" in [t.step for t in third_session.timings]
+    assert not third.record["look_reused"] and "render digital" in [t.step for t in third_session.timings]
     assert np.array_equal(third.linear, first.linear)
 
 
