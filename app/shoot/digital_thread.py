@@ -108,6 +108,7 @@ class DigitalLayerThread:
                 made.started = time.perf_counter()
                 value = self._make_layer(renderer, fill, layer)
                 made._set(value, time.perf_counter() - made.started)
+                log.info("digital layer %+d made on its own thread in %.1f s", layer.index, made.wall_s)
                 if self._on_made is not None:
                     self._on_made(layer, made)
         except BaseException as error:     # handed to whoever waits for a layer
