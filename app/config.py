@@ -260,7 +260,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
     ),
     # How a shot spends memory and time (app.shoot.performance), each off-able for comparison.
     "performance": _section(
-        Setting("digital_render_bands", int, 4, "A digital layer is rendered in this many bands (smaller render "
+        Setting("digital_render_bands", int, 8, "A digital layer is rendered in this many bands (smaller render "
                 "targets; 1: all at once)", 1, 64, operator_editable=False),
         Setting("free_render_targets", bool, True, "Free the layer renderer's targets once a layer's frames are read "
                 "back unless the next layer is photographed too, and the digital renderer after the last digital "

@@ -843,18 +843,22 @@ class LayerRenderer:
 
     def render_layer_mean(self, plan: LayerPlan, layer: Layer, backgrounds, pixel_offsets, *, margin: float = 0.0,
                           gain: float = 1.0, fill_mask: np.ndarray | None = None, hide_interiors: bool = False,
-                          fill_punch: bool = False) -> tuple[np.ndarray, np.ndarray]:
+                          fill_punch: bool = False, reduce: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """The mean of :meth:`render_layer`'s linear pair (``encode=False``) over ``pixel_offsets``
         (a sequence of ``(x, y)``; a jittered digital layer's views), summed on the GPU: each
         view's composite is added into one float target and the pair is read back once (a
         2406 × 1600 pair is 92 MB; read per view, the read-backs and the sums on the CPU took a
-        third of an 8-view layer's time on llvmpipe). The fill mask is uploaded once."""
+        third of an 8-view layer's time on llvmpipe). The fill mask is uploaded once. ``reduce``:
+        the pair comes box-averaged over blocks of that many pixels across (a supersampled
+        render's output pixels), each band as it is read: exact for eq 6's premultiplied pair,
+        which is linear in coverage."""
         offsets = [tuple(float(v) for v in o) for o in pixel_offsets]
         if not offsets or any(len(o) != 2 for o in offsets):
             raise InvalidParameterError(f"pixel_offsets must be one or more (x, y) pairs, got {pixel_offsets!r}")
         over_black, over_white = self._render_layer(plan, layer, backgrounds, margin=margin, encode=False, gain=gain,
                                                     dither=0.0, fill_mask=fill_mask, hide_interiors=hide_interiors,
-                                                    fill_punch=fill_punch, pixel_offsets=offsets)[0]
+                                                    fill_punch=fill_punch, pixel_offsets=offsets,
+                                                    reduce=reduce)[0]
         if len(offsets) > 1:
             scale = np.float32(1.0 / len(offsets))
             over_black *= scale
@@ -896,9 +900,10 @@ class LayerRenderer:
         return frames
 
     def _render_layer(self, plan, layer, backgrounds, *, margin, encode, gain, dither, fill_mask, hide_interiors,
-                      fill_punch, over_white: float | None = None, pixel_offsets=((0.0, 0.0),)):
+                      fill_punch, over_white: float | None = None, pixel_offsets=((0.0, 0.0),), reduce: int = 1):
         """``pixel_offsets``: one render per offset, their composites summed in the target (linear
-        only: a sum of 8-bit codes would overflow them)."""
+        only: a sum of 8-bit codes would overflow them). ``reduce``: the linear pair box-averaged
+        over blocks of that many pixels across, as each band is read."""
         _check_gain_and_dither(gain, dither)
         if len(pixel_offsets) > 1 and (encode or over_white is not None):
             raise InvalidParameterError("several pixel offsets are summed in linear light only (encode=False)")
@@ -935,7 +940,12 @@ class LayerRenderer:
         fbo = targets.composite_encoded if encode else targets.composite_linear
         dtype = "f1" if encode else "f4"
         w, h = size
-        images = tuple(np.empty((h, w, 3), np.uint8 if encode else np.float32) for _ in range(2))
+        r = int(reduce)
+        if r > 1 and (encode or over_white is not None or w % r or h % r
+                      or any(y0 % r or rows % r for y0, rows in self._bands(size))):
+            raise InvalidParameterError(f"a render is reduced {r}x only in linear light, its size and bands "
+                                        f"multiples of {r} (got {w}x{h})")
+        images = tuple(np.empty((h // r, w // r, 3), np.uint8 if encode else np.float32) for _ in range(2))
         bands = self._bands(size)
         flagged = False
         for y0, rows in bands:
@@ -947,7 +957,12 @@ class LayerRenderer:
                 self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0,
                                 flag_over=over_white or 0.0, blend_add=n > 0)
             for k, image in enumerate(images):
-                if k == 0 and over_white is not None:
+                if r > 1:
+                    # Box-averaged band by band: the whole render is never held (92 MB at 2406 × 1600).
+                    band = self._read(fbo, k, 3, dtype, rows)
+                    image[(h - y0 - rows) // r:(h - y0) // r] = band.reshape(
+                        rows // r, r, w // r, r, 3).mean(axis=(1, 3), dtype=np.float32)
+                elif k == 0 and over_white is not None:
                     rgba = self._read(fbo, 0, 4, dtype, rows)
                     image[h - y0 - rows:h - y0] = rgba[:, :, :3]
                     flagged = flagged or bool(rgba[:, :, 3].any())

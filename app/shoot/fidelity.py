@@ -298,7 +298,8 @@ def digital_renderer(ctx, scene, output, lens, *, bands: int = 1, output_texture
 
 
 def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide_interiors: bool = False,
-                  fill_punch: bool = False, picture=None, views: int = 1) -> tuple[np.ndarray, np.ndarray]:
+                  fill_punch: bool = False, picture=None, views: int = 1,
+                  last_fill: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """A layer composited from the renderer (``digital``): its premultiplied scene-linear colour
     and coverage at output resolution, from eq 6 over black and over white (``c_k = 0`` gives
     ``α c_s``, the difference of the two gives ``1 − α``), each pixel blurred by its own COC radius
@@ -311,26 +312,28 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide
     with ``jittered``): the pair is the mean of that many renders, each pixel sampled at another
     point of its area (:func:`app.render.reference.pixel_jitter`, in the render's pixels) with
     textures read finer, as the jittered reference integrates the pixel: shading detail under a
-    pixel (a roughness or normal map) comes out as its area mean, which no mip level gives."""
-    import cv2
+    pixel (a roughness or normal map) comes out as its area mean, which no mip level gives.
+
+    ``last_fill``: no other layer needs ``fill``'s maps: they are let go once this layer's mask is
+    made, before its render (at twice the output's pixels they are ~50 MB of the shot's peak)."""
 
     from app.render.reference import pixel_jitter
 
     offsets = pixel_jitter(views) if views > 1 else ((0.0, 0.0),)
+    # Rendered at ``factor``× the output's pixels (see DIGITAL_SUPERSAMPLE) and box-averaged as it
+    # is read: exact for eq 6's premultiplied pair, which is linear in coverage.
+    factor = renderer.output.width_px // plan.output.width_px
+    fill_mask = None if fill is None else fill.mask_for(layer)
+    if fill is not None and last_fill:
+        fill.release()
     over_black, over_white = renderer.render_layer_mean(
-        plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), offsets,
-        fill_mask=None if fill is None else fill.mask_for(layer), hide_interiors=hide_interiors,
-        fill_punch=fill_punch)
+        plan, layer, ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), offsets, fill_mask=fill_mask,
+        hide_interiors=hide_interiors, fill_punch=fill_punch, reduce=max(1, factor))
     depth = renderer.render_depth(near_mm=layer.front_mm)
-    factor = over_black.shape[1] // plan.output.width_px
     if factor > 1:
-        # Rendered at ``factor``× the output's pixels (see DIGITAL_SUPERSAMPLE) and box-averaged:
-        # exact for eq 6's premultiplied pair, which is linear in coverage. Depth: the nearest of
-        # the block (an edge pixel takes the blur of the surface that covers part of it).
-        size = (plan.output.width_px, plan.output.height_px)
-        over_black, over_white = (cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-                                  for image in (over_black, over_white))
-        h, w = size[1], size[0]
+        # Depth: the nearest of the block (an edge pixel takes the blur of the surface that covers
+        # part of it).
+        h, w = plan.output.height_px, plan.output.width_px
         depth = depth[:h * factor, :w * factor].reshape(h, factor, w, factor).min(axis=(1, 3))
     alpha = np.clip(1.0 - (over_white - over_black).mean(axis=2), 0.0, 1.0).astype(np.float32)
     colour = np.ascontiguousarray(over_black, np.float32)

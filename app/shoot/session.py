@@ -373,9 +373,10 @@ class ShotSession:
         from app.shoot.fidelity import digital_layer
 
         fidelity = self.request.fidelity
+        last = layer is [other for other in plan.layers if other.digital][-1]
         return digital_layer(renderer, plan, layer, fill=fill, hide_interiors=fidelity.hide_interiors,
                              fill_punch=self.request.joins_surfaces, picture=self._picture,
-                             views=fidelity.digital_views)
+                             views=fidelity.digital_views, last_fill=last)
 
     def _kept_look(self):
         """The station's kept work for this shot's scene and look (:mod:`app.shoot.looks`), or None,

@@ -354,12 +354,18 @@ def test_a_layer_s_mean_over_pixel_offsets_is_summed_on_the_gpu_as_the_cpu_would
         kwargs = dict(fill_mask=fill, gain=0.7)
         views = [r.render_layer(plan, layer, BACKGROUNDS, encode=False, pixel_offset=o, **kwargs) for o in offsets]
         mean = r.render_layer_mean(plan, layer, BACKGROUNDS, offsets, **kwargs)
+        # Box-averaged 2x as each band is read (a supersampled digital layer's output pixels).
+        reduced = r.render_layer_mean(plan, layer, BACKGROUNDS, offsets, reduce=2, **kwargs)
         with pytest.raises(InvalidParameterError, match="pixel_offsets"):
             r.render_layer_mean(plan, layer, BACKGROUNDS, [])
+        with pytest.raises(InvalidParameterError, match="multiples of 7"):
+            r.render_layer_mean(plan, layer, BACKGROUNDS, offsets, reduce=7)
+    h, w = OUTPUT.height_px, OUTPUT.width_px
     for k in range(2):
         want = sum(v[k] for v in views) / len(views)
         assert float(np.abs(views[0][k] - views[1][k]).max()) > 0.1      # the offsets move the edge
         np.testing.assert_allclose(mean[k], want, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(reduced[k], want.reshape(h // 2, 2, w // 2, 2, 3).mean(axis=(1, 3)), rtol=0, atol=1e-5)
 
 
 def test_clipping_a_layer_at_its_transitive_end_changes_nothing_but_rounding(gl_context):

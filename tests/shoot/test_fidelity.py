@@ -398,3 +398,22 @@ def test_slanted_leaves_crossing_a_seam_everywhere_are_cut_not_dissolved(gl_cont
     psnr = {dissolve: psnr8(ideal_layered(gl_context, scene, plan, LENS, fill=True, hide=True), reference)
             for dissolve, plan in plans.items()}
     assert psnr[False] > psnr[True] + 1.2, psnr
+
+
+def test_the_last_digital_layer_lets_the_seam_fill_s_maps_go_before_its_render(gl_context):
+    """``last_fill``: the seam fill's maps (the pin-hole depth's layer map and its distances, at
+    the digital renderer's twice-the-output size) are let go once the last layer's mask is made,
+    not held through its render; the layer is the same either way."""
+    from app.shoot.fidelity import SeamFill
+
+    plan = plan_layers(LENS, OUTPUT, Rig(), near_m=1.0, far_m=4.0, digital_coc_px=1.0)
+    layer = next(layer for layer in plan.layers if layer.digital and plan.layers.index(layer) > 0)
+    scene = bars_scene(float(layer.index) - 0.2, float(layer.index) + 1.6, plan.sigma_mm)
+    made = {}
+    with digital_renderer(gl_context, scene, OUTPUT, LENS) as renderer:
+        for last in (False, True):
+            fill = SeamFill(renderer, plan)
+            made[last] = digital_layer(renderer, plan, layer, fill=fill, last_fill=last)
+            assert (fill._layer_map is None) == last
+    for a, b in zip(made[False], made[True]):
+        np.testing.assert_array_equal(a, b)
