@@ -8,16 +8,15 @@ import numpy as np
 import pytest
 
 from app.errors import CancelledError, SceneError
-from app.optics import OutputFormat, Rig, VirtualLens
+from app.optics import VirtualLens
 from app.render.scene import load_scene
 from app.shoot.events import PartialResult, ShotFailed, ShotProgress
 from app.shoot.performance import PerformanceOptions
 from app.shoot.session import ShotRequest, ShotSession
 from app.shoot.station import open_virtual_station
 
-OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
-SENSOR = (600, 400)
-SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+# The end-to-end shots' small rig (tests/shoot/test_session.py).
+from tests.shoot.test_session import OUTPUT, SENSOR, SMALL_RIG
 
 
 @pytest.fixture(scope="module")
