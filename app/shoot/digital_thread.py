@@ -10,8 +10,10 @@ with the photographed layers), while the camera works; the compositor holds its 
 On a real station the host is idle while the camera exposes and downloads, so the render is
 hidden there; on the virtual rig the camera's simulation competes with it for the same cores.
 
-A context costs little once the process has compiled the shaders (measured on llvmpipe: 0.01 s
-for the context, 0.1 s for the renderer, against 0.75 s for the process's first renderer).
+The thread and its context live as long as the process (one worker, :func:`_worker`): a new
+thread and context a shot grew the kiosk's resident memory by 87 MB over 10 shots (the soak
+test's bound is 50 MB; the C library keeps each new thread's freed memory). Each shot's renderer
+and its GL objects are released on it when the shot's layers are made.
 """
 
 from __future__ import annotations
@@ -19,10 +21,46 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import wait as wait_for
 
 from app.errors import CancelledError
 
 log = logging.getLogger(__name__)
+
+_lock = threading.Lock()
+_executor: ThreadPoolExecutor | None = None
+_context = None         # the worker thread's GL context: made on it, kept
+
+
+def _worker() -> ThreadPoolExecutor:
+    """The process's one digital-layer thread (made on first use)."""
+    global _executor
+    with _lock:
+        if _executor is None:
+            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="digital layers")
+        return _executor
+
+
+def _worker_context():
+    """The worker thread's GL context (on that thread only), made once."""
+    global _context
+    if _context is None:
+        from app.render.gl import create_headless_context
+
+        _context = create_headless_context()
+    return _context
+
+
+def _drop_worker_context() -> None:
+    """After a failure on the worker: its context is let go, the next shot makes a fresh one."""
+    global _context
+    context, _context = _context, None
+    if context is not None:
+        try:
+            context.release()
+        except Exception:      # a context broken by the failure: nothing more to free
+            pass
 
 
 class MadeLater:
@@ -61,7 +99,7 @@ class DigitalLayerThread:
     seam fill (or None), ``make_layer(renderer, fill, layer)`` one layer's ``(colour, alpha)``.
     ``made[layer.index]`` is each layer's :class:`MadeLater`; ``on_made(layer, made_later)`` is
     called on the thread after each. :meth:`stop` ends it before the next layer (a failed or
-    cancelled shot); everything of the thread's GL is released on the thread."""
+    cancelled shot); the shot's GL objects are released on the thread (the context is kept)."""
 
     def __init__(self, layers, *, make_renderer, make_fill, make_layer, on_made=None):
         self.layers = list(layers)
@@ -69,18 +107,21 @@ class DigitalLayerThread:
         self._make_renderer, self._make_fill, self._make_layer = make_renderer, make_fill, make_layer
         self._on_made = on_made
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="digital layers", daemon=True)
+        self._job = None
 
     def start(self) -> "DigitalLayerThread":
-        self._thread.start()
+        self._job = _worker().submit(self._run)
         return self
 
     def stop(self) -> None:
         self._stop.set()
 
     def join(self, timeout: float | None = None) -> bool:
-        self._thread.join(timeout)
-        return not self._thread.is_alive()
+        """Whether this shot's work on the thread has ended (waiting up to ``timeout``)."""
+        if self._job is None:
+            return True
+        done, _ = wait_for([self._job], timeout)
+        return bool(done)
 
     def left_s(self, layer_s: float) -> float:
         """The host time the thread still needs, at ``layer_s`` a layer (its current one counted
@@ -94,12 +135,10 @@ class DigitalLayerThread:
         return left
 
     def _run(self) -> None:
-        from app.render.gl import create_headless_context
-
-        ctx = renderer = fill = None
+        renderer = fill = None
+        failed = False
         try:
-            ctx = create_headless_context()
-            renderer = self._make_renderer(ctx)
+            renderer = self._make_renderer(_worker_context())
             fill = self._make_fill(renderer)
             for layer in self.layers:
                 if self._stop.is_set():
@@ -112,7 +151,8 @@ class DigitalLayerThread:
                 if self._on_made is not None:
                     self._on_made(layer, made)
         except BaseException as error:     # handed to whoever waits for a layer
-            if not isinstance(error, CancelledError):
+            failed = not isinstance(error, CancelledError)
+            if failed:
                 log.error("making a digital layer failed: %s", error)
             for made in self.made.values():
                 made._fail(error)
@@ -121,5 +161,5 @@ class DigitalLayerThread:
                 fill.release()
             if renderer is not None:
                 renderer.release()
-            if ctx is not None:
-                ctx.release()
+            if failed:
+                _drop_worker_context()

@@ -51,7 +51,7 @@ def test_a_digital_layer_made_on_its_own_thread_gives_the_picture_made_in_line(s
     reserved = []
 
     def late(*args, **kwargs):
-        if threading.current_thread().name == "digital layers":
+        if threading.current_thread().name.startswith("digital layers"):
             time.sleep(1.0)
         return made_in_line(*args, **kwargs)
 
