@@ -59,8 +59,8 @@ def _drop_worker_context() -> None:
     if context is not None:
         try:
             context.release()
-        except Exception:      # a context broken by the failure: nothing more to free
-            pass
+        except Exception as error:      # a context broken by the failure: nothing more to free
+            log.warning("the digital layers' GL context could not be released after a failure: %s", error)
 
 
 class MadeLater:

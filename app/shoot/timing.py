@@ -212,7 +212,8 @@ class ShotTimer:
         total = (HOMING_ESTIMATE_S if homing else 0.0) + self.move_s(approach_steps)
         if self.host_excess_per_photo is not None:
             total += self.host_excess_per_photo * sum(self.plain_share if photo.plain else 1.0 for photo in photos)
-        digital = self.digital_s(host)
+        # A digital layer's render: the last one measured, else the prior from a photographed layer's.
+        digital = self.digital_render_s if self.digital_render_s is not None else self.digital_factor * host
         ahead = self.render_ahead and digital_numbers is not None and self.realtime
         if self.realtime and digital_layers and not ahead:
             total += digital_layers * digital
@@ -261,11 +262,6 @@ class ShotTimer:
         if self.realtime and digital_thread is not None:
             total = max(total, digital_thread.left_s(digital))
         return total
-
-    def digital_s(self, host: float) -> float:
-        """A digital layer's render: the last one measured, else the prior from ``host`` (a
-        photographed layer's host time)."""
-        return self.digital_render_s if self.digital_render_s is not None else self.digital_factor * host
 
 
 __all__ = ["ShotTimer", "PhotoStep", "trapezoid_move_s"]

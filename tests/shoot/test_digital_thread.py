@@ -9,25 +9,12 @@ import pytest
 
 from app.errors import CancelledError, SceneError
 from app.optics import VirtualLens
-from app.render.scene import load_scene
 from app.shoot.events import PartialResult, ShotFailed, ShotProgress
 from app.shoot.performance import PerformanceOptions
 from app.shoot.session import ShotRequest, ShotSession
-from app.shoot.station import open_virtual_station
 
 # The end-to-end shots' small rig (tests/shoot/test_session.py).
-from tests.shoot.test_session import OUTPUT, SENSOR, SMALL_RIG
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene("room-spheres")
-
-
-@pytest.fixture
-def station():
-    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as s:
-        yield s
+from tests.shoot.test_session import OUTPUT
 
 
 def session_for(station, scene, gl_context, *, own_thread=True, events=None, cancel=None, keep_look=False):

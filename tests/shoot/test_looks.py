@@ -15,21 +15,9 @@ from app.render.scene import load_scene, resolve_scene
 from app.shoot.looks import LookCache, PreparedLook, look_key
 from app.shoot.performance import PerformanceOptions
 from app.shoot.session import ShotRequest, ShotSession
-from app.shoot.station import open_virtual_station
 
 # The end-to-end shots' small rig (tests/shoot/test_session.py).
-from tests.shoot.test_session import OUTPUT, SENSOR, SMALL_RIG
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene("room-spheres")
-
-
-@pytest.fixture
-def station():
-    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as s:
-        yield s
+from tests.shoot.test_session import OUTPUT
 
 
 def lens_for(scene, focus_m=None):

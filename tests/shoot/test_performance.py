@@ -17,18 +17,12 @@ from app.hardware.virtual.rig import VirtualRigModel, VirtualStation
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.render.layers import LayerRenderer
 from app.render.reference import render_reference
-from app.render.scene import load_scene
 from app.shoot.fidelity import FidelityOptions
 from app.shoot.performance import PerformanceOptions, apply_allocator_policy
 from app.shoot.session import ShotRequest, ShotSession
 from app.shoot.station import open_virtual_station
 
 SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene("room-spheres")
 
 
 def lens_for(scene, f_number=1.8):

@@ -10,7 +10,6 @@ import pytest
 from app.colour import linear_to_srgb8
 from app.errors import CalibrationError
 from app.optics import OutputFormat, Rig, VirtualLens
-from app.render.scene import load_scene
 from app.shoot.plates import PlateKeeper, load_grid, refresh_plates_when_idle, save_grid
 from app.shoot.session import ShotRequest, ShotSession
 from app.shoot.station import open_virtual_station
@@ -19,11 +18,6 @@ OUTPUT = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
 SENSOR = (600, 400)
 SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
 BACKGROUNDS = ShotRequest(scene=None).background_colours()
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene("room-spheres")
 
 
 def shoot(station, scene, gl_context, **request):

@@ -14,7 +14,6 @@ from app.errors import CameraError, CancelledError, DeviceTimeoutError, DisplayE
 from app.optics import OutputFormat, Rig, VirtualLens
 from app.render.layers import LayerRenderer
 from app.render.reference import render_reference
-from app.render.scene import load_scene
 from app.shoot.events import PartialResult, ShotFailed, ShotFinished, ShotProgress
 from app.shoot.fidelity import FidelityOptions
 from app.shoot.session import ShotRequest, ShotSession
@@ -25,17 +24,6 @@ SENSOR = (600, 400)
 # A small screen of the same physical size (a quarter of the pixels across, 4× the pitch): the
 # same optics, a quicker simulation.
 SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene("room-spheres")
-
-
-@pytest.fixture
-def station():
-    with open_virtual_station("ideal", rig=SMALL_RIG, sensor_px=SENSOR) as s:
-        yield s
 
 
 def lens_for(scene, f_number=1.8):

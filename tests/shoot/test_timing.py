@@ -6,7 +6,6 @@ import pytest
 
 from app.hardware.camera.base import CameraTiming
 from app.optics import OutputFormat, Rig, VirtualLens
-from app.render.scene import load_scene
 from app.shoot.events import ShotProgress
 from app.shoot.plates import refresh_plates_when_idle
 from app.shoot.session import ShotRequest, ShotSession
@@ -18,11 +17,6 @@ SENSOR = (600, 400)
 SMALL_RIG = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
 #: The shooting screen's estimate must end within this fraction of the shot's real duration.
 ESTIMATE_TOLERANCE = 0.10
-
-
-@pytest.fixture(scope="module")
-def scene():
-    return load_scene("room-spheres")
 
 
 def test_the_motion_model_agrees_with_the_emulated_tic():
