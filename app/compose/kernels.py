@@ -238,7 +238,8 @@ def linearise_reduced(pixels: np.ndarray, lut: np.ndarray, size: tuple[int, int]
     height, width = pixels.shape[:2]
     key = (width, height, *size)
     if key not in _AREA_WEIGHTS:
-        _AREA_WEIGHTS.clear()       # one camera and output size at a time, in practice
+        if len(_AREA_WEIGHTS) >= 4:
+            _AREA_WEIGHTS.clear()   # a camera's output and stored-plate sizes, in practice
         _AREA_WEIGHTS[key] = (*area_weights(width, size[0]), *area_weights(height, size[1]))
     out = np.empty((size[1], size[0], 3), np.float32)
     _linearise_reduced(pixels, lut, *_AREA_WEIGHTS[key], out)
@@ -298,6 +299,71 @@ def matte_scene_under(c1, c2, k1, k2, gain, *, black_level: float, scale: float,
     _matte_scene_under(c1, c2, k1, k2, gain, support, np.float32(black_level), np.float32(scale / (1.0 - black_level)),
                        np.float32(min_separation), acc_colour, acc_alpha, colour, alpha)
     return colour, alpha
+
+
+@numba.njit(nogil=True, cache=True)
+def _sums_outside(frame, reach, black, exposure):
+    height, width, _ = frame.shape
+    by_map, bx_map, bc_map = black.shape[0] > 1, black.shape[1] > 1, black.shape[2] > 1
+    zero = np.int64(0)
+    measured = np.zeros(3, np.float64)
+    predicted = np.zeros(3, np.float64)
+    count = 0
+    for y in range(height):
+        by = np.int64(y) if by_map else zero
+        for x in range(width):
+            if reach[y, x] > 0:
+                continue
+            bx = np.int64(x) if bx_map else zero
+            count += 1
+            for c in range(3):
+                measured[c] += frame[y, x, c]
+                predicted[c] += exposure * black[by, bx, np.int64(c) if bc_map else zero]
+    return measured, predicted, count
+
+
+def sums_outside(frame: np.ndarray, reach: np.ndarray, black: np.ndarray, exposure: float):
+    """Over the pixels where ``reach`` (H×W float32) is not positive: the per-channel sums of
+    ``frame`` (H×W×3) and of ``exposure × black`` (``black`` 3-D, each axis of length 1 where it
+    is one value for all: 1×1×1, 1×1×3, H×W×1, H×W×3), in float64, and their count. One pass,
+    no boolean-indexed copies (the black a highlight photo recorded is measured with it)."""
+    return _sums_outside(frame, reach, black, np.float32(exposure))
+
+
+@_kernel(fastmath=False)
+def _merge_highlight_inside(shot_a, shot_b, serves_a, serves_b, frame, reach, reach_map, black, black_scale,
+                            weight, exposure):
+    height, width, _ = frame.shape
+    by_map, bx_map, bc_map = black.shape[0] > 1, black.shape[1] > 1, black.shape[2] > 1
+    zero = np.int64(0)
+    for y in numba.prange(height):
+        by = np.int64(y) if by_map else zero
+        for x in range(width):
+            if reach_map and not reach[y, x] > 0:
+                continue
+            bx = np.int64(x) if bx_map else zero
+            for c in range(3):
+                black_here = black[by, bx, np.int64(c) if bc_map else zero] * black_scale[c]
+                excess = weight * (frame[y, x, c] - exposure * black_here)
+                if serves_a:
+                    shot_a[y, x, c] += excess
+                if serves_b:
+                    shot_b[y, x, c] += excess
+
+
+def merge_highlight_inside(shots: tuple, frame: np.ndarray, reach, black: np.ndarray, black_scale,
+                           *, weight: float, exposure: float) -> None:
+    """In place, :func:`app.compose.brackets.merge_highlight` fused into one pass: each of the
+    two ``shots`` (H×W×3 float32 C-contiguous, or None: not served) gains ``weight (frame −
+    exposure · black · black_scale)`` where ``reach`` (H×W float32) is positive, or everywhere
+    (``reach`` None). Outside the reach the frame counts as exactly its black and adds nothing,
+    so those pixels are not touched. ``black`` 3-D as in :func:`sums_outside`; ``black_scale``
+    three factors."""
+    unused = np.zeros((1, 1, 3), np.float32)
+    shot_a, shot_b = (unused if shot is None else shot for shot in shots)
+    _merge_highlight_inside(shot_a, shot_b, shots[0] is not None, shots[1] is not None, frame,
+                            np.zeros((1, 1), np.float32) if reach is None else reach, reach is not None, black,
+                            np.asarray(black_scale, np.float32).reshape(3), np.float32(weight), np.float32(exposure))
 
 
 @_kernel(fastmath=False)   # no fastmath: the codes must match linear_to_srgb8 exactly

@@ -30,7 +30,7 @@ import numpy as np
 from app.compose import kernels
 from app.compose.blending import IncrementalCompositor
 from app.colour import srgb8_boundaries
-from app.compose.brackets import HighlightMerge, merge_highlight
+from app.compose.brackets import HighlightMerge
 from app.compose.photometry import camera_from_display_value
 from app.compose.registration import area_reduction, check_homography, scale_about, warp_reduced, warp_to_output
 from app.compose.surface_join import SurfaceJoin
@@ -43,24 +43,33 @@ PLATE_SMOOTHING_PX = 4.0   # Gaussian sigma, output px: far below vignetting's s
 MIN_BLACK_PIXELS = 1000
 
 
-def _black_as_photographed(frame: np.ndarray, black_camera, outside: np.ndarray, exposure: float):
-    """The display's black as a highlight photo recorded it (``g b`` at the shot's exposure, in
-    ``black_camera``'s shape: a number, a triple or an H×W×3 map): the calibrated one scaled per
-    channel to the photo's own mean ``outside`` its reach (H×W bool), where the display showed only
-    black. At ``T`` times the exposure the pedestal is one 8-bit code rounded (the camera's
-    quantisation, not shared by the calibration's ``T g b``); merged at weight ``E / T`` that code
-    was a disc of light around each lamp (night-street: 0.04 of white around its 499× lamps; the
-    measure took it from 29.29 to 29.60 dB). Too few such pixels: the calibrated one as is."""
-    black = np.asarray(black_camera, np.float32)
-    if int(np.count_nonzero(outside)) < MIN_BLACK_PIXELS:
-        return black
-    measured = frame[outside].mean(axis=0, dtype=np.float64)
-    predicted = np.float32(exposure) * np.broadcast_to(black, frame.shape)[outside].mean(axis=0, dtype=np.float64)
+def _black_scale_as_photographed(frame: np.ndarray, black_camera: np.ndarray, reach: np.ndarray, exposure: float):
+    """The display's black as a highlight photo recorded it, as three factors on the calibrated
+    ``g b`` (``black_camera``, 3-D as :func:`app.compose.kernels.sums_outside` takes it): the
+    photo's own mean outside its ``reach`` (H×W), where the display showed only black, over the
+    calibrated one's there at the exposure. At ``T`` times the exposure the pedestal is one 8-bit
+    code rounded (the camera's quantisation, not shared by the calibration's ``T g b``); merged at
+    weight ``E / T`` that code was a disc of light around each lamp (night-street: 0.04 of white
+    around its 499× lamps; the measure took it from 29.29 to 29.60 dB). Too few such pixels: the
+    calibrated one as is (factors 1)."""
+    measured, predicted, count = kernels.sums_outside(frame, reach, black_camera, exposure)
+    if count < MIN_BLACK_PIXELS:
+        return np.ones(3, np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(predicted > 0, measured / predicted, 1.0)
     # A photo far off its calibrated black is not quantisation: keep the calibration's.
-    scale = np.where((scale > 0.5) & (scale < 2.0), scale, 1.0).astype(np.float32)
-    return black * scale
+    return np.where((scale > 0.5) & (scale < 2.0), scale, 1.0).astype(np.float32)
+
+
+def _as_3d(value: np.ndarray) -> np.ndarray:
+    """A number, a triple or an H×W×C map as a float32 3-D array (length-1 axes where one value
+    serves all), the shape the fused kernels index."""
+    value = np.asarray(value, np.float32)
+    if value.ndim == 0:
+        return value.reshape(1, 1, 1)
+    if value.ndim == 1:
+        return value.reshape(1, 1, -1)
+    return np.ascontiguousarray(value)
 
 
 class ShotCompositor:
@@ -217,20 +226,17 @@ class ShotCompositor:
         shots = [photos["shot_1"], photos["shot_2"]]
         if photos.get("_highlight"):
             # The highlight photos merged into the shots before matting (the fused pass mattes
-            # the merged shots).
-            black_camera = camera_from_display_value(0.0, gain=gain, black_level=black)
+            # the merged shots), in place: the registered shots are this layer's own arrays.
+            black_camera = _as_3d(camera_from_display_value(0.0, gain=gain, black_level=black))
+            shots = [np.require(shot, np.float32, ["C", "W"]) for shot in shots]
             for merge in photos["_highlight"]:
                 frame = photos[merge.role]
-                black_merge = black_camera
-                if merge.reach is not None:
-                    inside = np.asarray(merge.reach, np.float32) > 0
-                    black_merge = _black_as_photographed(frame, black_camera, ~inside, merge.exposure)
-                    # Outside the reach the photo counts as exactly the black it shows (no excess there).
-                    frame = np.where(inside[..., None], frame, np.float32(merge.exposure) * black_merge)
-                for n in merge.serves:
-                    shots[n] = np.ascontiguousarray(merge_highlight(
-                        shots[n], frame, weight=merge.weight, exposure=merge.exposure, black_camera=black_merge),
-                        np.float32)
+                reach = None if merge.reach is None else np.ascontiguousarray(merge.reach, np.float32)
+                black_scale = (np.ones(3, np.float32) if reach is None
+                               else _black_scale_as_photographed(frame, black_camera, reach, merge.exposure))
+                kernels.merge_highlight_inside(tuple(shots[n] if n in merge.serves else None for n in (0, 1)), frame,
+                                               reach, black_camera, black_scale, weight=merge.weight,
+                                               exposure=merge.exposure)
         # Eq 21, the scene's colour (scene_from_camera, the scene gain undone, the support mask
         # applied) and eq 22 in one pass: this is the work left after the last capture.
         k1, k2 = (np.ascontiguousarray(np.asarray(k, np.float32).reshape(-1, 1, 3) if np.ndim(k) == 1 else k)

@@ -130,3 +130,55 @@ def test_matte_still_refuses_nan_and_infinity():
         with pytest.raises(InvalidParameterError, match="NaN or infinity"):
             matte(broken, shot, (0, 0, 0.2), (0, 0.2, 0))
     assert kernels.all_finite(shot)
+
+
+def _highlight_merged_by_numpy(shots, frame, reach, black, *, weight, exposure, serves):
+    """The numpy steps the fused highlight merge replaces: the photo's black measured by boolean
+    indexing outside the reach, the frame set to that black outside, then ``merge_highlight``."""
+    from app.compose.brackets import merge_highlight
+
+    black = np.asarray(black, np.float32)
+    if reach is not None:
+        inside = reach > 0
+        measured = frame[~inside].mean(axis=0, dtype=np.float64)
+        predicted = np.float32(exposure) * np.broadcast_to(black, frame.shape)[~inside].mean(axis=0, dtype=np.float64)
+        scale = measured / predicted
+        black = black * np.where((scale > 0.5) & (scale < 2.0), scale, 1.0).astype(np.float32)
+        frame = np.where(inside[..., None], frame, np.float32(exposure) * black)
+    return [merge_highlight(shot, frame, weight=weight, exposure=exposure, black_camera=black) if n in serves else shot
+            for n, shot in enumerate(shots)]
+
+
+@pytest.mark.parametrize("threads", [False, True])
+@pytest.mark.parametrize("black_shape", ["number", "triple", "map"])
+@pytest.mark.parametrize("with_reach", [False, True])
+@pytest.mark.parametrize("serves", [(0, 1), (1,)])
+def test_the_fused_highlight_merge_is_the_numpy_merge(threads, black_shape, with_reach, serves):
+    from app.compose.shot_compositor import _as_3d, _black_scale_as_photographed
+
+    rng = np.random.default_rng(7)
+    height, width = 90, 130
+    black = {"number": np.float32(0.004), "triple": np.float32([0.004, 0.005, 0.003]),
+             "map": rng.uniform(0.003, 0.006, (height, width, 1)).astype(np.float32)}[black_shape]
+    exposure, weight = 6.0, 4.5
+    yy, xx = np.mgrid[:height, :width]
+    reach = (np.hypot(xx - 60, yy - 40) < 25).astype(np.float32) if with_reach else None
+    # Outside the reach: the display's black, recorded 7 % brighter than calibrated (its rounding).
+    frame = (np.float32(exposure) * 1.07 * np.broadcast_to(black, (height, width, 3))
+             + rng.normal(0, 1e-4, (height, width, 3))).astype(np.float32)
+    frame[np.hypot(xx - 60, yy - 40) < 6] += np.float32(0.9)
+    shots = [rng.uniform(0, 0.8, (height, width, 3)).astype(np.float32) for _ in range(2)]
+    expected = _highlight_merged_by_numpy(shots, frame, reach, black, weight=weight, exposure=exposure, serves=serves)
+
+    merged = [shot.copy() for shot in shots]
+    black_3d = _as_3d(black)
+    scale = np.ones(3, np.float32) if reach is None else _black_scale_as_photographed(frame, black_3d, reach, exposure)
+    if reach is not None:
+        np.testing.assert_allclose(scale, 1.07, rtol=2e-3)      # the photo's own black was measured
+    with kernels.threaded(threads):
+        kernels.merge_highlight_inside(tuple(merged[n] if n in serves else None for n in (0, 1)), frame, reach,
+                                       black_3d, scale, weight=weight, exposure=exposure)
+    for n in (0, 1):
+        np.testing.assert_allclose(merged[n], expected[n], rtol=0, atol=2e-6)
+    if 0 not in serves:
+        np.testing.assert_array_equal(merged[0], shots[0])      # a shot it does not serve is untouched
