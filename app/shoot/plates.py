@@ -50,6 +50,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.compose import kernels
 from app.errors import CalibrationError, CancelledError, InvalidParameterError
 
 log = logging.getLogger(__name__)
@@ -77,6 +78,19 @@ def reduce_plate(linear: np.ndarray, factor: int = STORE_FACTOR) -> np.ndarray:
     height, width = linear.shape[:2]
     return cv2.resize(np.ascontiguousarray(linear, np.float32), (max(1, width // factor), max(1, height // factor)),
                       interpolation=cv2.INTER_AREA)
+
+
+def linearised_plate(response, pixels: np.ndarray, factor: int = STORE_FACTOR) -> np.ndarray:
+    """A camera photo (H×W×3 ``uint8``) linearised by ``response`` and area-averaged over
+    ``factor`` × ``factor`` pixels in one pass (:func:`app.compose.kernels.linearise_reduced`):
+    :func:`reduce_plate` of the linear frame without making it (a 3008 × 2000 frame's float copy
+    took 0.2-0.46 s of the shot's first layer, in numpy)."""
+    pixels = np.asarray(pixels)
+    if pixels.dtype != np.uint8 or pixels.ndim != 3 or pixels.shape[2] != 3:
+        raise InvalidParameterError(f"camera pixels must be uint8 H×W×3, got {pixels.dtype} {pixels.shape}")
+    height, width = pixels.shape[:2]
+    return kernels.linearise_reduced(np.ascontiguousarray(pixels), response.lut,
+                                     (max(1, width // factor), max(1, height // factor)))
 
 
 def camera_from_stored(factor: int, camera_size: tuple[int, int], stored_shape: tuple[int, int]) -> np.ndarray:
@@ -375,8 +389,7 @@ def _plain_frame(display_size: tuple[int, int], background_linear: tuple[float, 
 def photograph_plate(station, background_linear) -> np.ndarray:
     """One plain-background photo at the current focus: linear, reduced as stored."""
     station.display.show(plain_frame(station.display.size, background_linear))
-    pixels = station.camera.capture().pixels
-    return reduce_plate(station.calibration.response.linearise(pixels))
+    return linearised_plate(station.calibration.response, station.camera.capture().pixels)
 
 
 def photograph_grid(station, backgrounds, *, spacing_steps: int = GRID_SPACING_STEPS,
@@ -435,4 +448,4 @@ def refresh_plates_when_idle(station, backgrounds, *, cancel: threading.Event | 
 
 
 __all__ = ["PlateGrid", "PlateKeeper", "refresh_plates_when_idle", "photograph_grid", "save_grid", "load_grid",
-           "drift", "empty_area_for_check", "reduce_plate", "grid_positions", "DRIFT_TOLERANCE", "GRID_SPACING_STEPS", "STORE_FACTOR"]
+           "drift", "empty_area_for_check", "reduce_plate", "linearised_plate", "grid_positions", "DRIFT_TOLERANCE", "GRID_SPACING_STEPS", "STORE_FACTOR"]

@@ -816,9 +816,9 @@ class ShotSession:
         """Whether the stored plates still hold: a check photo of the plain background 1 (``empty``
         None), or the first layer's photo over background 1 where ``empty`` (output frame) says
         it shows nothing but the background."""
-        from app.shoot.plates import DRIFT_TOLERANCE, camera_from_stored, drift, reduce_plate
+        from app.shoot.plates import DRIFT_TOLERANCE, camera_from_stored, drift, linearised_plate
 
-        check = reduce_plate(self.station.calibration.response.linearise(pixels), grid.factor)
+        check = linearised_plate(self.station.calibration.response, pixels, grid.factor)
         stored = grid.plate_at(0, steps)
         output_from_stored = compositor.output_from_camera(scale) @ camera_from_stored(
             grid.factor, grid.camera_size, stored.shape[:2])

@@ -192,3 +192,23 @@ def test_the_idle_hook_leaves_a_busy_station_alone():
         with station.lock:                       # a shot is running
             assert refresh_plates_when_idle(station, BACKGROUNDS) == "busy"
         assert station.plates.grid is None
+
+
+@pytest.mark.parametrize("size", [(376, 250), (123, 77)])
+def test_a_plate_photo_is_linearised_and_reduced_in_one_pass_as_in_two(size):
+    """The one-pass plate (the shot's plate check, the grid's photos) against the linear frame
+    area-averaged by OpenCV: the same to float rounding where the factor divides the frame, and
+    within OpenCV's dropped sub-1/1000 overlaps where it does not."""
+    from app.compose.photometry import CameraResponse
+    from app.errors import InvalidParameterError
+    from app.shoot.plates import linearised_plate, reduce_plate
+
+    response = CameraResponse.gamma(2.2)
+    width, height = size[0] * 8 + (0 if size == (376, 250) else 5), size[1] * 8 + (0 if size == (376, 250) else 3)
+    pixels = np.random.default_rng(4).integers(0, 256, (height, width, 3), dtype=np.uint8)
+    one_pass = linearised_plate(response, pixels, 8)
+    two_passes = reduce_plate(response.linearise(pixels), 8)
+    assert one_pass.shape == two_passes.shape == (size[1], size[0], 3)
+    np.testing.assert_allclose(one_pass, two_passes, rtol=0, atol=1e-6 if size == (376, 250) else 4e-4)
+    with pytest.raises(InvalidParameterError, match="uint8"):
+        linearised_plate(response, pixels.astype(np.float32), 8)
