@@ -48,6 +48,7 @@ from __future__ import annotations
 import contextlib
 import math
 
+import cv2
 import moderngl
 import numpy as np
 
@@ -78,7 +79,8 @@ MAX_OVERDRAW = 32.0
 # shot's own arrays room on a 4 GiB single-board computer: about 7.4 Mpx with MSAA (2730x2730),
 # 16.7 Mpx without (the configuration's 8192x8192 would need ~9.7 GB with MSAA). Beyond, the GL
 # driver fails with "framebuffer is not complete" or the kernel kills the process; refusing
-# first names the problem.
+# first names the problem. (A jittered mean's view sum, RGBA32F 16 more, is made by the digital
+# layers' banded renderers, whose targets hold one band.)
 TARGET_BYTES_PER_PX = {0: 16 + 4 + 4 + 32 + 8, 4: 16 + 4 + 4 + 32 + 8 + 64 + 16}
 MAX_TARGET_BYTES = 1 << 30
 
@@ -211,6 +213,21 @@ void main() {
 }
 """
 
+# One view of a jittered mean (render_layer_mean): its resolved premultiplied light weighted 1/N,
+# added into one target by the blend (the first view writes it). The two backgrounds' composite
+# is linear in the premultiplied light, so it is made once from the mean, not once a view.
+# (Reading the multisample colour here instead of resolving it first was slower on llvmpipe:
+# its texelFetch of 4 samples took 0.43 s of an 8-view 2406 x 1600 layer, the blit 0.28 s.)
+_VIEW_SUM_FRAGMENT = """
+#version 330
+uniform sampler2D u_view;
+uniform float u_weight;
+out vec4 out_sum;
+void main() {
+    out_sum = texelFetch(u_view, ivec2(gl_FragCoord.xy), 0) * u_weight;
+}
+"""
+
 _COMPOSITE_FRAGMENT = """
 #version 330
 uniform sampler2D u_premultiplied;
@@ -328,7 +345,7 @@ class _Targets:
         self.size = size
         self.premultiplied = ctx.texture(size, 4, dtype="f4")
         self.premultiplied.filter = (moderngl.NEAREST, moderngl.NEAREST)    # NEAREST: read with texelFetch anyway
-        self._depth_buffer = self._depth = self._linear = self._encoded = None
+        self._depth_buffer = self._depth = self._linear = self._encoded = self._view_sum = None
         self.made: list = [self.premultiplied]
         if msaa:
             self.ms_colour = ctx.renderbuffer(size, 4, samples=msaa, dtype="f4")
@@ -355,6 +372,16 @@ class _Targets:
             self._depth = self.ctx.framebuffer([texture], self.depth_buffer)
             self.made += [texture, self._depth]
         return self._depth
+
+    @property
+    def view_sum(self):
+        """A jittered mean's premultiplied light, summed over its views (RGBA32F): (texture, framebuffer)."""
+        if self._view_sum is None:
+            texture = self.ctx.texture(self.size, 4, dtype="f4")
+            texture.filter = (moderngl.NEAREST, moderngl.NEAREST)
+            self._view_sum = (texture, self.ctx.framebuffer([texture]))
+            self.made += list(self._view_sum)
+        return self._view_sum
 
     @property
     def composite_linear(self):
@@ -456,7 +483,11 @@ class LayerRenderer:
             for shaded in (True, False))
         self.composite = ctx.program(vertex_shader=_FULLSCREEN_VERTEX, fragment_shader=_COMPOSITE_FRAGMENT)
         self.fullscreen = ctx.vertex_array(self.composite, [])
-        self._objects += [self.program, self._geometry_program, self.composite, self.fullscreen]
+        self.view_sum_program = ctx.program(vertex_shader=_FULLSCREEN_VERTEX,
+                                            fragment_shader=_VIEW_SUM_FRAGMENT)
+        self._view_sum_quad = ctx.vertex_array(self.view_sum_program, [])
+        self._objects += [self.program, self._geometry_program, self.composite, self.fullscreen,
+                          self.view_sum_program, self._view_sum_quad]
         self._white = ctx.texture((1, 1), 4, bytes([255, 255, 255, 255]))
         self._objects.append(self._white)
         self._gpu_textures: dict[tuple[int, bool], object] = {}
@@ -739,8 +770,26 @@ class LayerRenderer:
         if self.msaa:
             self.ctx.copy_framebuffer(targets.resolved, targets.scene)
 
+    def _add_view(self, targets: _Targets, *, weight: float, first: bool) -> None:
+        """The view just drawn and resolved (``targets.premultiplied``), weighted, into
+        ``targets.view_sum`` (written by the first view, added to by the others)."""
+        texture, framebuffer = targets.view_sum
+        framebuffer.use()
+        self.ctx.viewport = (0, 0, *framebuffer.size)
+        if first:
+            self.ctx.disable(moderngl.BLEND)
+        else:
+            self.ctx.enable(moderngl.BLEND)
+            self.ctx.blend_func = (moderngl.ONE, moderngl.ONE)
+        targets.premultiplied.use(0)
+        self.view_sum_program["u_view"].value = 0
+        self.view_sum_program["u_weight"].value = float(weight)
+        self._view_sum_quad.render(mode=moderngl.TRIANGLES, vertices=3)
+        self.ctx.disable(moderngl.BLEND)
+
     def _composite(self, targets: _Targets, backgrounds, *, encode: bool, fbo=None, blend_add: bool = False,
-                   gain: float = 1.0, dither: float = 0.0, band_y0: int = 0, flag_over: float = 0.0):
+                   gain: float = 1.0, dither: float = 0.0, band_y0: int = 0, flag_over: float = 0.0,
+                   source=None):
         c = self.composite
         if "u_flag_over" in c:
             c["u_flag_over"].value = float(flag_over)
@@ -761,7 +810,7 @@ class LayerRenderer:
             self.ctx.blend_func = (moderngl.ONE, moderngl.ONE)      # accumulate
         else:
             self.ctx.disable(moderngl.BLEND)
-        targets.premultiplied.use(0)
+        (targets.premultiplied if source is None else source).use(0)
         self.fullscreen.render(mode=moderngl.TRIANGLES, vertices=3)
         self.ctx.disable(moderngl.BLEND)
 
@@ -846,24 +895,19 @@ class LayerRenderer:
                           fill_punch: bool = False, reduce: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """The mean of :meth:`render_layer`'s linear pair (``encode=False``) over ``pixel_offsets``
         (a sequence of ``(x, y)``; a jittered digital layer's views), summed on the GPU: each
-        view's composite is added into one float target and the pair is read back once (a
-        2406 × 1600 pair is 92 MB; read per view, the read-backs and the sums on the CPU took a
-        third of an 8-view layer's time on llvmpipe). The fill mask is uploaded once. ``reduce``:
+        view's premultiplied light is added into one float target, the pair composited from
+        their mean (it is linear in the light) and read back once (a 2406 × 1600 pair is 92 MB;
+        read per view, the read-backs and the sums on the CPU took a third of an 8-view layer's
+        time on llvmpipe). The fill mask is uploaded once. ``reduce``:
         the pair comes box-averaged over blocks of that many pixels across (a supersampled
         render's output pixels), each band as it is read: exact for eq 6's premultiplied pair,
         which is linear in coverage."""
         offsets = [tuple(float(v) for v in o) for o in pixel_offsets]
         if not offsets or any(len(o) != 2 for o in offsets):
             raise InvalidParameterError(f"pixel_offsets must be one or more (x, y) pairs, got {pixel_offsets!r}")
-        over_black, over_white = self._render_layer(plan, layer, backgrounds, margin=margin, encode=False, gain=gain,
-                                                    dither=0.0, fill_mask=fill_mask, hide_interiors=hide_interiors,
-                                                    fill_punch=fill_punch, pixel_offsets=offsets,
-                                                    reduce=reduce)[0]
-        if len(offsets) > 1:
-            scale = np.float32(1.0 / len(offsets))
-            over_black *= scale
-            over_white *= scale
-        return over_black, over_white
+        return self._render_layer(plan, layer, backgrounds, margin=margin, encode=False, gain=gain, dither=0.0,
+                                  fill_mask=fill_mask, hide_interiors=hide_interiors, fill_punch=fill_punch,
+                                  pixel_offsets=offsets, reduce=reduce)[0]
 
     def render_layer_for_display(self, plan: LayerPlan, layer: Layer, backgrounds, *, over_white: float,
                                  margin: float = 0.0, dither: float = 0.0, fill_mask: np.ndarray | None = None,
@@ -901,9 +945,9 @@ class LayerRenderer:
 
     def _render_layer(self, plan, layer, backgrounds, *, margin, encode, gain, dither, fill_mask, hide_interiors,
                       fill_punch, over_white: float | None = None, pixel_offsets=((0.0, 0.0),), reduce: int = 1):
-        """``pixel_offsets``: one render per offset, their composites summed in the target (linear
-        only: a sum of 8-bit codes would overflow them). ``reduce``: the linear pair box-averaged
-        over blocks of that many pixels across, as each band is read."""
+        """``pixel_offsets``: one render per offset; several give the pair of their mean light (linear
+        only: the mean is made in float targets). ``reduce``: the linear pair box-averaged over
+        blocks of that many pixels across, as each band is read."""
         _check_gain_and_dither(gain, dither)
         if len(pixel_offsets) > 1 and (encode or over_white is not None):
             raise InvalidParameterError("several pixel offsets are summed in linear light only (encode=False)")
@@ -948,20 +992,29 @@ class LayerRenderer:
         images = tuple(np.empty((h // r, w // r, 3), np.uint8 if encode else np.float32) for _ in range(2))
         bands = self._bands(size)
         flagged = False
+        views = len(pixel_offsets)
         for y0, rows in bands:
-            for n, offset in enumerate(pixel_offsets):
+            if views == 1:
                 self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
                                          clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0,
-                                         pixel_offset=offset)
-                # The first view writes the composite, later ones add to it.
+                                         pixel_offset=pixel_offsets[0])
                 self._composite(targets, bgs, encode=encode, gain=gain, dither=dither, band_y0=y0,
-                                flag_over=over_white or 0.0, blend_add=n > 0)
+                                flag_over=over_white or 0.0)
+            else:
+                for n, offset in enumerate(pixel_offsets):
+                    self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
+                                             clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0,
+                                             pixel_offset=offset)
+                    self._add_view(targets, weight=1.0 / views, first=n == 0)
+                self._composite(targets, bgs, encode=False, gain=gain, band_y0=y0, source=targets.view_sum[0])
             for k, image in enumerate(images):
                 if r > 1:
                     # Box-averaged band by band: the whole render is never held (92 MB at 2406 × 1600).
+                    # OpenCV's area resize at a whole factor is that mean (the same floats as numpy's
+                    # mean over the blocks, measured: 0.8 against 18 ms a 2406 × 200 band).
                     band = self._read(fbo, k, 3, dtype, rows)
-                    image[(h - y0 - rows) // r:(h - y0) // r] = band.reshape(
-                        rows // r, r, w // r, r, 3).mean(axis=(1, 3), dtype=np.float32)
+                    image[(h - y0 - rows) // r:(h - y0) // r] = cv2.resize(band, (w // r, rows // r),
+                                                                           interpolation=cv2.INTER_AREA)
                 elif k == 0 and over_white is not None:
                     rgba = self._read(fbo, 0, 4, dtype, rows)
                     image[h - y0 - rows:h - y0] = rgba[:, :, :3]

@@ -338,7 +338,7 @@ def test_frames_again_at_a_gain_are_the_layer_rendered_at_that_gain(gl_context, 
 
 @pytest.mark.parametrize("msaa, bands", [(0, 1), (4, 3)])
 def test_a_layer_s_mean_over_pixel_offsets_is_summed_on_the_gpu_as_the_cpu_would(gl_context, plan, msaa, bands):
-    """``render_layer_mean`` (a jittered digital layer's views, summed in the render target) is
+    """``render_layer_mean`` (a jittered digital layer's views, averaged in the render target) is
     the mean of ``render_layer``'s linear pairs at each offset, with a fill mask and bands: a
     textured plane's edge, whose pixels differ from offset to offset."""
     layer = plan.layers[len(plan.layers) // 2]
