@@ -443,7 +443,14 @@ def layer_support_mask(images, backgrounds_srgb8, *, display_px_per_output_px: f
     small = cv2.resize(drawn.astype(np.float32), (max(1, round(w / k)), max(1, round(h / k))),
                        interpolation=cv2.INTER_AREA) > 0
     reach = int(np.ceil(abs(blur_px) * 1.1)) + 2
-    grown = cv2.dilate(small.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * reach + 1,) * 2))
+    if not small.any():
+        grown = np.zeros(small.shape, np.uint8)
+    else:
+        # Grown by a disc of that radius: every pixel within ``reach`` of a drawn one (the exact
+        # Euclidean distance, in time linear in the pixels; a dilation by an ellipse of a large
+        # blur's radius took 0.22 s of a shot's seven layers).
+        distance = cv2.distanceTransform(np.where(small, 0, 255).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        grown = (distance <= reach).astype(np.uint8)
     x0, y0 = round(pad_px[0] / k), round(pad_px[1] / k)
     width, height = output_size
     support = np.zeros((height, width), np.float32)

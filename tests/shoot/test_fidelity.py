@@ -417,3 +417,23 @@ def test_the_last_digital_layer_lets_the_seam_fill_s_maps_go_before_its_render(g
             assert (fill._layer_map is None) == last
     for a, b in zip(made[False], made[True]):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_layer_s_support_is_every_output_pixel_within_its_blur_of_what_it_drew():
+    """Two display frames (2 display px an output px, a margin of 4 display px) where one 2 × 2
+    block differs from its plain background: the support is the output pixels within the
+    blur × 1.1 + 2 px of that block's output pixel (the Euclidean disc), cropped to the picture;
+    an empty layer has none."""
+    from app.shoot.fidelity import layer_support_mask
+
+    background = (10, 20, 30)
+    frames = [np.broadcast_to(np.uint8(background), (48, 68, 3)).copy() for _ in range(2)]
+    frames[1][24:26, 30:32] = (200, 20, 30)          # output pixel (13, 10) after the 2 px margin
+    blur_px = 4.5                                    # reach ceil(4.95) + 2 = 7
+    support = layer_support_mask(frames, [background, background], display_px_per_output_px=2.0, pad_px=(4, 4),
+                                 output_size=(30, 20), blur_px=blur_px)
+    yy, xx = np.mgrid[:20, :30]
+    np.testing.assert_array_equal(support, (np.hypot(xx - 13, yy - 10) <= 7).astype(np.float32))
+    empty = layer_support_mask([frames[0], frames[0]], [background, background], display_px_per_output_px=2.0,
+                               pad_px=(4, 4), output_size=(30, 20), blur_px=blur_px)
+    assert not empty.any()
