@@ -279,6 +279,8 @@ SCHEMA: dict[str, dict[str, Setting]] = {
                 "masks, and the next shot of the same scene and look reuses them", operator_editable=False),
         Setting("digital_on_own_thread", bool, True, "A shot's digital in-focus layers are rendered on a thread "
                 "of their own beside the photos, not between two layers' photos", operator_editable=False),
+        Setting("half_float_display", bool, True, "The photographed layers' frames are rendered through 16-bit "
+                "float targets (half the memory; finer than a code of the 8-bit frames)", operator_editable=False),
     ),
     "kiosk": _section(
         Setting("idle_return_s", float, 90.0, "Back to the attract loop after this long without a touch (s)", 10, 3600),

@@ -340,15 +340,16 @@ class _Targets:
     float target at 1800 × 1250), and a layer's render for the display needs neither depth nor
     linear frames."""
 
-    def __init__(self, ctx, size: tuple[int, int], msaa: int):
+    def __init__(self, ctx, size: tuple[int, int], msaa: int, light_dtype: str = "f4"):
         self.ctx = ctx
         self.size = size
-        self.premultiplied = ctx.texture(size, 4, dtype="f4")
+        self.light_dtype = light_dtype
+        self.premultiplied = ctx.texture(size, 4, dtype=light_dtype)
         self.premultiplied.filter = (moderngl.NEAREST, moderngl.NEAREST)    # NEAREST: read with texelFetch anyway
         self._depth_buffer = self._depth = self._linear = self._encoded = self._view_sum = None
         self.made: list = [self.premultiplied]
         if msaa:
-            self.ms_colour = ctx.renderbuffer(size, 4, samples=msaa, dtype="f4")
+            self.ms_colour = ctx.renderbuffer(size, 4, samples=msaa, dtype=light_dtype)
             self.ms_depth = ctx.depth_renderbuffer(size, samples=msaa)
             self.scene = ctx.framebuffer([self.ms_colour], self.ms_depth)
             self.resolved = ctx.framebuffer([self.premultiplied])
@@ -387,7 +388,7 @@ class _Targets:
     def composite_linear(self):
         """The two backgrounds' composites in linear light (RGBA32F)."""
         if self._linear is None:
-            self._linear = self._composite_pair("f4")
+            self._linear = self._composite_pair(self.light_dtype)
         return self._linear
 
     @property
@@ -425,13 +426,17 @@ class LayerRenderer:
     with 8× anisotropy; llvmpipe (Mesa 22.3) then ignores the mip bias that ``texture_footprint``
     sets wherever a pixel's footprint on the texture is longer one way than the other (measured:
     a plane whose texels map 4:1 gives the same mean light to 4 digits at footprints 1/16 to 4;
-    a square footprint takes the bias), so a fraction needs it off. Use as a context manager or
-    call :meth:`release`.
+    a square footprint takes the bias), so a fraction needs it off. ``half_float_light``: the
+    light's targets (the multisampled colour, its resolve, the linear composites) hold 16-bit
+    floats, half the memory (a shot's display frames: 2406 × 1600 with its margin, 0.2 GB less);
+    their 11-bit mantissa is finer than a code of the 8-bit frames made from them, so for
+    frames that are shown, not for linear light that is kept. Use as a context manager or call
+    :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
                  transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True, texture_footprint: float = 1.0,
-                 anisotropic: bool = True):
+                 anisotropic: bool = True, half_float_light: bool = False):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -446,6 +451,7 @@ class LayerRenderer:
             raise InvalidParameterError(f"texture_footprint must be a number from 1/64 to 16, got {texture_footprint!r}")
         self.texture_footprint = float(texture_footprint)
         self.anisotropic = bool(anisotropic)
+        self.half_float_light = bool(half_float_light)
         self.ctx, self.scene, self.output, self.lens, self.msaa = ctx, scene, output, lens, msaa
         # Render targets one horizontal band of the image tall, the bands drawn one after another
         # through a viewport shifted by whole pixels (the same rasterisation, the same pixels):
@@ -613,7 +619,8 @@ class LayerRenderer:
     def _targets_for(self, size: tuple[int, int]) -> _Targets:
         if size not in self._targets:
             check_render_size(self.ctx, size, self.msaa)
-            self._targets[size] = _Targets(self.ctx, (size[0], self._band_height(size[1])), self.msaa)
+            self._targets[size] = _Targets(self.ctx, (size[0], self._band_height(size[1])), self.msaa,
+                                           "f2" if self.half_float_light else "f4")
         return self._targets[size]
 
     def _band_height(self, height: int) -> int:

@@ -34,6 +34,12 @@ changes the picture beyond float rounding.
   own with a GL context of its own, beside the photos (:mod:`app.shoot.digital_thread`), instead
   of between two layers' photos, where the camera waited for them. The compositor holds their
   place and blends the layers after them meanwhile; the picture is the same to float rounding.
+- ``half_float_display``: the photographed layers' frames are rendered through 16-bit float
+  targets (:class:`app.render.layers.LayerRenderer` ``half_float_light``): 0.2 GB less at
+  2406 × 1600 with the margin, where the shot's peak is. The one exception to the rule above:
+  the light's 11-bit mantissa (5e-4 of the value) is a twentieth of the finest step of the
+  8-bit frames shown, so a frame's code moves by one only where its value lies that close to a
+  rounding edge, well under the dither of one code the frames get anyway.
 
 Defaults are what measured best (see the issue-13 note in the shot benchmark).
 """
@@ -63,6 +69,7 @@ class PerformanceOptions:
     render_ahead: bool = True
     keep_look: bool = True
     digital_on_own_thread: bool = True
+    half_float_display: bool = True
 
     def __post_init__(self):
         bands = self.digital_render_bands
@@ -77,7 +84,7 @@ class PerformanceOptions:
         """As before issue 13's memory work (for comparison)."""
         return cls(digital_render_bands=1, free_render_targets=False, allocator_mmap_threshold_mb=0.0,
                    parallel_kernels=True, threaded_after_last_capture=False, render_ahead=False,
-                   keep_look=False, digital_on_own_thread=False)
+                   keep_look=False, digital_on_own_thread=False, half_float_display=False)
 
     @classmethod
     def from_config(cls, config) -> "PerformanceOptions":

@@ -189,7 +189,7 @@ def test_options_are_checked_and_come_from_the_configuration(tmp_path):
     path.write_text("schema_version = 1\n[performance]\ndigital_render_bands = 1\nfree_render_targets = false\n"
                     "allocator_mmap_threshold_mb = 0.0\nparallel_kernels = true\n"
                     "threaded_after_last_capture = false\nrender_ahead = false\nkeep_look = false\n"
-                    "digital_on_own_thread = false\n")
+                    "digital_on_own_thread = false\nhalf_float_display = false\n")
     assert assembly.performance_options(load_config(path)) == PerformanceOptions.off()
     request = assembly.shot_request(load_config(path), scene="room-spheres")
     assert request.performance == PerformanceOptions.off()
@@ -211,9 +211,10 @@ def test_the_allocator_threshold_is_set_on_glibc():
 def test_a_shot_with_the_measures_is_the_shot_without_them(scene, gl_context):
     # 50 mm f/1.8 at 240 × 160: a digital in-focus layer and highlight brackets (the window),
     # so the banded digital renderer, the freed targets and the banded camera all take part.
+    # Half-float display targets are the one measure that moves the frames' codes (its own test below).
     output = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
     pictures, records = [], []
-    for performance in (PerformanceOptions.off(), PerformanceOptions()):
+    for performance in (PerformanceOptions.off(), PerformanceOptions(half_float_display=False)):
         with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=(600, 400), seed=3) as station:
             session = ShotSession(station, ShotRequest(scene=scene, lens=lens_for(scene), output=output,
                                                        fidelity=FidelityOptions(), performance=performance),
@@ -222,10 +223,46 @@ def test_a_shot_with_the_measures_is_the_shot_without_them(scene, gl_context):
         pictures.append(result.image.astype(np.int16))
         records.append(result.record)
     assert records[0]["digital_layers"] and records[0]["highlight_layers"]
-    assert records[1]["performance"] == dataclasses.asdict(PerformanceOptions())
+    assert records[1]["performance"] == dataclasses.asdict(PerformanceOptions(half_float_display=False))
     difference = np.abs(pictures[0] - pictures[1])
     # A flipped multisample at an in-focus edge of the banded digital layer moves a code or two.
     assert difference.max() <= 3 and np.mean(difference > 0) < 1e-3
+
+
+def test_half_float_display_targets_make_the_same_shot_to_the_camera_s_noise(scene, gl_context):
+    """The photographed layers' frames through 16-bit float targets: their light is rounded to
+    5e-4 of itself, so the quantities read from it (a layer's gain to fit under white, its
+    highlight's peak excess) agree to that, and the picture of the realistic rig (its noise the
+    same seed) differs as a fraction of a code on average, against the 32-bit targets; the
+    frames' codes, compared directly, differ by at most one."""
+    output = OutputFormat(width_px=240, height_px=160, sigma_px=2.0)
+    results = []
+    for half in (False, True):
+        with open_virtual_station("realistic", rig=SMALL_RIG, sensor_px=(600, 400), seed=3) as station:
+            results.append(ShotSession(station, ShotRequest(
+                scene=scene, lens=lens_for(scene), output=output, fidelity=FidelityOptions(),
+                performance=PerformanceOptions(half_float_display=half)), gl_context=gl_context).run())
+    full, half = (r.record for r in results)
+    assert full["highlight_layers"] and full["layer_gains"]
+    for a, b in zip(full["layer_gains"] + full["highlight_layers"], half["layer_gains"] + half["highlight_layers"]):
+        key = "gain" if "gain" in a else "peak_excess"
+        assert a["layer"] == b["layer"] and b[key] == pytest.approx(a[key], rel=2e-3)
+    difference = np.abs(results[0].image.astype(np.int16) - results[1].image.astype(np.int16))
+    assert difference.mean() < 0.5 and np.mean(difference > 2) < 0.02
+
+    # The frames themselves, every layer over both backgrounds, without the camera.
+    from app.optics import plan_layers
+
+    lens = lens_for(scene)
+    layer_plan = plan_layers(lens, output, Rig(), near_m=0.5, far_m=40.0)
+    frames = []
+    for half_light in (False, True):
+        with LayerRenderer(gl_context, scene, output, lens, half_float_light=half_light) as renderer:
+            frames.append([renderer.render_layer(layer_plan, layer, ((0.0, 0.0, 0.05), (0.0, 0.05, 0.0)))
+                           for layer in layer_plan.layers])
+    for full_pair, half_pair in zip(*frames):
+        for a, b in zip(full_pair, half_pair):
+            assert int(np.abs(a.astype(np.int16) - b).max()) <= 1
 
 
 def test_a_layer_rendered_during_the_previous_layers_photos_makes_the_same_shot(scene, gl_context):
