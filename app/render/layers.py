@@ -430,13 +430,16 @@ class LayerRenderer:
     light's targets (the multisampled colour, its resolve, the linear composites) hold 16-bit
     floats, half the memory (a shot's display frames: 2406 × 1600 with its margin, 0.2 GB less);
     their 11-bit mantissa is finer than a code of the 8-bit frames made from them, so for
-    frames that are shown, not for linear light that is kept. Use as a context manager or call
+    frames that are shown, not for linear light that is kept. ``skip_empty_bands`` (default on;
+    off for comparison): a banded jittered mean (:meth:`render_layer_mean`) does not draw the
+    bands in which no triangle of the layer's depth range can be rasterised (judged from the
+    triangles' vertices, conservatively): the same pair. Use as a context manager or call
     :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
                  transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True, texture_footprint: float = 1.0,
-                 anisotropic: bool = True, half_float_light: bool = False):
+                 anisotropic: bool = True, half_float_light: bool = False, skip_empty_bands: bool = True):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -462,6 +465,8 @@ class LayerRenderer:
         self._encode_mode, self._gamma = _transfer(transfer)
         self._targets: dict[tuple[int, int], _Targets] = {}
         self._depth_cache: np.ndarray | None = None
+        self._extents = None        # per-triangle depths and rows (_triangle_extents)
+        self.skip_empty_bands = bool(skip_empty_bands)
         self._facing_cache: dict = {}
         self._released = False
         self._objects = []
@@ -702,6 +707,57 @@ class LayerRenderer:
             [0, 0, -(far + n) / (far - n), -2 * far * n / (far - n)],
             [0, 0, -1, 0]])
 
+    def _clip_planes(self, mode: int, near_mm: float, layer_uniforms, fill) -> tuple[float, float | None]:
+        """The near and far planes (m) of a pass: the far one None where it lies beyond all geometry."""
+        near_m = max(near_mm if fill is None else min(near_mm, fill[0]), 1.0) / 1000.0
+        u = layer_uniforms or {}
+        if self.clip_beyond_layer and mode == _MODE_LAYER and u.get("u_transitive_end_mm", _BIG) < _BIG:
+            # Eq 6 gives everything beyond the layer's transitive end α = 0: it can hide only what
+            # lies still farther (α = 0 too), so the picture is the same without it. Clipped there
+            # by the far plane, it is never rasterised, and a software rasteriser spends its time
+            # shading fragments (a near layer's pass shaded the whole room behind it).
+            # The margin keeps rounding from clipping fragments just before the end.
+            return near_m, min(self.far_m, max(u["u_transitive_end_mm"] * (1.0 + 1e-4) / 1000.0, near_m * (1.0 + 1e-4)))
+        return near_m, None
+
+    def _triangle_extents(self):
+        """Per triangle of the scene, from the lens centre: its nearest and farthest vertex's eye
+        depth (m), its vertices' lowest and highest window row offset from the image's centre (GL
+        rows, up), and whether a vertex lies at or behind the eye (cached)."""
+        if self._extents is None:
+            view = self.scene.camera.camera_from_world()
+            near, far, low, high, behind = [], [], [], [], []
+            for part in self.scene.parts:
+                if not len(part.indices):
+                    continue
+                eye = np.asarray(part.positions, np.float64) @ view[:3, :3].T + view[:3, 3]
+                depth = -eye[:, 2]
+                row = self.focal_px * eye[:, 1] / np.where(depth > 1e-9, depth, 1.0)
+                corners = np.asarray(part.indices, np.int64).reshape(-1, 3)
+                d, r = depth[corners], row[corners]
+                near.append(d.min(axis=1))
+                far.append(d.max(axis=1))
+                low.append(r.min(axis=1))
+                high.append(r.max(axis=1))
+                behind.append(d.min(axis=1) <= 1e-9)
+            self._extents = tuple(np.concatenate(a) if a else np.zeros(0) for a in (near, far, low, high, behind))
+        return self._extents
+
+    def _bands_with_geometry(self, bands, height: int, near_m: float, far_m: float | None) -> list[bool]:
+        """For each band, whether some triangle with a point between the pass's near and far planes
+        can be rasterised in it. A triangle in front of the eye projects onto the triangle of its
+        vertices' projections, so its rows lie between theirs; widened by 2 px for the views'
+        pixel offsets (under half a pixel), the multisamples and the rasteriser's rounding; one
+        reaching behind the eye counts in every band. Conservative: a band left out has nothing to
+        draw (:meth:`_render_layer` skips a jittered mean's empty bands)."""
+        near, far, low, high, behind = self._triangle_extents()
+        far_m = self.far_m if far_m is None else far_m
+        drawn = (far >= near_m) & (near <= far_m)
+        if bool((drawn & behind.astype(bool)).any()):
+            return [True] * len(bands)
+        low, high = low[drawn] + height / 2.0 - 2.0, high[drawn] + height / 2.0 + 2.0
+        return [bool(((low < y0 + rows) & (high >= y0)).any()) for y0, rows in bands]
+
     def _draw(self, *, mode: int, near_mm: float, margin: float, fbo, clear, lens_offset_m=(0.0, 0.0),
               layer_uniforms=None, fill=None, band_y0: int = 0, pixel_offset=(0.0, 0.0)) -> None:
         """``fill``: ``(fill_front_mm, mask_texture, punch)`` of a seam fill (:meth:`render_layer`), or None;
@@ -715,7 +771,7 @@ class LayerRenderer:
         eye = np.asarray(cam.position, np.float64) + offset_world
         view = cam.camera_from_world()
         view[:3, 3] -= view[:3, :3] @ offset_world
-        near_m = max(near_mm if fill is None else min(near_mm, fill[0]), 1.0) / 1000.0
+        near_m, far_m = self._clip_planes(mode, near_mm, layer_uniforms, fill)
         if near_m >= self.far_m:
             # The layer starts beyond all geometry (a far layer holding only the background at
             # infinity): nothing to draw, only the clear colour.
@@ -723,14 +779,6 @@ class LayerRenderer:
             fbo.clear(*clear, depth=1.0)
             return
         u = layer_uniforms or {}
-        far_m = None
-        if self.clip_beyond_layer and mode == _MODE_LAYER and u.get("u_transitive_end_mm", _BIG) < _BIG:
-            # Eq 6 gives everything beyond the layer's transitive end α = 0: it can hide only what
-            # lies still farther (α = 0 too), so the picture is the same without it. Clipped there
-            # by the far plane, it is never rasterised, and a software rasteriser spends its time
-            # shading fragments (a near layer's pass shaded the whole room behind it).
-            # The margin keeps rounding from clipping fragments just before the end.
-            far_m = min(self.far_m, max(u["u_transitive_end_mm"] * (1.0 + 1e-4) / 1000.0, near_m * (1.0 + 1e-4)))
         p["u_view"].write(_matrix_bytes(view))
         p["u_proj"].write(_matrix_bytes(self.projection(near_m, margin=margin, lens_offset_m=lens_offset_m,
                                                         far_m=far_m, pixel_offset=pixel_offset)))
@@ -1000,7 +1048,20 @@ class LayerRenderer:
         bands = self._bands(size)
         flagged = False
         views = len(pixel_offsets)
-        for y0, rows in bands:
+        if views > 1 and self.skip_empty_bands and not is_farthest:
+            # A band where no triangle of the layer's depth range can be drawn is its clear
+            # premultiplied light (zero), composited: each background as it is. Its views are
+            # not drawn (a jittered layer draws each band once a view: 3 of room-spheres' 8 bands
+            # were empty, 0.1 s each).
+            near_m, far_m = self._clip_planes(_MODE_LAYER, layer.front_mm, uniforms, fill)
+            with_geometry = self._bands_with_geometry(bands, h, near_m, far_m)
+        else:
+            with_geometry = [True] * len(bands)
+        for (y0, rows), drawn in zip(bands, with_geometry):
+            if not drawn:
+                for image, background in zip(images, bgs):
+                    image[(h - y0 - rows) // r:(h - y0) // r] = np.asarray(background, np.float32)
+                continue
             if views == 1:
                 self._premultiplied_pass(targets, mode=_MODE_LAYER, near_mm=layer.front_mm, margin=margin,
                                          clear=clear, layer_uniforms=uniforms, fill=fill, band_y0=y0,

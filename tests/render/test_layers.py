@@ -368,6 +368,35 @@ def test_a_layer_s_mean_over_pixel_offsets_is_summed_on_the_gpu_as_the_cpu_would
         np.testing.assert_allclose(reduced[k], want.reshape(h // 2, 2, w // 2, 2, 3).mean(axis=(1, 3)), rtol=0, atol=1e-5)
 
 
+def test_a_jittered_mean_skips_the_bands_without_the_layer_s_geometry_and_is_the_same_pair(gl_context, plan):
+    """A small plane of the layer's range in the middle rows, a nearer plane (the layer in front's)
+    and a farther one (beyond the layer's transitive range) over the whole picture: of 6 bands, those the small plane's rows do not reach
+    are not drawn (checked: fewer draws), and the pair is the one drawn band by band, over
+    backgrounds and a gain; the layer in front, whose range holds the big near plane, has geometry
+    in every band."""
+    layer = plan.layers[len(plan.layers) // 2]
+    scene = planes(unlit_plane(layer_depth_m(plan, layer.index), SURFACE, half_size_m=0.004, x_m=0.003),
+                   unlit_plane(layer_depth_m(plan, layer.index - 1), (0.2, 0.6, 0.9), half_size_m=5.0, name="near"),
+                   unlit_plane(layer_depth_m(plan, layer.index + 1.5), (0.9, 0.6, 0.2), half_size_m=50.0, name="far"))
+    offsets = [(0.3, -0.2), (-0.4, 0.1), (0.05, 0.45)]
+    pairs, draws = [], []
+    for skip in (True, False):
+        with LayerRenderer(gl_context, scene, OUTPUT, LENS, bands=6, skip_empty_bands=skip) as r:
+            counted = []
+            original = r._draw
+            r._draw = lambda **kwargs: (counted.append(1), original(**kwargs))[1]
+            pairs.append(r.render_layer_mean(plan, layer, BACKGROUNDS, offsets, gain=0.7))
+            draws.append(len(counted))
+            bands = r._bands(r.image_size())
+            front = plan.layers[plan.layers.index(layer) - 1]
+            drawn = r._bands_with_geometry(bands, OUTPUT.height_px,
+                                           *r._clip_planes(0, front.front_mm, r.layer_uniforms(plan, front), None))
+    assert len(bands) >= 4 and 0 < draws[0] < draws[1] == len(bands) * len(offsets)
+    assert all(drawn)
+    for k in range(2):
+        np.testing.assert_array_equal(pairs[0][k], pairs[1][k])
+
+
 def test_clipping_a_layer_at_its_transitive_end_changes_nothing_but_rounding(gl_context):
     """Eq 6 gives everything beyond a layer's transitive end α = 0 and it can hide only what lies
     still farther, so clipping it away (the renderer's default, to spare the shading) leaves the
