@@ -24,6 +24,8 @@ class HighlightMerge:
 def merge_highlight(base_linear: np.ndarray, highlight_linear: np.ndarray, *, weight: float, exposure: float,
                     black_camera) -> np.ndarray:
     """``base + (E / T)(highlight − T g b)`` (:mod:`app.shoot.highlights`): the camera's linear light of the layer's
-    unclipped light. ``black_camera`` is ``g b``, what the camera records of the display's black at
+    unclipped light. The formula as numpy states it; the compositor runs it fused, in place and
+    only inside the photo's reach (:func:`app.compose.kernels.merge_highlight_inside`, tested
+    against this). ``black_camera`` is ``g b``, what the camera records of the display's black at
     the shot's exposure (a number, a triple or an H×W×3 map)."""
     return base_linear + np.float32(weight) * (highlight_linear - np.float32(exposure) * np.asarray(black_camera, np.float32))

@@ -69,6 +69,7 @@ def area_reduction(output_from_camera: np.ndarray, photo_size: tuple[int, int]):
 
 
 def check_homography(output_from_camera: np.ndarray) -> np.ndarray:
+    """``output_from_camera`` as a float64 3×3 array, refused unless finite and invertible."""
     h = np.asarray(output_from_camera, np.float64)
     if h.shape != (3, 3) or not np.isfinite(h).all() or abs(np.linalg.det(h)) < 1e-12:
         raise InvalidParameterError(f"output_from_camera must be an invertible finite 3×3 homography, got {h!r}")

@@ -740,7 +740,8 @@ class LayerRenderer:
                 low.append(r.min(axis=1))
                 high.append(r.max(axis=1))
                 behind.append(d.min(axis=1) <= 1e-9)
-            self._extents = tuple(np.concatenate(a) if a else np.zeros(0) for a in (near, far, low, high, behind))
+            self._extents = tuple(np.concatenate(a) if a else np.zeros(0, dtype)
+                                  for a, dtype in zip((near, far, low, high, behind), (float,) * 4 + (bool,)))
         return self._extents
 
     def _bands_with_geometry(self, bands, height: int, near_m: float, far_m: float | None) -> list[bool]:
@@ -753,7 +754,7 @@ class LayerRenderer:
         near, far, low, high, behind = self._triangle_extents()
         far_m = self.far_m if far_m is None else far_m
         drawn = (far >= near_m) & (near <= far_m)
-        if bool((drawn & behind.astype(bool)).any()):
+        if bool((drawn & behind).any()):
             return [True] * len(bands)
         low, high = low[drawn] + height / 2.0 - 2.0, high[drawn] + height / 2.0 + 2.0
         return [bool(((low < y0 + rows) & (high >= y0)).any()) for y0, rows in bands]
@@ -1040,12 +1041,12 @@ class LayerRenderer:
         dtype = "f1" if encode else "f4"
         w, h = size
         r = int(reduce)
+        bands = self._bands(size)
         if r > 1 and (encode or over_white is not None or w % r or h % r
-                      or any(y0 % r or rows % r for y0, rows in self._bands(size))):
+                      or any(y0 % r or rows % r for y0, rows in bands)):
             raise InvalidParameterError(f"a render is reduced {r}x only in linear light, its size and bands "
                                         f"multiples of {r} (got {w}x{h})")
         images = tuple(np.empty((h // r, w // r, 3), np.uint8 if encode else np.float32) for _ in range(2))
-        bands = self._bands(size)
         flagged = False
         views = len(pixel_offsets)
         if views > 1 and self.skip_empty_bands and not is_farthest:

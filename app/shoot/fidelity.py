@@ -333,8 +333,7 @@ def digital_layer(renderer, plan, layer, *, fill: "SeamFill | None" = None, hide
     depth = renderer.render_depth(near_mm=layer.front_mm)
     if factor > 1:
         # Depth: the nearest of the block (an edge pixel takes the blur of the surface that covers
-        # part of it).
-        # The minimum over strided views, not over a reshaped array's axes (11 against 80 ms at 2406 × 1600).
+        # part of it), over strided views, not a reshaped array's axes (11 against 80 ms at 2406 × 1600).
         h, w = plan.output.height_px, plan.output.width_px
         blocks = depth[:h * factor, :w * factor]
         depth = functools.reduce(np.minimum, (blocks[i::factor, j::factor] for i in range(factor) for j in range(factor)))
