@@ -84,6 +84,16 @@
   not at its centre's (:func:`app.optics.plan.plan_layers`' ``content_weights``): a layer that
   holds one lit wall gets that wall's blur, not one up to half a layer off (rings on its light
   discs).
+- ``display_fine_textures``: a photographed layer's frames read textures as finely as the jittered
+  reference does (:data:`app.render.reference.JITTER_TEXTURE_FOOTPRINT` of an output pixel,
+  isotropic: :func:`display_texture_filter`), not filtered for the display's pixel: the camera's
+  blur, at least a pixel wide on every photographed layer, then averages the shading of the
+  texture detail as the reference's views do, where a mip level's averaged normals and roughness
+  shade differently. Night-street's wet asphalt (glossy puddles in rough asphalt, seen at a
+  grazing angle) was 26 % too bright in its pin-hole render against the pixel's mean (22.4 dB on
+  the street); measured at 600 × 400 (paper σ, jittered references) night-street 30.31 → 34.96 dB
+  (ideal rig) and 30.21 → 34.68 (realistic), room-spheres 41.74 → 41.41 and 41.64 → 41.35 (its
+  checkered floor read finer than the display's pixel), the other four scenes within 0.03 dB.
 
 Defaults are what measured best (see the issue-12 note).
 """
@@ -119,6 +129,7 @@ class FidelityOptions:
     digital_texture_filter: bool = True
     digital_pinhole_interior: bool = False
     digital_jitter_views: int = 8
+    display_fine_textures: bool = True
     content_coc: bool = True
     highlight_brackets: bool = True
     max_highlight_exposure: float = 64.0
@@ -172,7 +183,8 @@ class FidelityOptions:
     def off(cls) -> "FidelityOptions":
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, digital_texture_filter=False,
-                   digital_pinhole_interior=False, digital_jitter_views=0, content_coc=False,
+                   digital_pinhole_interior=False, digital_jitter_views=0, display_fine_textures=False,
+                   content_coc=False,
                    highlight_brackets=False, layer_support=False, seamless_preview=False, hide_interiors=False,
                    seam_fill=False, surface_join=False, surface_join_below_sigma_px=0.0)
 
@@ -274,6 +286,19 @@ def disc_kernel(radius_px: float) -> np.ndarray:
 #: (room-spheres' window, 8-14×) shows any coverage error multiplied by that brightness: at one
 #: pixel (4 samples) the silhouettes of in-focus objects came out 8-12 codes off the reference.
 DIGITAL_SUPERSAMPLE = 2
+
+
+def display_texture_filter(options: FidelityOptions, display_px_per_output_px: float) -> dict:
+    """The :class:`app.render.layers.LayerRenderer` arguments of a shot's display frames
+    (``display_fine_textures``): textures read at the jittered reference's footprint of an output
+    pixel, in the display's pixels (clamped to the renderer's finest, 1/64), isotropically (llvmpipe
+    ignores a mip bias where it filters anisotropically); none where the option is off."""
+    from app.render.reference import JITTER_TEXTURE_FOOTPRINT
+
+    if not options.display_fine_textures:
+        return {}
+    footprint = min(1.0, max(1.0 / 64.0, JITTER_TEXTURE_FOOTPRINT * float(display_px_per_output_px)))
+    return {"anisotropic": False, "texture_footprint": footprint}
 
 
 def digital_renderer(ctx, scene, output, lens, *, bands: int = 1, output_texture_filter: bool = True,

@@ -447,8 +447,11 @@ class ShotSession:
 
         start_steps = station.focus.position
         self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
+        from app.shoot.fidelity import display_texture_filter
+
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens,
-                                 half_float_light=request.performance.half_float_display)
+                                 half_float_light=request.performance.half_float_display,
+                                 **display_texture_filter(request.fidelity, layout.k))
         lean = request.performance
         kept_digital = self._look.digital if self._look is not None else {}
         digital_to_make = [layer for layer in plan.layers if layer.digital and layer.index not in kept_digital]

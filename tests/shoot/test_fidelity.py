@@ -26,8 +26,8 @@ from app.render.scene import Material, Scene, quad_part
 from tests.render.test_layers import stripes_texture
 from tests.shoot.layer_exact import ideal_layered
 from app.shoot.fidelity import (DIGITAL_SUPERSAMPLE, FidelityOptions, blur_by_own_coc, digital_layer, digital_renderer,
-                                SUPERSAMPLED_FROM_COC_PX, coc_radius_px, disc_kernel, pinhole_interior,
-                                plan_for_scene)
+                                SUPERSAMPLED_FROM_COC_PX, coc_radius_px, disc_kernel, display_texture_filter,
+                                pinhole_interior, plan_for_scene)
 
 LENS = VirtualLens(50.0, 1.8, 1.45, 23.7)
 OUTPUT = OutputFormat(160, 120, sigma_px=2.0, ldot=0.25)
@@ -176,6 +176,94 @@ def test_a_jittered_digital_layer_shows_shading_detail_under_a_pixel_as_its_area
     with pytest.raises(InvalidParameterError):
         FidelityOptions(digital_jitter_views=65)
     assert FidelityOptions.from_overrides(["digital_jitter_views=0"]).digital_jitter_views == 0
+
+
+def test_display_frames_with_fine_textures_carry_the_shading_s_area_mean_into_the_blur(gl_context):
+    """``display_fine_textures``: a metal plane whose roughness alternates 0.3 / 0.9 in stripes one
+    texel wide, 4.37 texels to a display pixel (2 display pixels to an output pixel), lit from the
+    lens. Against the plane rendered at 16 × the display's pixels (isotropic) and area-averaged,
+    computed apart from the option: the display's render with fine textures has the mean light
+    to 3 % (measured 0.3 %) and, both blurred by a disc of 1.5 output px (the least blur of a
+    photographed layer is a pixel), its pixels within 25 % RMS of the mean (measured 17 %);
+    filtered for the display's pixel, its mip levels average the roughness before shading: 24 %
+    too dark, 40 % RMS."""
+    from app.render.layers import LayerRenderer, pixel_focal_length_px
+    from app.render.scene import Light, Texture
+
+    plane_m, k = 3.0, 2
+    lens, output = VirtualLens(50.0, 22.0, plane_m, 23.7), OutputFormat(48, 32)
+    display = OutputFormat(output.width_px * k, output.height_px * k)
+    mr = np.zeros((64, 1024, 4), np.uint8)
+    mr[..., 1] = round(0.3 * 255)
+    mr[:, 1::2, 1] = round(0.9 * 255)
+    mr[..., 2:] = 255                                   # metallic, opaque
+    half_m = 1024 / (4.37 * k) / pixel_focal_length_px(lens, display) * plane_m / 2
+    plane = quad_part((0.0, 0.0, -plane_m), half_m, half_m, material=Material(
+        metallic=1.0, roughness=1.0, metallic_roughness_texture=Texture(mr, "clamp", "clamp")))
+    scene = Scene.from_meshes([plane], lights=[Light("point", intensity=20.0)], ambient_linear=(0, 0, 0),
+                              environment="uniform", name="rough stripes")
+    fine = OutputFormat(display.width_px * 16, display.height_px * 16)
+    with LayerRenderer(gl_context, scene, fine, lens, anisotropic=False) as renderer:
+        truth = renderer.render_pinhole(depth=False)[0]
+
+    def at_output(image):
+        return cv2.resize(image, (output.width_px, output.height_px), interpolation=cv2.INTER_AREA)
+
+    def blurred(image):
+        return cv2.filter2D(image, -1, disc_kernel(1.5))
+
+    truth = at_output(truth)
+    inner = np.s_[3:-3, 3:-3]
+    found = {}
+    for on in (True, False):
+        arguments = display_texture_filter(FidelityOptions(display_fine_textures=on), k)
+        with LayerRenderer(gl_context, scene, display, lens, **arguments) as renderer:
+            image = at_output(renderer.render_pinhole(depth=False)[0])
+        found[on] = (float(image[inner].mean() / truth[inner].mean()),
+                     float(np.sqrt(np.mean((blurred(image) - blurred(truth))[inner] ** 2)) / truth[inner].mean()))
+    assert truth.max() > 5.0
+    assert abs(found[True][0] - 1.0) < 0.03 and found[True][1] < 0.25
+    assert found[False][0] < 0.9 and found[False][1] > 0.3
+    # The footprint is the reference's in output pixels (1/32), in the display's; the renderer's finest at most.
+    assert display_texture_filter(FidelityOptions(), 2.0) == {"anisotropic": False, "texture_footprint": 1 / 16}
+    assert display_texture_filter(FidelityOptions(), 0.25)["texture_footprint"] == 1 / 64
+    assert display_texture_filter(FidelityOptions.off(), 2.0) == {}
+
+
+def test_a_shot_s_display_frames_are_rendered_with_fine_textures_where_asked(gl_context, monkeypatch):
+    """The shot's display renderer takes :func:`display_texture_filter` for its display pixels
+    per output pixel; with the option off, the display's own filtering (anisotropic, footprint 1).
+    The renderers are the real ones, observed as they are made."""
+    import app.render.layers
+    from app.render.scene import load_scene
+    from app.shoot.session import ShotRequest, ShotSession
+    from app.shoot.station import open_virtual_station
+
+    made = []
+
+    class Observed(app.render.layers.LayerRenderer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(app.render.layers, "LayerRenderer", Observed)
+    scene = load_scene("room-spheres")
+    lens = VirtualLens(50.0, 1.8, scene.focus_m, 23.7)
+    output = OutputFormat(width_px=240, height_px=160)
+    rig = Rig(screen_width_px=480, screen_height_px=270, screen_pitch_mm=4 * 0.258)
+    for on in (True, False):
+        made.clear()
+        with open_virtual_station("ideal", rig=rig, sensor_px=(600, 400)) as station:
+            session = ShotSession(station, ShotRequest(scene=scene, lens=lens, output=output,
+                                                       fidelity=FidelityOptions(display_fine_textures=on)),
+                                  gl_context=gl_context)
+            result = session.run()
+        assert result.record["fidelity"]["display_fine_textures"] is on
+        display = [r for r in made if r.half_float_light]      # the display frames' renderer (half floats by default)
+        assert len(display) == 1
+        k = display[0].output.width_px / output.width_px
+        assert display[0].anisotropic is not on
+        assert display[0].texture_footprint == (pytest.approx(k / 32) if on else 1.0)
 
 
 def test_a_digital_layer_takes_the_pin_hole_colour_inside_its_surfaces(gl_context):
