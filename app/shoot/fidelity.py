@@ -87,8 +87,9 @@
 - ``display_fine_textures``: a photographed layer's frames read textures as finely as the jittered
   reference does (:data:`app.render.reference.JITTER_TEXTURE_FOOTPRINT` of an output pixel,
   isotropic: :func:`display_texture_filter`), not filtered for the display's pixel: the camera's
-  blur, at least a pixel wide on every photographed layer, then averages the shading of the
-  texture detail as the reference's views do, where a mip level's averaged normals and roughness
+  blur, at least a pixel on every photographed layer (where it is not, the option does not
+  apply: :data:`FINE_TEXTURES_FROM_COC_PX`), then averages the shading of the texture detail as
+  the reference's views do, where a mip level's averaged normals and roughness
   shade differently. Night-street's wet asphalt (glossy puddles in rough asphalt, seen at a
   grazing angle) was 26 % too bright in its pin-hole render against the pixel's mean (22.4 dB on
   the street); measured at 600 × 400 (paper σ, jittered references) night-street 30.31 → 34.96 dB
@@ -288,14 +289,23 @@ def disc_kernel(radius_px: float) -> np.ndarray:
 DIGITAL_SUPERSAMPLE = 2
 
 
-def display_texture_filter(options: FidelityOptions, display_px_per_output_px: float) -> dict:
+#: The least blur (COC radius, output px) of a shot's photographed layers for which their frames
+#: read textures finely (``display_fine_textures``): below it the camera would not average the
+#: texture detail that the display's pixels then alias (a layer photographed in focus, with
+#: ``digital_in_focus`` off, or under a small ``digital_coc_px``).
+FINE_TEXTURES_FROM_COC_PX = 1.0
+
+
+def display_texture_filter(options: FidelityOptions, display_px_per_output_px: float, least_blur_px: float) -> dict:
     """The :class:`app.render.layers.LayerRenderer` arguments of a shot's display frames
     (``display_fine_textures``): textures read at the jittered reference's footprint of an output
     pixel, in the display's pixels (clamped to the renderer's finest, 1/64), isotropically (llvmpipe
-    ignores a mip bias where it filters anisotropically); none where the option is off."""
+    ignores a mip bias where it filters anisotropically), where the least blur of the shot's
+    photographed layers (``least_blur_px``, output px) is at least :data:`FINE_TEXTURES_FROM_COC_PX`;
+    none otherwise, or where the option is off."""
     from app.render.reference import JITTER_TEXTURE_FOOTPRINT
 
-    if not options.display_fine_textures:
+    if not options.display_fine_textures or not least_blur_px >= FINE_TEXTURES_FROM_COC_PX:
         return {}
     footprint = min(1.0, max(1.0 / 64.0, JITTER_TEXTURE_FOOTPRINT * float(display_px_per_output_px)))
     return {"anisotropic": False, "texture_footprint": footprint}

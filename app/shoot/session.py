@@ -449,9 +449,10 @@ class ShotSession:
         self._schedule(targets, start_steps, self._photos_per_layer(grid is not None))
         from app.shoot.fidelity import display_texture_filter
 
+        least_blur_px = min((abs(layer.coc_px) for layer in plan.layers if not layer.digital), default=0.0)
         renderer = LayerRenderer(ctx, scene, layout.render_output, plan.lens,
                                  half_float_light=request.performance.half_float_display,
-                                 **display_texture_filter(request.fidelity, layout.k))
+                                 **display_texture_filter(request.fidelity, layout.k, least_blur_px))
         lean = request.performance
         kept_digital = self._look.digital if self._look is not None else {}
         digital_to_make = [layer for layer in plan.layers if layer.digital and layer.index not in kept_digital]

@@ -216,7 +216,7 @@ def test_display_frames_with_fine_textures_carry_the_shading_s_area_mean_into_th
     inner = np.s_[3:-3, 3:-3]
     found = {}
     for on in (True, False):
-        arguments = display_texture_filter(FidelityOptions(display_fine_textures=on), k)
+        arguments = display_texture_filter(FidelityOptions(display_fine_textures=on), k, 1.5)
         with LayerRenderer(gl_context, scene, display, lens, **arguments) as renderer:
             image = at_output(renderer.render_pinhole(depth=False)[0])
         found[on] = (float(image[inner].mean() / truth[inner].mean()),
@@ -225,9 +225,11 @@ def test_display_frames_with_fine_textures_carry_the_shading_s_area_mean_into_th
     assert abs(found[True][0] - 1.0) < 0.03 and found[True][1] < 0.25
     assert found[False][0] < 0.9 and found[False][1] > 0.3
     # The footprint is the reference's in output pixels (1/32), in the display's; the renderer's finest at most.
-    assert display_texture_filter(FidelityOptions(), 2.0) == {"anisotropic": False, "texture_footprint": 1 / 16}
-    assert display_texture_filter(FidelityOptions(), 0.25)["texture_footprint"] == 1 / 64
-    assert display_texture_filter(FidelityOptions.off(), 2.0) == {}
+    assert display_texture_filter(FidelityOptions(), 2.0, 1.0) == {"anisotropic": False, "texture_footprint": 1 / 16}
+    assert display_texture_filter(FidelityOptions(), 0.25, 1.0)["texture_footprint"] == 1 / 64
+    assert display_texture_filter(FidelityOptions.off(), 2.0, 1.0) == {}
+    # A photographed layer under a pixel of blur would alias what it reads finely: not there.
+    assert display_texture_filter(FidelityOptions(), 2.0, 0.9) == {}
 
 
 def test_a_shot_s_display_frames_are_rendered_with_fine_textures_where_asked(gl_context, monkeypatch):
@@ -264,6 +266,7 @@ def test_a_shot_s_display_frames_are_rendered_with_fine_textures_where_asked(gl_
         k = display[0].output.width_px / output.width_px
         assert display[0].anisotropic is not on
         assert display[0].texture_footprint == (pytest.approx(k / 32) if on else 1.0)
+        assert min(abs(layer.coc_px) for layer in session.plan.layers if not layer.digital) >= 1.0
 
 
 def test_a_digital_layer_takes_the_pin_hole_colour_inside_its_surfaces(gl_context):
