@@ -443,20 +443,17 @@ def blur_by_own_coc(colour: np.ndarray, alpha: np.ndarray, radius_px: np.ndarray
     if top == 0:
         return colour, alpha
     pair = np.dstack([colour, alpha[..., None]])
-    position = np.clip(radius / DIGITAL_BLUR_STEP_PX, 0.0, top)
-    lower = np.minimum(np.floor(position).astype(np.int32), top - 1)
-    t = position - lower             # float64 (int32 with float32): the mix in double, stored as float32
-    out = np.zeros_like(pair)
-    # Level by level, two blurs held at a time: the pixels between levels n and n + 1 take their
-    # mix (each pixel once; the whole stack at once was 0.1 GB and a pass over every pixel a level).
-    previous = pair
-    for n in range(top):
-        following = cv2.filter2D(pair, -1, disc_kernel((n + 1) * DIGITAL_BLUR_STEP_PX), borderType=cv2.BORDER_REPLICATE)
-        pick = lower == n
-        if pick.any():
-            weight = t[pick][:, None]
-            out[pick] = (1.0 - weight) * previous[pick] + weight * following[pick]
-        previous = following
+    position = np.clip(radius / np.float32(DIGITAL_BLUR_STEP_PX), 0.0, top)
+    # The linear mix between the two levels around each pixel's position is a sum over the levels
+    # weighted by hat functions (1 − |position − n|, at least 0): level by level, one blur held at
+    # a time, each a multiply-add over the frame (the whole stack at once was 0.1 GB; picking each
+    # level's pixels by boolean indexing took 0.22-0.32 s of a 1203 × 800 layer, this 0.07-0.08 s).
+    out = pair * np.maximum(0.0, 1.0 - position)[..., None]
+    for n in range(1, top + 1):
+        weight = np.maximum(0.0, 1.0 - np.abs(position - np.float32(n)))
+        if weight.any():
+            level = cv2.filter2D(pair, -1, disc_kernel(n * DIGITAL_BLUR_STEP_PX), borderType=cv2.BORDER_REPLICATE)
+            out += level * weight[..., None]
     return np.ascontiguousarray(out[..., :3]), np.ascontiguousarray(out[..., 3])
 
 

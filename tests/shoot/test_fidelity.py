@@ -87,6 +87,34 @@ def test_blur_by_own_coc_is_a_disc_blur_where_the_radius_is_constant():
     assert np.allclose(mid, 0.5 * (a + b), atol=1e-5)
 
 
+def test_blur_by_own_coc_mixes_the_two_disc_blurs_around_each_pixel_s_radius():
+    """Each pixel is the linear mix of the disc blurs at the two levels of the stack around its
+    radius (every DIGITAL_BLUR_STEP_PX), computed here pixel by pixel from the stack; a pixel
+    without content takes the largest radius around it."""
+    from app.shoot.fidelity import DIGITAL_BLUR_STEP_PX
+
+    rng = np.random.default_rng(3)
+    colour = rng.random((40, 50, 3), dtype=np.float32)
+    alpha = rng.random((40, 50), dtype=np.float32)
+    radius = (rng.random((40, 50)) * 1.9).astype(np.float32)
+    radius[5, 7] = np.nan
+    got_colour, got_alpha = blur_by_own_coc(colour, alpha, radius)
+    pair = np.dstack([colour, alpha[..., None]])
+    top = int(np.ceil(np.nanmax(radius) / DIGITAL_BLUR_STEP_PX))
+    stack = [pair] + [cv2.filter2D(pair, -1, disc_kernel(n * DIGITAL_BLUR_STEP_PX), borderType=cv2.BORDER_REPLICATE)
+                      for n in range(1, top + 1)]
+    filled = radius.copy()
+    reach = int(np.ceil(np.nanmax(radius))) + 1
+    filled[5, 7] = np.nanmax(radius[5 - reach:6 + reach, 7 - reach:8 + reach])     # the largest within its reach
+    for y in range(40):
+        for x in range(50):
+            position = min(filled[y, x] / DIGITAL_BLUR_STEP_PX, top)
+            n = min(int(np.floor(position)), top - 1)
+            t = position - n
+            want = (1 - t) * stack[n][y, x] + t * stack[n + 1][y, x]
+            assert np.allclose(got_colour[y, x], want[:3], atol=2e-6) and abs(got_alpha[y, x] - want[3]) < 2e-6
+
+
 def test_disc_kernel_is_normalised_with_the_disc_s_area():
     for radius in (2.0, 4.3, 7.5):
         k = disc_kernel(radius)
