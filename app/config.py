@@ -244,7 +244,7 @@ SCHEMA: dict[str, dict[str, Setting]] = {
         Setting("digital_pinhole_interior", bool, False, "Inside a digital layer's surfaces its colour is the pin-hole render's at the output's size where its COC is under a quarter pixel (the supersampled render's from half a pixel, and at edges); off: the supersampled render's, nearer the pixels' true means"),
         Setting("digital_jitter_views", int, 8, "A digital layer is the mean of this many renders, each pixel sampled at another point of its area with textures read finer (its shading's area mean, as the reference integrates it); 0 or 1: one render", 0, 64),
         Setting("digital_texture_filter", bool, True, "A digital layer's textures filtered for the output's pixel, as the renderer does at the picture's size (off: one mip level finer, from its supersampling)"),
-        Setting("display_fine_textures", bool, True, "A photographed layer's frames read textures as finely as the reference does (1/32 of an output pixel, isotropically; the camera's blur averages them), not filtered for the display's pixel"),
+        Setting("display_fine_textures", bool, True, "A photographed layer's frames read their roughness and normal textures as finely as the reference does (1/32 of an output pixel, isotropically; the camera's blur averages their shading), not filtered for the display's pixel"),
         Setting("highlight_brackets", bool, True, "Light above the display's white shown as extra frames with longer exposure"),
         Setting("max_highlight_exposure", float, 64.0, "Longest highlight exposure, times the shot's", 1.0, 1024.0),
         Setting("layer_support", bool, True, "Zero each layer's matte where the renderer drew nothing of it (no matting leak)"),

@@ -426,7 +426,11 @@ class LayerRenderer:
     with 8× anisotropy; llvmpipe (Mesa 22.3) then ignores the mip bias that ``texture_footprint``
     sets wherever a pixel's footprint on the texture is longer one way than the other (measured:
     a plane whose texels map 4:1 gives the same mean light to 4 digits at footprints 1/16 to 4;
-    a square footprint takes the bias), so a fraction needs it off. ``half_float_light``: the
+    a square footprint takes the bias), so a fraction needs it off. ``data_texture_footprint``:
+    the metallic-roughness and normal textures filtered for that footprint instead, isotropically
+    (the colour ones as ``texture_footprint`` and ``anisotropic`` say): a display frame reads the
+    textures whose mip levels do not give the shading's mean finely, and its blur averages them
+    (:func:`app.shoot.fidelity.display_texture_filter`). ``half_float_light``: the
     light's targets (the multisampled colour, its resolve, the linear composites) hold 16-bit
     floats, half the memory (a shot's display frames: 2406 × 1600 with its margin, 0.2 GB less);
     their 11-bit mantissa is finer than a code of the 8-bit frames made from them, so for
@@ -439,7 +443,8 @@ class LayerRenderer:
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
                  transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True, texture_footprint: float = 1.0,
-                 anisotropic: bool = True, half_float_light: bool = False, skip_empty_bands: bool = True):
+                 anisotropic: bool = True, half_float_light: bool = False, skip_empty_bands: bool = True,
+                 data_texture_footprint: float | None = None):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -453,6 +458,12 @@ class LayerRenderer:
         if not (isinstance(texture_footprint, (int, float)) and 1.0 / 64.0 <= texture_footprint <= 16.0):
             raise InvalidParameterError(f"texture_footprint must be a number from 1/64 to 16, got {texture_footprint!r}")
         self.texture_footprint = float(texture_footprint)
+        if data_texture_footprint is not None and not (
+                isinstance(data_texture_footprint, (int, float)) and 1.0 / 64.0 <= data_texture_footprint <= 16.0):
+            raise InvalidParameterError(
+                f"data_texture_footprint must be a number from 1/64 to 16, got {data_texture_footprint!r}")
+        # None: the data textures as the colour ones; else theirs, isotropic (the bias must apply).
+        self.data_texture_footprint = None if data_texture_footprint is None else float(data_texture_footprint)
         self.anisotropic = bool(anisotropic)
         self.half_float_light = bool(half_float_light)
         self.ctx, self.scene, self.output, self.lens, self.msaa = ctx, scene, output, lens, msaa
@@ -533,7 +544,9 @@ class LayerRenderer:
                                                  index_buffer=ibo, index_element_size=4)
             self._objects += [*vaos.values(), vbo, ibo]
             m = parts[0].material
-            textures = {slot: self._texture(t, srgb=slot in ("base", "emissive")) for slot, t in m.textures().items()}
+            textures = {slot: self._texture(t, srgb=slot in ("base", "emissive"),
+                                            data=slot in ("metallic_roughness", "normal"))
+                        for slot, t in m.textures().items()}
             self._draws.append((vaos, m, textures))
         self._set_lights()
 
@@ -556,15 +569,17 @@ class LayerRenderer:
         self._brdf_lut.filter = (moderngl.LINEAR, moderngl.LINEAR)
         self._objects += [self._env_irradiance, self._env_specular, self._brdf_lut]
 
-    def _texture(self, texture: Texture | None, *, srgb: bool = True):
+    def _texture(self, texture: Texture | None, *, srgb: bool = True, data: bool = False):
         """The GL texture of ``texture`` (uploaded once per image and colour space): colour
         textures (``srgb``) decoded from sRGB to linear light on the CPU with
         :func:`app.colour.srgb_to_linear` (exact; llvmpipe's own ``GL_SRGB8`` decode is off
         by up to 2 %), data textures (metallic-roughness, normal, occlusion) taken as they are; as
-        float32 (float16 above 4 Mpx), filtered in linear light."""
+        float32 (float16 above 4 Mpx), filtered in linear light. ``data``: a metallic-roughness
+        or normal texture, filtered isotropically where ``data_texture_footprint`` is set."""
         if texture is None:
             return None
-        key = (id(texture.rgba8), texture.wrap_s, texture.wrap_t, texture.nearest, srgb)
+        isotropic = not self.anisotropic or (data and self.data_texture_footprint is not None)
+        key = (id(texture.rgba8), texture.wrap_s, texture.wrap_t, texture.nearest, srgb, isotropic)
         if key not in self._gpu_textures:
             h, w = texture.rgba8.shape[:2]
             linear = np.empty((h, w, 4), np.float32)
@@ -581,7 +596,7 @@ class LayerRenderer:
             else:
                 tex.build_mipmaps()
                 tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
-                tex.anisotropy = 8.0 if self.anisotropic else 1.0
+                tex.anisotropy = 1.0 if isotropic else 8.0
             self._gpu_textures[key] = tex
             self._objects.append(tex)
         return self._gpu_textures[key]
@@ -607,7 +622,9 @@ class LayerRenderer:
                     p[name].write(array.tobytes())
             for name, value in (("u_light_count", n), ("u_ambient", tuple(float(v) for v in self.scene.ambient)),
                                 ("u_far_m", self.far_m), ("u_env_levels", float(len(shading.SPECULAR_ROUGHNESS_LEVELS))),
-                                ("u_texture_footprint", self.texture_footprint), *shading.TEXTURE_UNITS.items()):
+                                ("u_texture_footprint", self.texture_footprint),
+                                ("u_data_texture_footprint", self.texture_footprint if self.data_texture_footprint is None
+                                 else self.data_texture_footprint), *shading.TEXTURE_UNITS.items()):
                 if name in p:
                     p[name].value = value
 

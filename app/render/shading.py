@@ -87,6 +87,7 @@ uniform mat3 u_uv_transform[5];     // KHR_texture_transform (column-major, appl
 uniform int u_uv_set[5];            // TEXCOORD_0 or _1
 uniform bvec2 u_uv_mirror[5];
 uniform float u_texture_footprint;  // image pixels per pixel whose footprint picks the mip level (1: this image's)
+uniform float u_data_texture_footprint;   // the same for the metallic-roughness and normal textures
 uniform sampler2D u_base_texture;
 uniform sampler2D u_emissive_texture;
 uniform sampler2D u_mr_texture;
@@ -120,10 +121,11 @@ vec2 material_uv(int k, vec2 uv0, vec2 uv1) {
 // as the fold's kink would otherwise pick a finer level along it.
 vec4 sample_material(sampler2D t, int k, vec2 uv0, vec2 uv1) {
     vec2 uv = material_uv(k, uv0, uv1);
-    if (!u_uv_mirror[k].x && !u_uv_mirror[k].y) return texture(t, uv, log2(u_texture_footprint));
+    float footprint = (k == 2 || k == 3) ? u_data_texture_footprint : u_texture_footprint;
+    if (!u_uv_mirror[k].x && !u_uv_mirror[k].y) return texture(t, uv, log2(footprint));
     vec2 folded = 1.0 - abs(mod(uv, 2.0) - 1.0);
     vec2 st = vec2(u_uv_mirror[k].x ? folded.x : uv.x, u_uv_mirror[k].y ? folded.y : uv.y);
-    return textureGrad(t, st, dFdx(uv) * u_texture_footprint, dFdy(uv) * u_texture_footprint);
+    return textureGrad(t, st, dFdx(uv) * footprint, dFdy(uv) * footprint);
 }
 
 vec4 material_base(vec2 uv0, vec2 uv1) {

@@ -84,17 +84,20 @@
   not at its centre's (:func:`app.optics.plan.plan_layers`' ``content_weights``): a layer that
   holds one lit wall gets that wall's blur, not one up to half a layer off (rings on its light
   discs).
-- ``display_fine_textures``: a photographed layer's frames read textures as finely as the jittered
-  reference does (:data:`app.render.reference.JITTER_TEXTURE_FOOTPRINT` of an output pixel,
-  isotropic: :func:`display_texture_filter`), not filtered for the display's pixel: the camera's
-  blur, at least a pixel on every photographed layer (where it is not, the option does not
-  apply: :data:`FINE_TEXTURES_FROM_COC_PX`), then averages the shading of the texture detail as
-  the reference's views do, where a mip level's averaged normals and roughness
-  shade differently. Night-street's wet asphalt (glossy puddles in rough asphalt, seen at a
-  grazing angle) was 26 % too bright in its pin-hole render against the pixel's mean (22.4 dB on
-  the street); measured at 600 × 400 (paper σ, jittered references) night-street 30.31 → 34.96 dB
-  (ideal rig) and 30.21 → 34.68 (realistic), room-spheres 41.74 → 41.41 and 41.64 → 41.35 (its
-  checkered floor read finer than the display's pixel), the other four scenes within 0.03 dB.
+- ``display_fine_textures``: a photographed layer's frames read their metallic-roughness and
+  normal textures as finely as the jittered reference does
+  (:data:`app.render.reference.JITTER_TEXTURE_FOOTPRINT` of an output pixel, isotropic:
+  :func:`display_texture_filter`), not filtered for the display's pixel: the camera's blur, at
+  least a pixel on every photographed layer (where it is not, the option does not apply:
+  :data:`FINE_TEXTURES_FROM_COC_PX`), then averages their shading as the reference's views do,
+  where a mip level's averaged roughness and normals shade one lobe that no pixel's mean of lobes
+  is. Colour textures keep the display's filtering: light is linear in them, so their mip levels
+  are the exact mean, and read finer, a regular pattern (room-spheres' checkered floor) aliases
+  into low frequencies no blur removes (all textures fine: room-spheres 41.74 → 41.41 dB, and
+  39.74 → 38.79 at 35 mm f/1.4). Night-street's wet asphalt (glossy puddles in rough asphalt, at
+  a grazing angle) was 26 % too bright in its pin-hole render against the pixel's mean (22.4 dB on
+  the street); measured at 600 × 400 (paper σ, jittered references, ideal rig) night-street
+  30.31 → 35.10 dB, room-spheres 41.74 and 39.74 (35 mm f/1.4) unchanged.
 
 Defaults are what measured best (see the issue-12 note).
 """
@@ -298,9 +301,9 @@ FINE_TEXTURES_FROM_COC_PX = 1.0
 
 def display_texture_filter(options: FidelityOptions, display_px_per_output_px: float, least_blur_px: float) -> dict:
     """The :class:`app.render.layers.LayerRenderer` arguments of a shot's display frames
-    (``display_fine_textures``): textures read at the jittered reference's footprint of an output
-    pixel, in the display's pixels (clamped to the renderer's finest, 1/64), isotropically (llvmpipe
-    ignores a mip bias where it filters anisotropically), where the least blur of the shot's
+    (``display_fine_textures``): the metallic-roughness and normal textures read at the jittered
+    reference's footprint of an output pixel, in the display's pixels (clamped to the renderer's
+    finest, 1/64; isotropically, as ``data_texture_footprint`` does), where the least blur of the shot's
     photographed layers (``least_blur_px``, output px) is at least :data:`FINE_TEXTURES_FROM_COC_PX`;
     none otherwise, or where the option is off."""
     from app.render.reference import JITTER_TEXTURE_FOOTPRINT
@@ -308,7 +311,7 @@ def display_texture_filter(options: FidelityOptions, display_px_per_output_px: f
     if not options.display_fine_textures or not least_blur_px >= FINE_TEXTURES_FROM_COC_PX:
         return {}
     footprint = min(1.0, max(1.0 / 64.0, JITTER_TEXTURE_FOOTPRINT * float(display_px_per_output_px)))
-    return {"anisotropic": False, "texture_footprint": footprint}
+    return {"data_texture_footprint": footprint}
 
 
 def digital_renderer(ctx, scene, output, lens, *, bands: int = 1, output_texture_filter: bool = True,

@@ -239,6 +239,20 @@ def test_a_supersampled_render_filters_textures_for_the_picture_s_pixel(gl_conte
         LayerRenderer(gl_context, scene, OUTPUT, LENS, texture_footprint=1 / 128)
 
 
+def test_the_data_texture_footprint_leaves_colour_textures_as_they_were(gl_context):
+    """``data_texture_footprint`` reaches the metallic-roughness and normal textures only (their
+    effect on a rough-striped plane: tests/shoot/test_fidelity.py): a base-colour texture (linear
+    in the light, which its mip levels average exactly) renders bit for bit as without it."""
+    scene = planes(unlit_plane(LENS.focus_m, (1, 1, 1), half_size_m=0.1, texture=stripes_texture(192)))
+    renders = []
+    for arguments in ({}, {"data_texture_footprint": 1 / 16}):
+        with LayerRenderer(gl_context, scene, OUTPUT, LENS, **arguments) as r:
+            renders.append(r.render_pinhole(depth=False)[0])
+    assert np.array_equal(renders[0], renders[1])
+    with pytest.raises(InvalidParameterError, match="data_texture_footprint"):
+        LayerRenderer(gl_context, scene, OUTPUT, LENS, data_texture_footprint=1 / 128)
+
+
 def test_margin_widens_the_view_at_the_same_pixel_size(gl_context, plan):
     rng = np.random.default_rng(1)
     texture = Texture(np.concatenate([rng.integers(0, 256, (32, 32, 3), dtype=np.uint8),

@@ -253,8 +253,8 @@ def test_display_frames_with_fine_textures_carry_the_shading_s_area_mean_into_th
     assert abs(found[True][0] - 1.0) < 0.03 and found[True][1] < 0.25
     assert found[False][0] < 0.9 and found[False][1] > 0.3
     # The footprint is the reference's in output pixels (1/32), in the display's; the renderer's finest at most.
-    assert display_texture_filter(FidelityOptions(), 2.0, 1.0) == {"anisotropic": False, "texture_footprint": 1 / 16}
-    assert display_texture_filter(FidelityOptions(), 0.25, 1.0)["texture_footprint"] == 1 / 64
+    assert display_texture_filter(FidelityOptions(), 2.0, 1.0) == {"data_texture_footprint": 1 / 16}
+    assert display_texture_filter(FidelityOptions(), 0.25, 1.0)["data_texture_footprint"] == 1 / 64
     assert display_texture_filter(FidelityOptions.off(), 2.0, 1.0) == {}
     # A photographed layer under a pixel of blur would alias what it reads finely: not there.
     assert display_texture_filter(FidelityOptions(), 2.0, 0.9) == {}
@@ -262,7 +262,7 @@ def test_display_frames_with_fine_textures_carry_the_shading_s_area_mean_into_th
 
 def test_a_shot_s_display_frames_are_rendered_with_fine_textures_where_asked(gl_context, monkeypatch):
     """The shot's display renderer takes :func:`display_texture_filter` for its display pixels
-    per output pixel; with the option off, the display's own filtering (anisotropic, footprint 1).
+    per output pixel (the data textures' footprint); with the option off, none.
     The renderers are the real ones, observed as they are made."""
     import app.render.layers
     from app.render.scene import load_scene
@@ -292,8 +292,8 @@ def test_a_shot_s_display_frames_are_rendered_with_fine_textures_where_asked(gl_
         display = [r for r in made if r.half_float_light]      # the display frames' renderer (half floats by default)
         assert len(display) == 1
         k = display[0].output.width_px / output.width_px
-        assert display[0].anisotropic is not on
-        assert display[0].texture_footprint == (pytest.approx(k / 32) if on else 1.0)
+        assert display[0].anisotropic and display[0].texture_footprint == 1.0      # colour textures as ever
+        assert display[0].data_texture_footprint == (pytest.approx(k / 32) if on else None)
         assert min(abs(layer.coc_px) for layer in session.plan.layers if not layer.digital) >= 1.0
 
 
