@@ -307,6 +307,13 @@ def _check_gain_and_dither(gain: float, dither: float) -> None:
         raise InvalidParameterError(f"dither must be between 0 and 4 code values, got {dither!r}")
 
 
+def _footprint(value, what: str) -> float:
+    """A texture footprint (image pixels across), refused outside 1/64 to 16."""
+    if not (isinstance(value, (int, float)) and 1.0 / 64.0 <= value <= 16.0):
+        raise InvalidParameterError(f"{what} must be a number from 1/64 to 16, got {value!r}")
+    return float(value)
+
+
 def _background(value, what: str) -> tuple[float, float, float]:
     try:
         c = tuple(float(v) for v in value)
@@ -455,15 +462,10 @@ class LayerRenderer:
             raise SceneError(f"scene {scene.name}: {len(scene.lights)} lights, the renderer takes at most {MAX_LIGHTS}")
         if isinstance(bands, bool) or not isinstance(bands, int) or not 1 <= bands <= 64:
             raise InvalidParameterError(f"bands must be an integer from 1 to 64, got {bands!r}")
-        if not (isinstance(texture_footprint, (int, float)) and 1.0 / 64.0 <= texture_footprint <= 16.0):
-            raise InvalidParameterError(f"texture_footprint must be a number from 1/64 to 16, got {texture_footprint!r}")
-        self.texture_footprint = float(texture_footprint)
-        if data_texture_footprint is not None and not (
-                isinstance(data_texture_footprint, (int, float)) and 1.0 / 64.0 <= data_texture_footprint <= 16.0):
-            raise InvalidParameterError(
-                f"data_texture_footprint must be a number from 1/64 to 16, got {data_texture_footprint!r}")
+        self.texture_footprint = _footprint(texture_footprint, "texture_footprint")
         # None: the data textures as the colour ones; else theirs, isotropic (the bias must apply).
-        self.data_texture_footprint = None if data_texture_footprint is None else float(data_texture_footprint)
+        self.data_texture_footprint = (None if data_texture_footprint is None
+                                       else _footprint(data_texture_footprint, "data_texture_footprint"))
         self.anisotropic = bool(anisotropic)
         self.half_float_light = bool(half_float_light)
         self.ctx, self.scene, self.output, self.lens, self.msaa = ctx, scene, output, lens, msaa

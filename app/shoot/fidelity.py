@@ -188,9 +188,8 @@ class FidelityOptions:
         """Everything as the paper does it (for comparison)."""
         return cls(dither=False, scene_seams=False, digital_in_focus=False, digital_texture_filter=False,
                    digital_pinhole_interior=False, digital_jitter_views=0, display_fine_textures=False,
-                   content_coc=False,
-                   highlight_brackets=False, layer_support=False, seamless_preview=False, hide_interiors=False,
-                   seam_fill=False, surface_join=False, surface_join_below_sigma_px=0.0)
+                   content_coc=False, highlight_brackets=False, layer_support=False, seamless_preview=False,
+                   hide_interiors=False, seam_fill=False, surface_join=False, surface_join_below_sigma_px=0.0)
 
     @classmethod
     def from_config(cls, config) -> "FidelityOptions":
