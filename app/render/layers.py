@@ -444,14 +444,17 @@ class LayerRenderer:
     frames that are shown, not for linear light that is kept. ``skip_empty_bands`` (default on;
     off for comparison): a banded jittered mean (:meth:`render_layer_mean`) does not draw the
     bands in which no triangle of the layer's depth range can be rasterised (judged from the
-    triangles' vertices, conservatively): the same pair. Use as a context manager or call
-    :meth:`release`.
+    triangles' vertices, conservatively): the same pair. ``texture_variants`` (default on; off
+    for comparison): each material is drawn by a program compiled for the texture slots it fills
+    and mirrors (:func:`app.render.shading.texture_variant`), not by one that samples all five:
+    the same light, bit for bit, for less work (llvmpipe runs every branch of a shader). Use as
+    a context manager or call :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,
                  transfer="srgb", bands: int = 1, clip_beyond_layer: bool = True, texture_footprint: float = 1.0,
                  anisotropic: bool = True, half_float_light: bool = False, skip_empty_bands: bool = True,
-                 data_texture_footprint: float | None = None):
+                 data_texture_footprint: float | None = None, texture_variants: bool = True):
         if not isinstance(scene, Scene):
             raise InvalidParameterError(f"scene must be an app.render.scene.Scene, got {type(scene).__name__}")
         if msaa not in (0, 4):
@@ -480,6 +483,7 @@ class LayerRenderer:
         self._depth_cache: np.ndarray | None = None
         self._extents = None        # per-triangle depths and rows (_triangle_extents)
         self.skip_empty_bands = bool(skip_empty_bands)
+        self.texture_variants = bool(texture_variants)
         self._facing_cache: dict = {}
         self._released = False
         self._objects = []
@@ -497,21 +501,19 @@ class LayerRenderer:
         corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
         self.far_m = float(np.linalg.norm(corners - scene.camera.position, axis=1).max()) * 1.01 + 1.0
 
-        # Two programs of one source: the shaded one for colour (layers, pin-hole), one without the
-        # shading for depth and facing. llvmpipe runs a fragment shader's code behind an early
-        # return for the whole block of pixels anyway: one program with the modes as a uniform
-        # made a depth pass cost as much as a shaded one (0.4 s against 0.015 s at 1680 × 1118).
-        self.program, self._geometry_program = (ctx.program(
-            vertex_shader=_SCENE_VERTEX, fragment_shader=_SCENE_FRAGMENT % {
-                "max_lights": MAX_LIGHTS, "shading": shading.SHADING_GLSL, "shaded": int(shaded)})
-            for shaded in (True, False))
+        # Programs of one source, each compiled for what it runs: shaded (layers, pin-hole) or
+        # not (depth, facing), and for the texture slots its materials fill (_program_for).
+        # llvmpipe runs every branch of a fragment shader for the whole block of pixels: one
+        # program with the modes as a uniform made a depth pass cost as much as a shaded one (0.4 s
+        # against 0.015 s at 1680 × 1118), and a material without textures paid for the fetches
+        # of all five slots (room-spheres' pin-hole: 0.56 s against 0.82 s compiled for its slots).
+        self._programs: dict[tuple, object] = {}
         self.composite = ctx.program(vertex_shader=_FULLSCREEN_VERTEX, fragment_shader=_COMPOSITE_FRAGMENT)
         self.fullscreen = ctx.vertex_array(self.composite, [])
         self.view_sum_program = ctx.program(vertex_shader=_FULLSCREEN_VERTEX,
                                             fragment_shader=_VIEW_SUM_FRAGMENT)
         self._view_sum_quad = ctx.vertex_array(self.view_sum_program, [])
-        self._objects += [self.program, self._geometry_program, self.composite, self.fullscreen,
-                          self.view_sum_program, self._view_sum_quad]
+        self._objects += [self.composite, self.fullscreen, self.view_sum_program, self._view_sum_quad]
         self._white = ctx.texture((1, 1), 4, bytes([255, 255, 255, 255]))
         self._objects.append(self._white)
         self._gpu_textures: dict[tuple[int, bool], object] = {}
@@ -525,6 +527,11 @@ class LayerRenderer:
             batches.setdefault(id(part.material), []).append(part)
         names = ("in_position", "in_normal", "in_uv", "in_uv1", "in_tangent")
         for parts in batches.values():
+            m = parts[0].material
+            # The depth program reads the base colour only for its alpha cutoff (see _draw).
+            programs = (self._program_for(shading.texture_variant(m), shaded=True),
+                        self._program_for(shading.texture_variant(m, base_only=True) if m.alpha_cutoff is not None
+                                          else shading.NO_TEXTURES, shaded=False))
             interleaved, indices, base = [], [], 0
             for part in parts:
                 n = len(part.positions)
@@ -538,19 +545,31 @@ class LayerRenderer:
             vbo = ctx.buffer(np.concatenate(interleaved).tobytes())
             ibo = ctx.buffer(np.ascontiguousarray(np.concatenate(indices), dtype=np.uint32).tobytes())
             vaos = {}
-            for program in (self.program, self._geometry_program):
+            for program in programs:
                 # An attribute the compiler optimised away is skipped in the layout (moderngl's "x" pad).
                 layout = " ".join(f if name in program else f"{f[0]}x4" for f, name in
                                   zip(("3f", "3f", "2f", "2f", "4f"), names))
                 vaos[program] = ctx.vertex_array(program, [(vbo, layout, *[name for name in names if name in program])],
                                                  index_buffer=ibo, index_element_size=4)
             self._objects += [*vaos.values(), vbo, ibo]
-            m = parts[0].material
             textures = {slot: self._texture(t, srgb=slot in ("base", "emissive"),
                                             data=slot in ("metallic_roughness", "normal"))
                         for slot, t in m.textures().items()}
-            self._draws.append((vaos, m, textures))
+            self._draws.append((vaos, m, textures, *programs))
         self._set_lights()
+
+    def _program_for(self, variant, *, shaded: bool):
+        """The scene program for a texture variant (:func:`app.render.shading.texture_variant`),
+        shaded or not; one a variant, shared by the materials that have it."""
+        variant = variant if self.texture_variants else shading.ANY_TEXTURES
+        key = (variant, bool(shaded))
+        if key not in self._programs:
+            program = self.ctx.program(vertex_shader=_SCENE_VERTEX, fragment_shader=_SCENE_FRAGMENT % {
+                "max_lights": MAX_LIGHTS, "shading": shading.program_defines(variant) + shading.SHADING_GLSL,
+                "shaded": int(shaded)})
+            self._programs[key] = program
+            self._objects.append(program)
+        return self._programs[key]
 
     # ------------------------------------------------------------------ resources
     def _environment_textures(self) -> None:
@@ -617,7 +636,7 @@ class LayerRenderer:
             cos_outer, cos_inner = math.cos(light.outer_cone_rad), math.cos(light.inner_cone_rad)
             scale = 1.0 / max(1e-3, cos_inner - cos_outer)
             cone[i, :2] = (scale, -cos_outer * scale)
-        for p in (self.program, self._geometry_program):
+        for p in self._programs.values():
             for name, array in (("u_light_position_kind", pos), ("u_light_direction_range", direction),
                                 ("u_light_radiance", radiance), ("u_light_cone", cone)):
                 if name in p:
@@ -785,7 +804,7 @@ class LayerRenderer:
         if self._released:
             raise InvalidParameterError("the renderer has been released")
         ctx = self.ctx
-        p = self.program if mode in (_MODE_LAYER, _MODE_PINHOLE) else self._geometry_program
+        shaded = mode in (_MODE_LAYER, _MODE_PINHOLE)
         cam = self.scene.camera
         offset_world = cam.world_from_camera @ np.array([lens_offset_m[0], lens_offset_m[1], 0.0])
         eye = np.asarray(cam.position, np.float64) + offset_world
@@ -799,24 +818,31 @@ class LayerRenderer:
             fbo.clear(*clear, depth=1.0)
             return
         u = layer_uniforms or {}
-        p["u_view"].write(_matrix_bytes(view))
-        p["u_proj"].write(_matrix_bytes(self.projection(near_m, margin=margin, lens_offset_m=lens_offset_m,
-                                                        far_m=far_m, pixel_offset=pixel_offset)))
-        p["u_eye"].value = tuple(float(v) for v in eye)
-        p["u_mode"].value = mode
-        p["u_front_mm"].value = float(near_mm)
-        if "u_band_y0" in p:
-            p["u_band_y0"].value = int(band_y0)
-        if "u_fill" in p:
-            p["u_fill"].value = 0 if fill is None else 1
-            p["u_fill_front_mm"].value = float(near_mm if fill is None else fill[0])
-            p["u_fill_mask"].value = _FILL_MASK_UNIT
-            if "u_fill_punch" in p:
-                p["u_fill_punch"].value = 1 if fill is not None and fill[2] else 0
-            (self._white if fill is None else fill[1]).use(_FILL_MASK_UNIT)
-        for name in ("u_back_mm", "u_transitive_end_mm", "u_back_layer", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
-            if name in p:
-                p[name].value = float(u.get(name, _BIG if "mm" in name and "inv" not in name else 1.0))
+        view_bytes = _matrix_bytes(view)
+        proj_bytes = _matrix_bytes(self.projection(near_m, margin=margin, lens_offset_m=lens_offset_m,
+                                                   far_m=far_m, pixel_offset=pixel_offset))
+        eye_value = tuple(float(v) for v in eye)
+
+        def set_pass(p) -> None:
+            """This pass's uniforms, on each program it draws with (before its first draw)."""
+            p["u_view"].write(view_bytes)
+            p["u_proj"].write(proj_bytes)
+            p["u_eye"].value = eye_value
+            p["u_mode"].value = mode
+            p["u_front_mm"].value = float(near_mm)
+            if "u_band_y0" in p:
+                p["u_band_y0"].value = int(band_y0)
+            if "u_fill" in p:
+                p["u_fill"].value = 0 if fill is None else 1
+                p["u_fill_front_mm"].value = float(near_mm if fill is None else fill[0])
+                p["u_fill_mask"].value = _FILL_MASK_UNIT
+                if "u_fill_punch" in p:
+                    p["u_fill_punch"].value = 1 if fill is not None and fill[2] else 0
+            for name in ("u_back_mm", "u_transitive_end_mm", "u_back_layer", "u_ldot", "u_coc_scale", "u_inv_focus_mm"):
+                if name in p:
+                    p[name].value = float(u.get(name, _BIG if "mm" in name and "inv" not in name else 1.0))
+
+        (self._white if fill is None else fill[1]).use(_FILL_MASK_UNIT)
         fbo.use()
         # The whole image's viewport, shifted down by the band's first row: the band's pixels are
         # rasterised exactly as in an unbanded target (an integer shift of window coordinates).
@@ -828,13 +854,17 @@ class LayerRenderer:
         self._env_irradiance.use(shading.TEXTURE_UNITS["u_env_irradiance"])
         self._env_specular.use(shading.TEXTURE_UNITS["u_env_specular"])
         self._brdf_lut.use(shading.TEXTURE_UNITS["u_brdf_lut"])
-        for draw_id, (vaos, m, textures) in enumerate(self._draws):
+        prepared = set()
+        for draw_id, (vaos, m, textures, shaded_program, geometry_program) in enumerate(self._draws):
+            p = shaded_program if shaded else geometry_program
+            if id(p) not in prepared:
+                set_pass(p)
+                prepared.add(id(p))
             if "u_draw_id" in p:
                 p["u_draw_id"].value = draw_id
             # The depth program reads the base colour only for its alpha cutoff; without one, the
             # 1×1 white texture saves llvmpipe the filtered (anisotropic) lookups.
-            shading.bind_material(p, m, textures if p is self.program or m.alpha_cutoff is not None else {},
-                                  self._white)
+            shading.bind_material(p, m, textures if shaded or m.alpha_cutoff is not None else {}, self._white)
             vaos[p].render()
         ctx.disable(moderngl.DEPTH_TEST)
 

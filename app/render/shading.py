@@ -119,10 +119,13 @@ vec2 material_uv(int k, vec2 uv0, vec2 uv1) {
 // changed nothing), and the bias gives the same level as gradients scaled by the footprint.
 // Mirrored repeat folds the coordinate, so there the unfolded derivatives are passed (scaled),
 // as the fold's kink would otherwise pick a finer level along it.
-vec4 sample_material(sampler2D t, int k, vec2 uv0, vec2 uv1) {
+// HAS_TEXTURE_k and MIRRORED_k (0 or 1, slot k of TEXTURE_SLOTS) are defined per program, for the
+// texture slots its materials fill and mirror (program_defines): llvmpipe runs every branch of
+// a shader for every pixel, so a fetch left out only at run time costs as much as one made.
+vec4 sample_material(sampler2D t, int k, vec2 uv0, vec2 uv1, bool mirrored) {
     vec2 uv = material_uv(k, uv0, uv1);
     float footprint = (k == 2 || k == 3) ? u_data_texture_footprint : u_texture_footprint;
-    if (!u_uv_mirror[k].x && !u_uv_mirror[k].y) return texture(t, uv, log2(footprint));
+    if (!mirrored || (!u_uv_mirror[k].x && !u_uv_mirror[k].y)) return texture(t, uv, log2(footprint));
     vec2 folded = 1.0 - abs(mod(uv, 2.0) - 1.0);
     vec2 st = vec2(u_uv_mirror[k].x ? folded.x : uv.x, u_uv_mirror[k].y ? folded.y : uv.y);
     return textureGrad(t, st, dFdx(uv) * footprint, dFdy(uv) * footprint);
@@ -130,7 +133,9 @@ vec4 sample_material(sampler2D t, int k, vec2 uv0, vec2 uv1) {
 
 vec4 material_base(vec2 uv0, vec2 uv1) {
     vec4 base = u_base;
-    if (u_has_texture[0]) base *= sample_material(u_base_texture, 0, uv0, uv1);
+#if HAS_TEXTURE_0
+    if (u_has_texture[0]) base *= sample_material(u_base_texture, 0, uv0, uv1, MIRRORED_0 == 1);
+#endif
     return base;
 }
 
@@ -174,28 +179,34 @@ vec3 direct_brdf_cos(vec3 n, vec3 v, vec3 l, vec3 base, float metallic, float ro
 
 vec3 shade(vec4 base, vec3 geometric_normal, vec4 tangent, vec3 world, vec3 eye, vec2 uv0, vec2 uv1) {
     vec3 emissive = u_emissive;
-    if (u_has_texture[1]) emissive *= sample_material(u_emissive_texture, 1, uv0, uv1).rgb;
+#if HAS_TEXTURE_1
+    if (u_has_texture[1]) emissive *= sample_material(u_emissive_texture, 1, uv0, uv1, MIRRORED_1 == 1).rgb;
+#endif
     if (u_unlit) return base.rgb + emissive;
     float metallic = u_metallic;
     float roughness = u_roughness;
+#if HAS_TEXTURE_2
     if (u_has_texture[2]) {
-        vec4 mr = sample_material(u_mr_texture, 2, uv0, uv1);
+        vec4 mr = sample_material(u_mr_texture, 2, uv0, uv1, MIRRORED_2 == 1);
         roughness *= mr.g;
         metallic *= mr.b;
     }
+#endif
     roughness = clamp(roughness, 0.0, 1.0);
     metallic = clamp(metallic, 0.0, 1.0);
     vec3 to_eye = normalize(eye - world);
     vec3 n = normalize(geometric_normal);
     // Double-sided: the side the eye sees is lit (the layer passes need the first surface hit).
     float side = dot(n, to_eye) < 0.0 ? -1.0 : 1.0;
+#if HAS_TEXTURE_3
     if (u_has_texture[3] && dot(tangent.xyz, tangent.xyz) > 1e-12) {
         vec3 t = normalize(tangent.xyz - n * dot(n, tangent.xyz));
         vec3 b = cross(n, t) * (tangent.w < 0.0 ? -1.0 : 1.0);
-        vec3 m = sample_material(u_normal_texture, 3, uv0, uv1).xyz * 2.0 - 1.0;
+        vec3 m = sample_material(u_normal_texture, 3, uv0, uv1, MIRRORED_3 == 1).xyz * 2.0 - 1.0;
         m.xy *= u_normal_scale;
         n = normalize(mat3(t, b, n) * m);
     }
+#endif
     n *= side;
     float ndotv = max(dot(n, to_eye), 1e-4);
     vec2 lut = texture(u_brdf_lut, (vec2(ndotv, roughness) * (LUT_SIZE - 1.0) + 0.5) / LUT_SIZE).rg;  // F0 A + B
@@ -234,8 +245,10 @@ vec3 shade(vec4 base, vec3 geometric_normal, vec4 tangent, vec3 world, vec3 eye,
 
     // Image-based ambient (split sum); occlusion darkens indirect light only.
     float occlusion = 1.0;
+#if HAS_TEXTURE_4
     if (u_has_texture[4])
-        occlusion = 1.0 + u_occlusion_strength * (sample_material(u_occlusion_texture, 4, uv0, uv1).r - 1.0);
+        occlusion = 1.0 + u_occlusion_strength * (sample_material(u_occlusion_texture, 4, uv0, uv1, MIRRORED_4 == 1).r - 1.0);
+#endif
     vec3 r = reflect(-to_eye, n);
     float level = roughness * (u_env_levels - 1.0);
     vec3 prefiltered = mix(texture(u_env_specular, vec3(equirect(r), floor(level))).rgb,
@@ -491,6 +504,34 @@ def uv_transform_matrix(offset=(0.0, 0.0), rotation: float = 0.0, scale=(1.0, 1.
     r = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]], np.float64)
     sc = np.array([[scale[0], 0, 0], [0, scale[1], 0], [0, 0, 1]], np.float64)
     return t @ r @ sc
+
+
+def texture_variant(material, *, base_only: bool = False) -> tuple[tuple[bool, bool], ...]:
+    """Which of :data:`TEXTURE_SLOTS` ``material`` fills and which of those it mirrors: ``(filled,
+    mirrored)`` a slot, what :func:`program_defines` compiles a program for. ``base_only``: the
+    base colour's slot alone (a program that reads no other, the layer renderer's depth program)."""
+    sources = material.textures()
+    variant = []
+    for k, slot in enumerate(TEXTURE_SLOTS):
+        t = sources[slot] if k == 0 or not base_only else None
+        variant.append((t is not None, t is not None and "mirror" in (t.wrap_s, t.wrap_t)))
+    return tuple(variant)
+
+
+#: Every slot filled and mirrored: a program that takes any material.
+ANY_TEXTURES = ((True, True),) * len(TEXTURE_SLOTS)
+#: No slot filled: a program that samples no material texture.
+NO_TEXTURES = ((False, False),) * len(TEXTURE_SLOTS)
+
+
+def program_defines(variant=ANY_TEXTURES) -> str:
+    """The GLSL ``#define`` lines that :data:`SHADING_GLSL` needs, for a :func:`texture_variant`:
+    a program compiled for one samples only the slots it fills and folds only those it mirrors
+    (the same light, bit for bit: what is left out is what those materials never take)."""
+    if len(variant) != len(TEXTURE_SLOTS):
+        raise InvalidParameterError(f"a texture variant has {len(TEXTURE_SLOTS)} slots, got {variant!r}")
+    return "".join(f"#define HAS_TEXTURE_{k} {int(bool(filled))}\n#define MIRRORED_{k} {int(bool(filled and mirrored))}\n"
+                   for k, (filled, mirrored) in enumerate(variant))
 
 
 def bind_material(program, material, gpu_textures: dict, white) -> None:

@@ -13,7 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from app.optics import OutputFormat, VirtualLens
+from app.errors import InvalidParameterError
+from app.optics import OutputFormat, Rig, VirtualLens, plan_layers
 from app.render import shading
 from app.render.layers import LayerRenderer, pixel_focal_length_px
 from app.render.scene import Light, Material, MeshPart, Scene, Texture, quad_part, vertex_tangents
@@ -299,3 +300,57 @@ def test_a_mirror_reflecting_straight_up_stays_finite(gl_context):
     zenith = shading.studio_radiance(np.array([[0.0, 1.0, 0.0]]))[0]
     centre = rgb[OUTPUT.height_px // 2, OUTPUT.width_px // 2, 0]
     assert centre == pytest.approx(zenith, rel=0.1)
+
+
+def _noise_texture(seed, **kwargs) -> Texture:
+    rgba = np.random.default_rng(seed).integers(0, 256, (8, 8, 4), dtype=np.uint8)
+    rgba[..., 3] = np.where(rgba[..., 3] > 60, 255, 20)       # a mask's cutoff falls inside it
+    return Texture(rgba, **kwargs)
+
+
+def test_texture_variants_name_the_slots_a_material_fills_and_mirrors():
+    plain = Material(base_colour=(0.5, 0.5, 0.5, 1))
+    assert shading.texture_variant(plain) == shading.NO_TEXTURES
+    mixed = Material(base_texture=_noise_texture(1, wrap_s="mirror"), normal_texture=_noise_texture(2))
+    assert shading.texture_variant(mixed) == ((True, True), (False, False), (False, False), (True, False),
+                                              (False, False))
+    assert shading.texture_variant(mixed, base_only=True) == ((True, True),) + ((False, False),) * 4
+    defines = shading.program_defines(shading.texture_variant(mixed))
+    assert "#define HAS_TEXTURE_0 1\n#define MIRRORED_0 1\n" in defines
+    assert "#define HAS_TEXTURE_1 0\n" in defines and "#define MIRRORED_3 0\n" in defines
+    with pytest.raises(InvalidParameterError, match="5 slots"):
+        shading.program_defines(((True, False),))
+
+
+def test_programs_compiled_for_their_materials_textures_render_bit_for_bit_as_one_for_all(gl_context):
+    """Each material drawn by a program compiled for the texture slots it fills (the default) gives
+    the same pin-hole light and the same layer as one program that samples every slot, on a scene
+    with every kind of slot: none, all five (mirrored), a mask's cutoff, a base colour alone. The
+    programs' work differs (llvmpipe runs every branch), their light must not."""
+    full = Material(base_colour=(0.9, 0.8, 0.7, 1), metallic=0.6, roughness=0.7, emissive=(0.2, 0.1, 0.0),
+                    base_texture=_noise_texture(1, wrap_s="mirror", wrap_t="mirror"),
+                    emissive_texture=_noise_texture(2), metallic_roughness_texture=_noise_texture(3),
+                    normal_texture=_noise_texture(4), occlusion_texture=_noise_texture(5, wrap_t="mirror"))
+    parts = [sphere_part(Material(base_colour=(0.3, 0.5, 0.8, 1), roughness=0.3))]
+    for x, material in ((-0.9, full), (0.0, Material(base_texture=_noise_texture(6), alpha_cutoff=0.5)),
+                        (0.9, Material(base_texture=_noise_texture(7, wrap_s="clamp")))):
+        plane = quad_part((x, -0.5, -4.0), 0.4, 0.4, material=material)
+        tangents = vertex_tangents(plane.positions, plane.normals, plane.uvs, plane.indices)
+        parts.append(MeshPart(plane.positions, plane.normals, plane.indices, material, plane.uvs, "plane",
+                              tangents=tangents))
+    light = Light("point", intensity=5.0, position=(1.0, 1.0, -1.0))
+    scene = Scene.from_meshes(parts, lights=[light], ambient_linear=(0.3, 0.3, 0.3), name="slots")
+    plan = plan_layers(LENS, OUTPUT, Rig(), near_m=2.0)
+    layer = plan.layers[len(plan.layers) // 2]
+    made = {}
+    for variants in (True, False):
+        with LayerRenderer(gl_context, scene, OUTPUT, LENS, texture_variants=variants) as r:
+            made[variants] = (r.render_pinhole()[0], *r.render_layer(plan, layer, encode=False),
+                              len(r._programs))
+    for a, b in zip(made[True][:3], made[False][:3]):
+        np.testing.assert_array_equal(a, b)
+    assert made[True][0].std() > 0.05          # the textures show
+    # One program a variant, shaded and not: three shaded ones (none, all five mirrored, the base
+    # colour alone: the mask's and the last plane's) and two depth ones (the mask's base colour,
+    # none) against one of each.
+    assert made[True][3] == 5 and made[False][3] == 2
