@@ -32,9 +32,10 @@ background at infinity with ``α = 1`` instead of nothing, so the sky belongs to
 
 Speed on a software rasteriser (llvmpipe, the virtual rig's), the picture unchanged: a layer's far
 clipping plane is its transitive end (what lies beyond has ``α = 0`` and can hide only more of the
-same, so it need not be rasterised, let alone shaded), and the depth and facing passes use a second
-program compiled without the shading (llvmpipe runs a shader's code behind an early return for the
-whole pixel block anyway).
+same, so it need not be rasterised, let alone shaded), the depth and facing passes use a program
+compiled without the shading, and each material's program is compiled for the texture slots it
+fills (llvmpipe runs every branch of a shader for the whole pixel block: code behind an early
+return, a discard or a uniform's test costs as much as code that runs).
 
 Antialiasing: ``msaa`` = 0 (one sample per pixel) or 4 (4× multisampling: coverage and depth per
 sample, shading per pixel); the multisampled premultiplied target is box-resolved, which is exact
