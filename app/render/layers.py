@@ -34,7 +34,7 @@ Speed on a software rasteriser (llvmpipe, the virtual rig's), the picture unchan
 clipping plane is its transitive end (what lies beyond has ``α = 0`` and can hide only more of the
 same, so it need not be rasterised, let alone shaded), the depth and facing passes use a program
 compiled without the shading, and each material's program is compiled for the texture slots it
-fills (llvmpipe runs every branch of a shader for the whole pixel block: code behind an early
+fills and, for an unlit material, without the lighting (llvmpipe runs every branch of a shader for the whole pixel block: code behind an early
 return, a discard or a uniform's test costs as much as code that runs).
 
 Antialiasing: ``msaa`` = 0 (one sample per pixel) or 4 (4× multisampling: coverage and depth per
@@ -447,7 +447,8 @@ class LayerRenderer:
     bands in which no triangle of the layer's depth range can be rasterised (judged from the
     triangles' vertices, conservatively): the same pair. ``texture_variants`` (default on; off
     for comparison): each material is drawn by a program compiled for the texture slots it fills
-    and mirrors (:func:`app.render.shading.texture_variant`), not by one that samples all five:
+    and mirrors (:func:`app.render.shading.texture_variant`), and for an unlit one without the
+    lighting, not by one that samples all five and lights everything:
     the same light, bit for bit, for less work (llvmpipe runs every branch of a shader). Use as
     a context manager or call :meth:`release`.
     """
@@ -530,7 +531,7 @@ class LayerRenderer:
         for parts in batches.values():
             m = parts[0].material
             # The depth program reads the base colour only for its alpha cutoff (see _draw).
-            programs = (self._program_for(shading.texture_variant(m), shaded=True),
+            programs = (self._program_for(shading.texture_variant(m), shaded=True, unlit=m.unlit),
                         self._program_for(shading.texture_variant(m, base_only=True) if m.alpha_cutoff is not None
                                           else shading.NO_TEXTURES, shaded=False))
             interleaved, indices, base = [], [], 0
@@ -559,14 +560,16 @@ class LayerRenderer:
             self._draws.append((vaos, m, textures, *programs))
         self._set_lights()
 
-    def _program_for(self, variant, *, shaded: bool):
+    def _program_for(self, variant, *, shaded: bool, unlit: bool = False):
         """The scene program for a texture variant (:func:`app.render.shading.texture_variant`),
-        shaded or not; one a variant, shared by the materials that have it."""
+        shaded or not, for unlit materials or not (shaded only); one a variant, shared by the
+        materials that have it."""
         variant = variant if self.texture_variants else shading.ANY_TEXTURES
-        key = (variant, bool(shaded))
+        unlit = bool(unlit and shaded and self.texture_variants)
+        key = (variant, bool(shaded), unlit)
         if key not in self._programs:
             program = self.ctx.program(vertex_shader=_SCENE_VERTEX, fragment_shader=_SCENE_FRAGMENT % {
-                "max_lights": MAX_LIGHTS, "shading": shading.program_defines(variant) + shading.SHADING_GLSL,
+                "max_lights": MAX_LIGHTS, "shading": shading.program_defines(variant, unlit=unlit) + shading.SHADING_GLSL,
                 "shaded": int(shaded)})
             self._programs[key] = program
             self._objects.append(program)

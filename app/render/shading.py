@@ -182,6 +182,9 @@ vec3 shade(vec4 base, vec3 geometric_normal, vec4 tangent, vec3 world, vec3 eye,
 #if HAS_TEXTURE_1
     if (u_has_texture[1]) emissive *= sample_material(u_emissive_texture, 1, uv0, uv1, MIRRORED_1 == 1).rgb;
 #endif
+#if UNLIT
+    return base.rgb + emissive;     // a program for unlit materials only: no lighting compiled
+#else
     if (u_unlit) return base.rgb + emissive;
     float metallic = u_metallic;
     float roughness = u_roughness;
@@ -259,6 +262,7 @@ vec3 shade(vec4 base, vec3 geometric_normal, vec4 tangent, vec3 world, vec3 eye,
     vec3 diffuse = (1.0 - metallic) * (1.0 - dielectric_albedo) * base.rgb;
     c += u_ambient * occlusion * (diffuse * irradiance + specular_albedo * prefiltered);
     return c;
+#endif
 }
 """.replace("DIELECTRIC_F0", f"{DIELECTRIC_F0:.6f}").replace("LUT_SIZE", f"{BRDF_LUT_SIZE:.1f}")
 
@@ -524,14 +528,15 @@ ANY_TEXTURES = ((True, True),) * len(TEXTURE_SLOTS)
 NO_TEXTURES = ((False, False),) * len(TEXTURE_SLOTS)
 
 
-def program_defines(variant=ANY_TEXTURES) -> str:
+def program_defines(variant=ANY_TEXTURES, *, unlit: bool = False) -> str:
     """The GLSL ``#define`` lines that :data:`SHADING_GLSL` needs, for a :func:`texture_variant`:
-    a program compiled for one samples only the slots it fills and folds only those it mirrors
-    (the same light, bit for bit: what is left out is what those materials never take)."""
+    a program compiled for one samples only the slots it fills and folds only those it mirrors;
+    with ``unlit``, one for unlit materials only, with no lighting at all (the same light, bit
+    for bit: what is left out is what those materials never take)."""
     if len(variant) != len(TEXTURE_SLOTS):
         raise InvalidParameterError(f"a texture variant has {len(TEXTURE_SLOTS)} slots, got {variant!r}")
     return "".join(f"#define HAS_TEXTURE_{k} {int(bool(filled))}\n#define MIRRORED_{k} {int(bool(filled and mirrored))}\n"
-                   for k, (filled, mirrored) in enumerate(variant))
+                   for k, (filled, mirrored) in enumerate(variant)) + f"#define UNLIT {int(bool(unlit))}\n"
 
 
 def bind_material(program, material, gpu_textures: dict, white) -> None:

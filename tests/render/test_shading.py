@@ -318,23 +318,27 @@ def test_texture_variants_name_the_slots_a_material_fills_and_mirrors():
     defines = shading.program_defines(shading.texture_variant(mixed))
     assert "#define HAS_TEXTURE_0 1\n#define MIRRORED_0 1\n" in defines
     assert "#define HAS_TEXTURE_1 0\n" in defines and "#define MIRRORED_3 0\n" in defines
+    assert "#define UNLIT 0\n" in defines
+    assert "#define UNLIT 1\n" in shading.program_defines(shading.NO_TEXTURES, unlit=True)
     with pytest.raises(InvalidParameterError, match="5 slots"):
         shading.program_defines(((True, False),))
 
 
 def test_programs_compiled_for_their_materials_textures_render_bit_for_bit_as_one_for_all(gl_context):
     """Each material drawn by a program compiled for the texture slots it fills (the default) gives
-    the same pin-hole light and the same layer as one program that samples every slot, on a scene
-    with every kind of slot: none, all five (mirrored), a mask's cutoff, a base colour alone. The
-    programs' work differs (llvmpipe runs every branch), their light must not."""
+    the same pin-hole light and the same layer as one program that samples every slot and lights
+    every material, on a scene with every kind of slot: none, all five (mirrored), a mask's cutoff,
+    a base colour alone, lit and unlit. The programs' work differs (llvmpipe runs every branch),
+    their light must not."""
     full = Material(base_colour=(0.9, 0.8, 0.7, 1), metallic=0.6, roughness=0.7, emissive=(0.2, 0.1, 0.0),
                     base_texture=_noise_texture(1, wrap_s="mirror", wrap_t="mirror"),
                     emissive_texture=_noise_texture(2), metallic_roughness_texture=_noise_texture(3),
                     normal_texture=_noise_texture(4), occlusion_texture=_noise_texture(5, wrap_t="mirror"))
     parts = [sphere_part(Material(base_colour=(0.3, 0.5, 0.8, 1), roughness=0.3))]
     for x, material in ((-0.9, full), (0.0, Material(base_texture=_noise_texture(6), alpha_cutoff=0.5)),
-                        (0.9, Material(base_texture=_noise_texture(7, wrap_s="clamp")))):
-        plane = quad_part((x, -0.5, -4.0), 0.4, 0.4, material=material)
+                        (0.9, Material(base_texture=_noise_texture(7, wrap_s="clamp"))),
+                        (0.0, Material(base_texture=_noise_texture(8), emissive=(0.5, 0.5, 0.5), unlit=True))):
+        plane = quad_part((x, -0.5 if not material.unlit else 0.6, -4.0), 0.4, 0.4, material=material)
         tangents = vertex_tangents(plane.positions, plane.normals, plane.uvs, plane.indices)
         parts.append(MeshPart(plane.positions, plane.normals, plane.indices, material, plane.uvs, "plane",
                               tangents=tangents))
@@ -350,7 +354,7 @@ def test_programs_compiled_for_their_materials_textures_render_bit_for_bit_as_on
     for a, b in zip(made[True][:3], made[False][:3]):
         np.testing.assert_array_equal(a, b)
     assert made[True][0].std() > 0.05          # the textures show
-    # One program a variant, shaded and not: three shaded ones (none, all five mirrored, the base
-    # colour alone: the mask's and the last plane's) and two depth ones (the mask's base colour,
-    # none) against one of each.
-    assert made[True][3] == 5 and made[False][3] == 2
+    # One program a variant, shaded and not: four shaded ones (none, all five mirrored, the base
+    # colour alone: the mask's and the clamped plane's; the base colour alone, unlit) and two depth
+    # ones (the mask's base colour, none) against one of each.
+    assert made[True][3] == 6 and made[False][3] == 2
