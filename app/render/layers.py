@@ -34,8 +34,9 @@ Speed on a software rasteriser (llvmpipe, the virtual rig's), the picture unchan
 clipping plane is its transitive end (what lies beyond has ``α = 0`` and can hide only more of the
 same, so it need not be rasterised, let alone shaded), the depth and facing passes use a program
 compiled without the shading, and each material's program is compiled for the texture slots it
-fills and, for an unlit material, without the lighting (llvmpipe runs every branch of a shader for the whole pixel block: code behind an early
-return, a discard or a uniform's test costs as much as code that runs).
+fills and, for an unlit material, without the lighting (llvmpipe runs every branch of a shader
+for the whole pixel block: code behind an early return, a discard or a uniform's test costs as
+much as code that runs).
 
 Antialiasing: ``msaa`` = 0 (one sample per pixel) or 4 (4× multisampling: coverage and depth per
 sample, shading per pixel); the multisampled premultiplied target is box-resolved, which is exact
@@ -448,9 +449,9 @@ class LayerRenderer:
     triangles' vertices, conservatively): the same pair. ``texture_variants`` (default on; off
     for comparison): each material is drawn by a program compiled for the texture slots it fills
     and mirrors (:func:`app.render.shading.texture_variant`), and for an unlit one without the
-    lighting, not by one that samples all five and lights everything:
-    the same light, bit for bit, for less work (llvmpipe runs every branch of a shader). Use as
-    a context manager or call :meth:`release`.
+    lighting, not by one that samples all five and lights everything: the same light, bit for
+    bit, for less work (llvmpipe runs every branch of a shader). Use as a context manager or call
+    :meth:`release`.
     """
 
     def __init__(self, ctx, scene: Scene, output: OutputFormat, lens: VirtualLens, *, msaa: int = DEFAULT_MSAA,

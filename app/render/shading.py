@@ -510,6 +510,11 @@ def uv_transform_matrix(offset=(0.0, 0.0), rotation: float = 0.0, scale=(1.0, 1.
     return t @ r @ sc
 
 
+def _mirrored(texture) -> tuple[bool, bool]:
+    """Whether ``texture`` (or None: no texture) repeats mirrored along u and along v."""
+    return (texture is not None and texture.wrap_s == "mirror", texture is not None and texture.wrap_t == "mirror")
+
+
 def texture_variant(material, *, base_only: bool = False) -> tuple[tuple[bool, bool], ...]:
     """Which of :data:`TEXTURE_SLOTS` ``material`` fills and which of those it mirrors: ``(filled,
     mirrored)`` a slot, what :func:`program_defines` compiles a program for. ``base_only``: the
@@ -518,7 +523,7 @@ def texture_variant(material, *, base_only: bool = False) -> tuple[tuple[bool, b
     variant = []
     for k, slot in enumerate(TEXTURE_SLOTS):
         t = sources[slot] if k == 0 or not base_only else None
-        variant.append((t is not None, t is not None and "mirror" in (t.wrap_s, t.wrap_t)))
+        variant.append((t is not None, any(_mirrored(t))))
     return tuple(variant)
 
 
@@ -565,7 +570,7 @@ def bind_material(program, material, gpu_textures: dict, white) -> None:
         m = np.eye(3) if t is None else np.asarray(t.uv_transform, np.float64).reshape(3, 3)
         transforms.append(np.ascontiguousarray(m.T, np.float32))          # GLSL is column-major
         uv_sets.append(0 if t is None else int(t.tex_coord))
-        mirrors.append((t is not None and t.wrap_s == "mirror", t is not None and t.wrap_t == "mirror"))
+        mirrors.append(_mirrored(t))
     # A program that samples only some slots (the renderer's depth program: the base colour's
     # alpha) keeps only the leading elements of these arrays; a one-element array is a scalar.
     for name, values in (("u_has_texture", has), ("u_uv_set", uv_sets), ("u_uv_mirror", mirrors)):
